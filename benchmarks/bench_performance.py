@@ -11,11 +11,14 @@ Run from the repository root (not part of the test suite)::
    interconnected nonlinear I/O systems, same solver settings) on the same
    closed loop, each with its error against the analytic solution of the
    designed error equation, and the time ratios.
-   The peers' right-hand sides are written for them in plain numpy with the
-   paper's closed-form gains, as a user of those tools would.
+   The peers' right-hand sides are written for them in plain Python with the
+   paper's gains (closed form for order 2, a 3 x 3 Cramer solve for order 3),
+   as a user of those tools would.
 2. Batch throughput: robot-steps per second for 1, 100, 10^4 and 10^5
    robots simulated together (kinematic loop, compiled, both cores).
-3. The cost of one control-law call from Python, per controller.
+3. The cost of one control-law call from Python, per controller: the numpy
+   law on one robot, and the compiled law (``Controller.compiled_law``),
+   checked and unchecked; the mean over 10^4 calls, median of repeats.
 4. Whole-process time of ``varipole run paper-kinematic --no-plots`` and of
    ``python -c "import varipole"``.
 """
@@ -67,10 +70,23 @@ def _gains2(t: float):
 
 
 def _gains3(t: float):
-    from varipole.poles import paper_poles
-    from varipole.spectral import gains
+    """The order-3 gains of the paper's poles, solved in plain Python as a peer's user would (METHOD §3).
 
-    return gains(paper_poles(3), t)  # the closed forms of order 3 are long; the peer gets them exactly
+    Rows ``α1 + α2 ρk + α3 (ρk² + ρk') = -(ρk³ + 3 ρk ρk' + ρk'')`` for
+    ``ρ1,2 = (1 + t/4)(-1 ± i)`` and ``ρ3 = -2 - t/4``, by Cramer's rule.
+    """
+    a = 1 + t / 4
+    rows = []
+    for rho, d1 in ((a * (-1 + 1j), 0.25 * (-1 + 1j)), (a * (-1 - 1j), 0.25 * (-1 - 1j)), (-2 - t / 4 + 0j, -0.25)):
+        rows.append((1.0, rho, rho * rho + d1, -(rho**3 + 3 * rho * d1)))  # ρ'' = 0
+
+    def det(m):
+        return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+                + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))  # fmt: skip
+
+    M = [r[:3] for r in rows]
+    d = det(M)
+    return tuple((det([[r[3] if j == col else r[j] for j in range(3)] for r in rows]) / d).real for col in range(3))
 
 
 def kinematic_law(t, x, y, th, v):
@@ -190,10 +206,12 @@ def _P_or_default():
     return RobotParams()
 
 
-def section1(repeats: int) -> None:
+def section1(repeats: int) -> dict[str, dict[str, float]]:
     print("\n1. Paper scenarios, 20 s (median wall time; error = max |e - e_ode| in m; ratio = time / varipole)")
     print(f"{'scenario':<16} {'engine':<38} {'time s':>9} {'ratio':>8} {'error m':>10}")
+    ratios: dict[str, dict[str, float]] = {}
     for name in ("paper-kinematic", "paper-dynamic"):
+        ratios[name] = {}
         sc = builtin(name)
         sc.simulate(backend="numba")  # compile or load from cache, outside the timing
         med, res = median_time(lambda: sc.simulate(backend="numba"), repeats)
@@ -208,9 +226,11 @@ def section1(repeats: int) -> None:
                 continue
             e = np.abs(xy - np.stack([sc.trajectory(t)[:, 0], sc.trajectory(t)[:, 1]], -1) - analytic_error(sc, t)).max()
             print(f"{name:<16} {label:<38} {m2:>9.4f} {m2 / med:>8.1f} {e:>10.1e}")
+            ratios[name][label.split()[0]] = m2 / med if e >= err else float("nan")  # equal or better accuracy
+    return ratios
 
 
-def section2(repeats: int, quick: bool) -> None:
+def section2(repeats: int, quick: bool) -> dict[int, float]:
     from varipole.models import KinematicPlant
 
     print("\n2. Batch throughput, kinematic loop, compiled, 2 s at 1 kHz (robot-steps per second)")
@@ -221,6 +241,7 @@ def section2(repeats: int, quick: bool) -> None:
     sizes = (1, 100, 10_000) if quick else (1, 100, 10_000, 100_000)
     from varipole.simulation import simulate
 
+    rates = {}
     for n in sizes:
         ys = y0 + rng.normal(0, 0.02, (n, 3)) if n > 1 else y0
         duration = 2.0
@@ -229,49 +250,79 @@ def section2(repeats: int, quick: bool) -> None:
             lambda: simulate(KinematicPlant(), ctrl, ys, c0, duration=duration, sample_dt=0.1, backend="numba"),
             repeats if n <= 10_000 else 1,
         )
-        print(f"{n:>8} robots  {n * duration / 1e-3 / med:>14.3e} robot-steps/s   ({med:.3f} s)")
+        rates[n] = n * duration / 1e-3 / med
+        print(f"{n:>8} robots  {rates[n]:>14.3e} robot-steps/s   ({med:.3f} s)")
+    return rates
 
 
-def section3() -> None:
-    print("\n3. One control-law call from Python (median of 2000 calls)")
-    from varipole._jit import jitted
+def _controllers():
+    from varipole.baselines import baseline_suite
 
-    for name in ("paper-kinematic", "paper-dynamic"):
+    for name, ny in (("paper-kinematic", 3), ("paper-dynamic", 5)):
         sc = builtin(name)
-        ctrl = sc.controller()
-        y0, c0 = sc.initial_state()
+        y0, _ = sc.initial_state()
+        for label, (ctrl, c0) in baseline_suite(sc).items():
+            yield f"{sc.model} {label}", ctrl, y0, np.asarray(c0, dtype=float), ny
+
+
+def per_call(fn, calls: int = 10_000, repeats: int = 7) -> float:
+    """Median over repeats of the mean wall time of ``calls`` calls, µs (the timer read once per batch)."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        times.append((time.perf_counter() - start) / calls)
+    return statistics.median(times) * 1e6
+
+
+def section3() -> dict[str, float]:
+    print("\n3. One control-law call from Python, one robot, reference row precomputed (µs per call)")
+    print(f"{'controller':<34} {'numpy law':>10} {'compiled':>10} {'unchecked':>10}")
+    best: dict[str, float] = {}
+    for label, ctrl, y0, c0, ny in _controllers():
         ref = ctrl.reference(1.0)
-
-        def py_call():
-            ctrl.law(ref, y0, c0)
-
-        law = jitted(ctrl.kernel)
-        p = ctrl.kernel_params
-        law(p, ref, y0, c0)
-
-        def jit_call():
-            law(p, ref, y0, c0)
-
-        for label, fn in (("numpy law(ref, y, c)", py_call), ("compiled kernel", jit_call)):
-            times = []
-            for _ in range(2000):
-                s = time.perf_counter_ns()
-                fn()
-                times.append(time.perf_counter_ns() - s)
-            print(f"{name:<16} {label:<26} {statistics.median(times) / 1000:>8.2f} µs")
+        checked, unchecked = ctrl.compiled_law(ny), ctrl.compiled_law(ny, checked=False)
+        row = [per_call(lambda: ctrl.law(ref, y0, c0), calls=1000),
+               per_call(lambda: checked(ref, y0, c0)), per_call(lambda: unchecked(ref, y0, c0))]  # fmt: skip
+        best[label] = row[2]
+        print(f"{label:<34} {row[0]:>10.2f} {row[1]:>10.3f} {row[2]:>10.3f}")
+    return best
 
 
-def section4(repeats: int) -> None:
+def section4(repeats: int) -> dict[str, float]:
     print("\n4. Whole-process times (median)")
     exe = [sys.executable]
+    times = {}
     with tempfile.TemporaryDirectory() as tmp:
         for label, cmd in (
             ("python -c 'import varipole'", exe + ["-c", "import varipole"]),
             ("varipole run paper-kinematic --no-plots", exe + ["-m", "varipole", "run", "paper-kinematic",
                                                                 "--no-plots", "--out", os.path.join(tmp, "o")]),
         ):  # fmt: skip
-            med, _ = median_time(lambda: subprocess.run(cmd, check=True, capture_output=True), repeats)
-            print(f"{label:<42} {med:>8.3f} s")
+            times[label], _ = median_time(lambda: subprocess.run(cmd, check=True, capture_output=True), repeats)
+            print(f"{label:<42} {times[label]:>8.3f} s")
+    return times
+
+
+def targets(one, batch, call, process) -> None:
+    """The issue's targets beside this run's figures."""
+    print("\nTargets (this run)")
+    rows = [
+        (f"vs scipy DOP853, {n}", ">= 10x", r.get("scipy", math.nan), 10.0) for n, r in one.items()
+    ] + [
+        (f"vs python-control, {n}", ">= 100x", r.get("python-control", math.nan), 100.0) for n, r in one.items()
+    ]  # fmt: skip
+    for label, goal, value, bound in rows:
+        print(f"{label:<42} {goal:>9} {value:>10.1f}x  {'met' if value >= bound else 'NOT met'}")
+    if 10_000 in batch:
+        r = batch[10_000]
+        print(f"{'batch 10^4 robots, robot-steps/s':<42} {'>= 2e7':>9} {r:>11.3e}  {'met' if r >= 2e7 else 'NOT met'}")
+    worst = max(call.values())
+    print(f"{'slowest compiled law call (unchecked), µs':<42} {'< 1':>9} {worst:>11.3f}  {'met' if worst < 1 else 'NOT met'}")
+    imp = process["python -c 'import varipole'"]
+    print(f"{'import varipole, s':<42} {'< 0.25':>9} {imp:>11.3f}  {'met' if imp < 0.25 else 'NOT met'}")
 
 
 def main() -> None:
@@ -281,10 +332,11 @@ def main() -> None:
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"numpy {np.__version__}")  # fmt: skip
-    section1(args.repeats)
-    section2(args.repeats, args.quick)
-    section3()
-    section4(args.repeats)
+    one = section1(args.repeats)
+    batch = section2(args.repeats, args.quick)
+    call = section3()
+    process = section4(args.repeats)
+    targets(one, batch, call, process)
 
 
 if __name__ == "__main__":

@@ -402,3 +402,43 @@ def test_control_loop_rejects_time_going_backwards():
     loop.step(1.0, [0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match=r"`t` must not go backwards; got 0\.5 after 1\.0"):
         loop.step(0.5, [0.0, 0.0, 0.0])
+
+
+# --- the compiled law of one robot ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+@pytest.mark.parametrize("checked", [True, False])
+def test_compiled_law_equals_the_numpy_law(model, checked):
+    pytest.importorskip("numba")
+    ctrl, ny, _ = _controller(model)
+    times, y, c = _random_states(model, 5, seed=4)
+    law = ctrl.compiled_law(ny, checked=checked)
+    for k, t in enumerate(times):
+        ref = ctrl.reference(t)
+        u, c_dot = ctrl.law(ref, y[k], c[k])
+        np.testing.assert_allclose(law(ref, y[k], c[k]), np.concatenate([u, c_dot]), rtol=1e-14, atol=1e-14)
+
+
+def test_compiled_law_refuses_wrong_sizes_and_types():
+    pytest.importorskip("numba")
+    ctrl, ny, _ = _controller("kinematic")
+    law = ctrl.compiled_law(ny)
+    ref, y, c = ctrl.reference(1.0), np.array([0.1, 0.0, 0.2]), np.array([0.1])
+    with pytest.raises(ValueError, match=r"sizes 10, 3 and 1"):
+        law(ref, y[:2], c)
+    with pytest.raises(TypeError):
+        law(ref, y.astype(np.int64), c)
+
+
+def test_compiled_law_needs_a_kernel():
+    from varipole.controllers import Controller
+
+    class Hold(Controller):
+        input_names = ("v", "omega")
+
+        def law(self, ref, y, c):
+            return np.zeros(y.shape[:-1] + (2,)), c
+
+    with pytest.raises(ScenarioError, match=r"^`controller`: Hold has no kernel"):
+        Hold().compiled_law(3)

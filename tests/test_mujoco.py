@@ -28,6 +28,7 @@ import numpy as np
 import pytest
 
 from varipole import ScenarioError, SimulationError
+from varipole._kernels import heading
 from varipole.models import Plant, RobotParams, components, stack
 from varipole.scenarios import builtin, from_dict
 from varipole.simulation import simulate
@@ -70,19 +71,19 @@ def body(
     )  # fmt: skip
 
 
-def _wheel_caster_rhs(p, y, u):
+def _wheel_caster_rhs(p, y, u, cs):
     """Reduced dynamics with massive wheels and Coulomb drag at the caster (forward motion).
 
     ``p = (M, J, m d, r, b, L, mu, m g d, eps)``. The caster load follows the
     chassis' pitch balance about the axle, ``N (L - r mu) = m g d - (tau_r + tau_l)``.
     """
     M, J, md, r, b, L, mu, mgd, eps = p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8]
-    th, v, w = y[2], y[3], y[4]
+    v, w = y[3], y[4]
     drag = mu * (mgd - u[0] - u[1]) / (L - r * mu)
     speed = np.sqrt(v * v + w * w * L * L + eps * eps)
     dv = (md * w * w + (u[0] + u[1]) / r - drag * v / speed) / M
     dw = (-md * w * v + b * (u[0] - u[1]) / r - L * drag * w * L / speed) / J
-    return v * np.cos(th), v * np.sin(th), w, dv, dw
+    return v * cs[0], v * cs[1], w, dv, dw
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,8 @@ class WheelCasterPlant(Plant):
         return np.array(self.params)
 
     def rhs(self, y, u):
-        return stack(self.kernel(self.kernel_params, components(y), components(u)))
+        yc = components(y)
+        return stack(self.kernel(self.kernel_params, yc, components(u), heading(yc)))
 
     @classmethod
     def of(cls, robot: dict, caster_mu: float = CASTER_MU) -> "WheelCasterPlant":

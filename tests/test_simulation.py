@@ -117,14 +117,57 @@ def test_numba_and_numpy_backends_agree(oracle, model, batch):
 
 @pytest.mark.slow
 def test_numba_parallel_batch_agrees_with_numpy(oracle):
-    """A batch of 64 robots runs the compiled loop in parallel (first compile is slow)."""
+    """71 robots run the compiled loop in parallel, as a full block and a partial one (first compile is slow)."""
+    from varipole._jit import BLOCK, PARALLEL_FROM
+
     sc = _short_scenario(oracle, "kinematic")
     plant, ctrl = sc.plant(), sc.controller()
-    y0 = _perturbed_initial(sc, 64, seed=3)
+    n = BLOCK + 7
+    assert n >= PARALLEL_FROM and n % BLOCK
+    y0 = _perturbed_initial(sc, n, seed=3)
     _, c0 = sc.initial_state()
     a = simulate(plant, ctrl, y0, c0, duration=SHORT, sample_dt=0.1, backend="numba")
     b = simulate(plant, ctrl, y0, c0, duration=SHORT, sample_dt=0.1, backend="numpy")
     np.testing.assert_allclose(a.y, b.y, rtol=0, atol=BACKEND_TOL)
+
+
+_FAST_SPIN = "def law(p, r, y, c, cs):\n    return (0.5, 10.0), (0.0,), ()\n"
+
+
+def test_numba_stages_turning_beyond_the_small_angle_agree_with_numpy(tmp_path, monkeypatch):
+    """ω = 10 rad/s at dt = 0.2 s turns the heading by 1 and 2 rad within the stages, far beyond
+    SMALL_ANGLE (where the rotation's series would be off by ~1e-10): the compiled loop must call
+    cos and sin there, and agree with the numpy backend."""
+    from varipole._jit import SMALL_ANGLE
+
+    (tmp_path / "fast_spin_kernels.py").write_text(_FAST_SPIN, encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import fast_spin_kernels
+
+    class FastSpin(Controller):
+        state_names = ("z",)
+        input_names = ("v", "omega")
+        kernel = staticmethod(fast_spin_kernels.law)
+
+        def law(self, ref, y, c):
+            return np.broadcast_to([0.5, 10.0], y.shape[:-1] + (2,)), np.zeros_like(c)
+
+    dt = 0.2
+    assert 0.5 * dt * 10.0 > 5 * SMALL_ANGLE
+    runs = [simulate(KinematicPlant(), FastSpin(), [0.0, 0.0, 0.3], [0.0], duration=4.0, dt=dt, sample_dt=dt,
+                     backend=backend) for backend in BACKENDS]  # fmt: skip
+    np.testing.assert_allclose(runs[0].y, runs[1].y, rtol=0, atol=BACKEND_TOL)
+
+
+def test_stage_rotation_is_libm_to_an_ulp():
+    """The Taylor rotation of the compiled stages against numpy's cos and sin over |d| <= SMALL_ANGLE."""
+    from varipole._jit import SMALL_ANGLE, _rotation
+
+    d = np.concatenate([np.random.default_rng(7).uniform(-SMALL_ANGLE, SMALL_ANGLE, 100_000),
+                        [0.0, -0.0, SMALL_ANGLE, -SMALL_ANGLE, 1e-300, 1e-8]])  # fmt: skip
+    cos, sin = _rotation(d)
+    assert np.all(np.abs(cos - np.cos(d)) <= np.spacing(np.cos(d)))
+    assert np.all(np.abs(sin - np.sin(d)) <= np.spacing(np.abs(np.sin(d))))
 
 
 # --- accuracy: RK4 is fourth order ------------------------------------------------------------
@@ -440,7 +483,7 @@ _OLD_OPTIONS = textwrap.dedent(
     # what an earlier _jit.py compiled: the same kernel, default (Python) error model
     f = numba.njit(cache=True)(types.FunctionType(k.kinematic_decoupling.__code__, dict(vars(k)), "kinematic_decoupling"))
     try:
-        f(0.0, 0.0, 1.0, 1.0)
+        f((1.0, 0.0), 0.0, 1.0, 1.0)
     except ZeroDivisionError:
         pass
     """
@@ -448,7 +491,7 @@ _OLD_OPTIONS = textwrap.dedent(
 _NOW = textwrap.dedent(
     """
     from varipole import _jit, _kernels as k
-    print(_jit.jitted(k.kinematic_decoupling)(0.0, 0.0, 1.0, 1.0)[1])
+    print(_jit.jitted(k.kinematic_decoupling)((1.0, 0.0), 0.0, 1.0, 1.0)[1])
     """
 )
 
@@ -476,14 +519,14 @@ _KERNEL_USER = textwrap.dedent(
         kernel = staticmethod(mykernels.law)
 
         def law(self, ref, y, c):
-            u, c_dot, _ = mykernels.law(self.kernel_params, components(ref), components(y), components(c))
+            u, c_dot, _ = mykernels.law(self.kernel_params, components(ref), components(y), components(c), None)
             return stack(u), stack(c_dot)
 
     r = simulate(KinematicPlant(), Spin(), [0.0, 0.0, 0.0], [0.0], duration=1.0, sample_dt=0.5, backend="numba")
     print(repr(float(r.y[-1, 2])))
     """
 )
-_SPIN_LAW = "def law(p, r, y, c):\n    return (0.5, {omega}), (0.0,), ()\n"
+_SPIN_LAW = "def law(p, r, y, c, cs):\n    return (0.5, {omega}), (0.0,), ()\n"
 
 
 def test_numba_loop_cache_follows_edits_of_the_kernels(tmp_path):

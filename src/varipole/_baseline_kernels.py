@@ -7,7 +7,8 @@ kernels by their plain name (this module's, and :func:`torques` of
 compiled by numba, and on CasADi symbols (the NMPC builds its model from
 :func:`tracking_errors` and the plants' kernels).
 
-Every law has the uniform signature ``law(p, r, y, c) -> (u, c', aux)``. The
+Every law has the uniform signature ``law(p, r, y, c, cs) -> (u, c', aux)``
+(``cs = (cos θ, sin θ)`` of the robot's heading, see :func:`varipole._kernels.heading`). The
 baselines are static feedbacks: their internal state ``c`` is empty, and they
 return it as its own derivative (an empty sequence in every backend).
 
@@ -25,13 +26,14 @@ from ._kernels import torques
 # --- the error posture of Kanayama et al. (1990) ------------------------------------
 
 
-def tracking_errors(xr, yr, thr, x, y, th):
+def tracking_errors(xr, yr, thr, x, y, th, cs):
     """``(e_x, e_y, e_theta)``: the reference pose seen from the robot.
 
     ``(e_x, e_y) = R(theta)^T (p_r - p)``, along and across the robot's
-    heading; ``e_theta = theta_r - theta`` wrapped to ``(-pi, pi]``.
+    heading; ``e_theta = theta_r - theta`` wrapped to ``(-pi, pi]``;
+    ``cs = (cos theta, sin theta)``.
     """
-    c, s = np.cos(th), np.sin(th)
+    c, s = cs
     dx, dy = xr - x, yr - y
     d = thr - th
     return c * dx + s * dy, c * dy - s * dx, np.arctan2(np.sin(d), np.cos(d))
@@ -62,20 +64,20 @@ def kanayama_command_rate(kx, ky, kth, ex, ey, eth, dex, dey, deth, vr, ar, alr)
     return dv, dw
 
 
-def kanayama_law(p, r, y, c):
+def kanayama_law(p, r, y, c, cs):
     """Kanayama's kinematic tracking law on the unicycle.
 
     ``p = (kx, ky, ktheta)``; ``r`` the reference motion; ``y = (x, y, theta)``;
     ``c = ()``. Returns ``u = (v, omega)``, no state, no aux.
     """
-    ex, ey, eth = tracking_errors(r[0], r[1], r[2], y[0], y[1], y[2])
+    ex, ey, eth = tracking_errors(r[0], r[1], r[2], y[0], y[1], y[2], cs)
     return kanayama_command(p[0], p[1], p[2], ex, ey, eth, r[3], r[4]), c, ()
 
 
 # --- Fierro & Lewis (1997) --------------------------------------------------------------
 
 
-def fierro_lewis_law(p, r, y, c):
+def fierro_lewis_law(p, r, y, c, cs):
     """Backstepping of Kanayama's velocities into the dynamic model, with computed torque.
 
     ``p = (robot (5), kx, ky, ktheta, k4)``; ``y = (x, y, theta, v, omega)``;
@@ -85,7 +87,7 @@ def fierro_lewis_law(p, r, y, c):
     """
     v, w = y[3], y[4]
     vr, wr = r[3], r[4]
-    ex, ey, eth = tracking_errors(r[0], r[1], r[2], y[0], y[1], y[2])
+    ex, ey, eth = tracking_errors(r[0], r[1], r[2], y[0], y[1], y[2], cs)
     vc, wc = kanayama_command(p[5], p[6], p[7], ex, ey, eth, vr, wr)
     dex, dey, deth = error_rates(ex, ey, eth, vr, wr, v, w)
     dvc, dwc = kanayama_command_rate(p[5], p[6], p[7], ex, ey, eth, dex, dey, deth, vr, r[5], r[6])
@@ -97,26 +99,26 @@ def fierro_lewis_law(p, r, y, c):
 # --- LTV-LQR on the error posture (the approach of WPILib's LTVUnicycleController) ----------
 
 
-def ltv_lqr_kinematic_law(p, r, y, c):
+def ltv_lqr_kinematic_law(p, r, y, c, cs):
     """``u = u_r + K(v_r) e`` with ``e = (e_x, e_y, e_theta)``, ``u = (v, omega)``.
 
     ``r = (reference motion (7), K row-major (2 x 3))``; ``y = (x, y, theta)``;
     ``c = ()``. Returns ``u = (v, omega)``, no state, no aux.
     """
-    ex, ey, eth = tracking_errors(r[0], r[1], r[2], y[0], y[1], y[2])
+    ex, ey, eth = tracking_errors(r[0], r[1], r[2], y[0], y[1], y[2], cs)
     v = r[3] + r[7] * ex + r[8] * ey + r[9] * eth
     w = r[4] + r[10] * ex + r[11] * ey + r[12] * eth
     return (v, w), c, ()
 
 
-def ltv_lqr_dynamic_law(p, r, y, c):
+def ltv_lqr_dynamic_law(p, r, y, c, cs):
     """``ū = ū_r + K(v_r) e`` with ``e = (e_x, e_y, e_theta, v_r - v, omega_r - omega)``, then torques.
 
     ``p`` the robot; ``r = (reference motion (7), K row-major (2 x 5))``;
     ``y = (x, y, theta, v, omega)``; ``c = ()``. ``ū_r = (a_r, alpha_r)``.
     Returns ``u = (tau_r, tau_l)``, no state, ``aux = (ū1, ū2)``.
     """
-    ex, ey, eth = tracking_errors(r[0], r[1], r[2], y[0], y[1], y[2])
+    ex, ey, eth = tracking_errors(r[0], r[1], r[2], y[0], y[1], y[2], cs)
     ev, ew = r[3] - y[3], r[4] - y[4]
     ub1 = r[5] + r[7] * ex + r[8] * ey + r[9] * eth + r[10] * ev + r[11] * ew
     ub2 = r[6] + r[12] * ex + r[13] * ey + r[14] * eth + r[15] * ev + r[16] * ew

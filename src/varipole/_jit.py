@@ -3,9 +3,11 @@
 The maths is not restated here: every function of a kernel module (such as
 :mod:`varipole._kernels`) is re-bound to a namespace in which its calls to
 the other kernels resolve to their jitted twins, then compiled (and cached
-on disk) by numba. The
-loop below is the same classic RK4 as :mod:`varipole.simulation`'s, one
-robot per iteration of a (parallel) outer loop.
+on disk) by numba. The loop below is the same classic RK4 as
+:mod:`varipole.simulation`'s, over blocks of :data:`BLOCK` robots (one block
+per iteration of a parallel outer loop), with one difference of round-off
+size only: the inner stages take the heading's cosine and sine from the
+step's by angle addition.
 
 Importing this module imports numba (about 0.4 s), so only the simulator
 imports it, and only when it runs a built-in pair.
@@ -13,6 +15,7 @@ imports it, and only when it runs a built-in pair.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import sys
 import types
@@ -21,9 +24,12 @@ from typing import Callable
 
 import numba
 import numpy as np
+from numba.cpython.unsafe.tuple import tuple_setitem  # builds the stage tuples without heap memory
+
+from ._kernels import HEADING, heading
 
 
-__all__ = ["jitted", "rk4_runner"]
+__all__ = ["jitted", "rk4_runner", "one_robot_law"]
 
 _NAMESPACES: dict[str, dict[str, object]] = {}
 
@@ -82,48 +88,116 @@ def jitted(fn: Callable) -> Callable:
     return _namespace(sys.modules[fn.__module__])[fn.__name__]  # type: ignore[return-value]
 
 
-def _rk4_batch(pc, pp, ny, ref, s0, h, n, stride, out, bad):
+#: Robots one thread integrates together. Their stages run as loops over the
+#: block with the robot index innermost, which the compiler vectorises and the
+#: processor overlaps, instead of one robot's chain of dependent operations.
+BLOCK = 64
+#: Largest rotation within one stage taken by the angle-addition formulas;
+#: beyond it (a very fast turn, or a huge step) the stage calls cos and sin.
+SMALL_ANGLE = 0.1
+#: The RK4 stages: weight of the previous slope in the stage state.
+_STAGE_WEIGHTS = (0.0, 0.5, 0.5, 1.0)
+
+
+def _rotation(d):
+    """``(cos d, sin d)`` by their Taylor series, exact to round-off for ``|d| <= SMALL_ANGLE``.
+
+    The first omitted terms, ``d^12/12!`` and ``d^13/13!``, are below 3e-21
+    relative there; what remains is the round-off of the Horner sums (within
+    an ulp or two of libm, checked by the tests).
+    """
+    q = d * d
+    sin = d * (1.0 - q / 6.0 * (1.0 - q / 20.0 * (1.0 - q / 42.0 * (1.0 - q / 72.0 * (1.0 - q / 110.0)))))
+    cos = 1.0 - q / 2.0 * (1.0 - q / 12.0 * (1.0 - q / 30.0 * (1.0 - q / 56.0 * (1.0 - q / 90.0))))
+    return cos, sin
+
+
+def _stage_state(template, s, k, w, offset, b):
+    """The tuple ``s[offset + j, b] + w k[offset + j, b]`` for ``j < len(template)`` (no heap memory)."""
+    for j in range(len(template)):
+        template = tuple_setitem(template, j, s[offset + j, b] + w * k[offset + j, b])
+    return template
+
+
+def _rk4_batch(pc, pp, y_template, c_template, ref, s0, h, n, stride, out, bad):
     """RK4 of ``n`` steps for robots ``s0[b]``; samples every ``stride`` into ``out[b]``.
 
-    ``law`` and ``rhs`` are globals bound per pair by :func:`_loop`.
+    ``law`` and ``rhs`` are globals bound per pair by :func:`_loop`; the
+    templates are zero tuples of the plant's and the law's state sizes.
+    Each step takes the heading's cosine and sine once; the inner stages
+    rotate them by their own heading increment (angle addition).
     """
-    ns = s0.shape[1]
-    h2 = 0.5 * h
+    ny, nc = len(y_template), len(c_template)
+    batch = s0.shape[0]
     h6 = h / 6.0
-    for b in prange(s0.shape[0]):  # noqa: F821 (bound per pair by _loop)
-        s = s0[b].copy()
-        k = np.empty((4, ns))
-        tmp = np.empty(ns)
+    for blk in prange((batch + BLOCK - 1) // BLOCK):  # noqa: F821 (bound per pair by _loop)
+        lo = blk * BLOCK
+        m = min(BLOCK, batch - lo)
+        s = np.empty((ny + nc, m))
+        for j in range(ny + nc):
+            for b in range(m):
+                s[j, b] = s0[lo + b, j]
+        k = np.zeros((5, ny + nc, m))  # k[0] = 0: the first stage's increment; k[1 .. 4] the slopes
+        cos0, sin0, cos_s, sin_s = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
         for i in range(n):
+            for b in range(m):
+                cos0[b] = np.cos(s[HEADING, b])
+                sin0[b] = np.sin(s[HEADING, b])
             for stage in range(4):
-                if stage == 0:
-                    r = ref[2 * i]
-                    for j in range(ns):
-                        tmp[j] = s[j]
-                else:
-                    r = ref[2 * i + 2] if stage == 3 else ref[2 * i + 1]
-                    w = h if stage == 3 else h2
-                    for j in range(ns):
-                        tmp[j] = s[j] + w * k[stage - 1, j]
-                y = tmp[:ny]
-                u, c_dot, aux = law(pc, r, y, tmp[ny:])  # noqa: F821
-                dy = rhs(pp, y, u)  # noqa: F821
-                for j in range(ny):
-                    k[stage, j] = dy[j]
-                for j in range(ns - ny):
-                    k[stage, ny + j] = c_dot[j]
-            for j in range(ns):
-                s[j] += h6 * (k[0, j] + 2.0 * (k[1, j] + k[2, j]) + k[3, j])
+                r = ref[2 * i + (stage + 1) // 2]
+                w = _STAGE_WEIGHTS[stage] * h
+                k_in, k_out = k[stage], k[stage + 1]
+                for b in range(m):
+                    dc, ds = _rotation(w * k_in[HEADING, b])
+                    cos_s[b] = cos0[b] * dc - sin0[b] * ds
+                    sin_s[b] = sin0[b] * dc + cos0[b] * ds
+                for b in range(m):
+                    if not abs(w * k_in[HEADING, b]) <= SMALL_ANGLE:  # a fast turn or a long step
+                        cos_s[b] = np.cos(s[HEADING, b] + w * k_in[HEADING, b])
+                        sin_s[b] = np.sin(s[HEADING, b] + w * k_in[HEADING, b])
+                for b in range(m):
+                    y = _stage_state(y_template, s, k_in, w, 0, b)
+                    if len(c_template) == 0:  # a static law; the branch is pruned at compile time
+                        c = c_template
+                    else:
+                        c = _stage_state(c_template, s, k_in, w, ny, b)
+                    cs = (cos_s[b], sin_s[b])
+                    u, c_dot, aux = law(pc, r, y, c, cs)  # noqa: F821
+                    dy = rhs(pp, y, u, cs)  # noqa: F821
+                    for j in range(ny):
+                        k_out[j, b] = dy[j]
+                    if len(c_template) != 0:  # numba cannot index an empty tuple, even in a dead loop
+                        for j in range(nc):
+                            k_out[ny + j, b] = c_dot[j]
+            for j in range(ny + nc):
+                for b in range(m):
+                    s[j, b] += h6 * (k[1, j, b] + 2.0 * (k[2, j, b] + k[3, j, b]) + k[4, j, b])
             if (i + 1) % stride == 0:
                 row = (i + 1) // stride - 1
-                finite = True
-                for j in range(ns):
-                    out[b, row, j] = s[j]
-                    finite = finite and np.isfinite(s[j])
-                if bad[b] < 0 and not finite:
-                    bad[b] = i + 1
-        for j in range(ns):
-            s0[b, j] = s[j]
+                for b in range(m):
+                    finite = True
+                    for j in range(ny + nc):
+                        out[lo + b, row, j] = s[j, b]
+                        finite = finite and np.isfinite(s[j, b])
+                    if bad[lo + b] < 0 and not finite:
+                        bad[lo + b] = i + 1
+        for j in range(ny + nc):
+            for b in range(m):
+                s0[lo + b, j] = s[j, b]
+
+
+_HELPERS: dict[str, Callable] = {}
+
+
+def _loop_helpers() -> dict[str, Callable]:
+    """The loop's own small functions, compiled once (their module's digest in the cache tag)."""
+    if not _HELPERS:
+        ns = {"__name__": __name__, "tuple_setitem": tuple_setitem}
+        for fn in (_rotation, _stage_state):
+            twin = types.FunctionType(fn.__code__, ns, fn.__name__)
+            twin.__qualname__ = f"{fn.__name__}__{_tag(sys.modules[__name__])}"
+            ns[fn.__name__] = _HELPERS[fn.__name__] = numba.njit(**_OPTIONS)(twin)
+    return _HELPERS
 
 
 _LOOPS: dict[tuple[str, str, bool], Callable] = {}
@@ -139,10 +213,12 @@ def _loop(law: Callable, rhs: Callable, parallel: bool) -> Callable:
     key = (f"{law.__module__}.{law.__name__}", f"{rhs.__module__}.{rhs.__name__}", parallel)
     if key not in _LOOPS:
         ns = {"__name__": __name__, "np": np, "law": jitted(law), "rhs": jitted(rhs),
-              "prange": numba.prange if parallel else range}  # fmt: skip
+              "prange": numba.prange if parallel else range, "HEADING": HEADING, "BLOCK": BLOCK,
+              "SMALL_ANGLE": SMALL_ANGLE, "_STAGE_WEIGHTS": _STAGE_WEIGHTS}  # fmt: skip
+        ns.update(_loop_helpers())
         fn = types.FunctionType(_rk4_batch.__code__, ns, "_rk4_batch")
         mods = _kernel_modules(sys.modules[law.__module__]) + _kernel_modules(sys.modules[rhs.__module__])
-        digest = _tag(*mods, sys.modules[__name__], extra=str(parallel))
+        digest = _tag(*mods, sys.modules[__name__], extra=f"{parallel}|{BLOCK}|{SMALL_ANGLE}")
         names = "__".join(k.replace(".", "_") for k in key[:2])
         fn.__qualname__ = f"rk4__{names}__{'parallel' if parallel else 'serial'}__{digest}"
         _LOOPS[key] = numba.njit(parallel=parallel, **_OPTIONS)(fn)
@@ -158,6 +234,7 @@ def rk4_runner(plant, controller, shape: tuple[int, ...]):
     pc, pp = controller.kernel_params, plant.kernel_params
     ny = plant.n_state
     ns = shape[-1]
+    templates = (0.0,) * ny, (0.0,) * (ns - ny)
     batch = int(np.prod(shape[:-1], dtype=int))
     loop = _loop(controller.kernel, plant.kernel, batch >= PARALLEL_FROM)
 
@@ -165,9 +242,56 @@ def rk4_runner(plant, controller, shape: tuple[int, ...]):
         s = np.ascontiguousarray(s0, dtype=float).reshape(batch, ns).copy()
         flat_out = np.empty((batch, n // stride, ns))
         bad = np.full(batch, -1, dtype=np.int64)
-        loop(pc, pp, ny, np.ascontiguousarray(ref), s, h, n, stride, flat_out, bad)
+        loop(pc, pp, *templates, np.ascontiguousarray(ref), s, h, n, stride, flat_out, bad)
         out[...] = np.moveaxis(flat_out, 0, 1).reshape(out.shape)
         failed = bad[bad >= 0]
         return s.reshape(shape), int(failed.min()) if failed.size else -1
 
     return run
+
+
+# --- one robot's law, called from Python ---------------------------------------------------------
+
+
+def _law_with_state(p, r, y, c):
+    if r.shape[0] != N_REF or y.shape[0] != N_Y or c.shape[0] != N_C:  # noqa: F821 (bound per law)
+        raise ValueError(SIZE_ERROR)  # noqa: F821
+    u, c_dot, aux = law(p, r, y, c, heading(y))  # noqa: F821
+    return u + c_dot
+
+
+def _static_law(p, r, y, c):
+    if r.shape[0] != N_REF or y.shape[0] != N_Y or c.shape[0] != N_C:  # noqa: F821
+        raise ValueError(SIZE_ERROR)  # noqa: F821
+    return law(p, r, y, c, heading(y))[0]  # noqa: F821
+
+
+_ONE_ROBOT: dict[tuple, Callable] = {}
+_VECTOR = numba.types.Array(numba.types.float64, 1, "C")
+
+
+def one_robot_law(law: Callable, params: np.ndarray, sizes: tuple[int, int, int], *, checked: bool = True):
+    """``f(r, y, c) -> u + c'`` (a flat tuple of floats): ``law`` for one robot, compiled.
+
+    ``sizes`` are those of the reference row, the plant state and the
+    internal state; a call with other sizes raises ``ValueError``. With
+    ``checked`` the call goes through numba's dispatcher, which refuses
+    anything but 1-D contiguous float64 arrays (``TypeError``); without, it
+    enters the compiled code directly (about 0.3 µs less) and the caller
+    guarantees those types.
+    """
+    n_ref, n_y, n_c = sizes
+    key = (f"{law.__module__}.{law.__name__}", sizes)
+    if key not in _ONE_ROBOT:
+        source = _law_with_state if n_c else _static_law
+        ns = {"__name__": __name__, "law": jitted(law), "heading": jitted(heading), "N_REF": n_ref, "N_Y": n_y,
+              "N_C": n_c, "SIZE_ERROR": f"the compiled {law.__name__} takes a reference row, a plant state "
+              f"and an internal state of sizes {n_ref}, {n_y} and {n_c}"}  # fmt: skip
+        fn = types.FunctionType(source.__code__, ns, source.__name__)
+        mods = _kernel_modules(sys.modules[law.__module__])
+        fn.__qualname__ = f"one__{key[0].replace('.', '_')}__{n_ref}_{n_y}_{n_c}__{_tag(*mods, sys.modules[__name__])}"
+        _ONE_ROBOT[key] = numba.njit([(_VECTOR,) * 4], **_OPTIONS)(fn)
+    dispatcher = _ONE_ROBOT[key]
+    p = np.ascontiguousarray(params, dtype=float)
+    entry = dispatcher if checked else dispatcher.overloads[(_VECTOR,) * 4].entry_point
+    return functools.partial(entry, p)

@@ -18,16 +18,31 @@ construction. Parameters ``p`` are a 1-D float array (``RobotParams`` as
 
 Uniform signatures, so simulation code can compose any pair:
 
-* a plant: ``rhs(p, y, u) -> y'`` (tuple);
-* a law: ``law(p, r, y, c) -> (u, c', aux)`` (three tuples), ``r`` the
+* a plant: ``rhs(p, y, u, cs) -> y'`` (tuple);
+* a law: ``law(p, r, y, c, cs) -> (u, c', aux)`` (three tuples), ``r`` the
   reference row (time-only quantities), ``aux`` extra signals for logging.
   A law without internal state returns its (empty) ``c`` as ``c'``: numba
   cannot index an empty tuple.
+
+Every built-in plant has its heading at ``y[HEADING]``, and ``cs`` is
+:func:`heading` of ``y``: ``(cos θ, sin θ)``, computed once by the caller
+for the law and the plant of one evaluation. The compiled RK4 loop gets
+them at the inner stages from the step's own by the angle-addition
+formulas (:mod:`varipole._jit`), instead of four sines and cosines per stage.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+#: Index of the heading ``theta`` in every built-in plant's state.
+HEADING = 2
+
+
+def heading(y):
+    """``(cos θ, sin θ)`` of the heading ``θ = y[HEADING]``: the ``cs`` argument of plants and laws."""
+    return np.cos(y[HEADING]), np.sin(y[HEADING])
+
 
 # --- dynamic model, METHOD §2 -------------------------------------------------
 
@@ -57,25 +72,26 @@ def torques(p, v, omega, ub1, ub2):
 # --- decoupling, eqs. (7) and (15) ---------------------------------------------
 
 
-def kinematic_decoupling(theta, v, ux, uy):
-    """Eq. (7): ``(u1, u2) = (ux cos + uy sin, (uy cos - ux sin)/v)``."""
-    c, s = np.cos(theta), np.sin(theta)
+def kinematic_decoupling(cs, v, ux, uy):
+    """Eq. (7): ``(u1, u2) = (ux cos + uy sin, (uy cos - ux sin)/v)``; ``cs = (cos θ, sin θ)``."""
+    c, s = cs
     return ux * c + uy * s, (uy * c - ux * s) / v
 
 
-def third_derivative_drift(theta, v, omega, a):
+def third_derivative_drift(cs, v, omega, a):
     """Eq. (14): the drift ``C`` of the third derivative of the flat output.
 
-    ``z^(3) = C + D (w1, ū2)`` with ``D = [[cos, -v sin], [sin, v cos]]``.
+    ``z^(3) = C + D (w1, ū2)`` with ``D = [[cos, -v sin], [sin, v cos]]``;
+    ``cs = (cos θ, sin θ)``.
     """
-    c, s = np.cos(theta), np.sin(theta)
+    c, s = cs
     return -2.0 * a * omega * s - v * omega * omega * c, 2.0 * a * omega * c - v * omega * omega * s
 
 
-def dynamic_decoupling(theta, v, omega, a, uxbar, uybar, v_div):
+def dynamic_decoupling(cs, v, omega, a, uxbar, uybar, v_div):
     """Eq. (15): ``(w1, ū2) = D^{-1}((ūx, ūy) - C)``; ``v_div`` stands for ``det D = v``."""
-    c, s = np.cos(theta), np.sin(theta)
-    c1, c2 = third_derivative_drift(theta, v, omega, a)
+    c, s = cs
+    c1, c2 = third_derivative_drift(cs, v, omega, a)
     r1, r2 = uxbar - c1, uybar - c2
     return c * r1 + s * r2, (c * r2 - s * r1) / v_div
 
@@ -91,21 +107,21 @@ def guarded_speed(v, v_min):
 # --- plants ---------------------------------------------------------------------
 
 
-def unicycle_rhs(p, y, u):
+def unicycle_rhs(p, y, u, cs):
     """Eq. (1): ``y = (x, y, theta)``, ``u = (v, omega)``."""
-    return u[0] * np.cos(y[2]), u[0] * np.sin(y[2]), u[1]
+    return u[0] * cs[0], u[0] * cs[1], u[1]
 
 
-def dynamic_rhs(p, y, u):
+def dynamic_rhs(p, y, u, cs):
     """Eq. (10): ``y = (x, y, theta, v, omega)``, ``u = (tau_r, tau_l)``."""
     dv, dw = accelerations(p, y[3], y[4], u[0], u[1])
-    return y[3] * np.cos(y[2]), y[3] * np.sin(y[2]), y[4], dv, dw
+    return y[3] * cs[0], y[3] * cs[1], y[4], dv, dw
 
 
 # --- the paper's laws -------------------------------------------------------------
 
 
-def kinematic_flatness_law(p, r, y, c):
+def kinematic_flatness_law(p, r, y, c, cs):
     """Law (19) + (7).
 
     ``r = (xd, yd, xd', yd', xd'', yd'', a1x, a2x, a1y, a2y)``;
@@ -113,15 +129,15 @@ def kinematic_flatness_law(p, r, y, c):
     guard of the division (0 for the paper's law). Returns
     ``u = (v, omega)``, ``c' = (u1,)``, no aux.
     """
-    theta, v = y[2], c[0]
-    ct, st = np.cos(theta), np.sin(theta)
+    v = c[0]
+    ct, st = cs
     ux = r[4] - r[6] * (y[0] - r[0]) - r[7] * (v * ct - r[2])
     uy = r[5] - r[8] * (y[1] - r[1]) - r[9] * (v * st - r[3])
-    u1, u2 = kinematic_decoupling(theta, guarded_speed(v, p[0]), ux, uy)
+    u1, u2 = kinematic_decoupling(cs, guarded_speed(v, p[0]), ux, uy)
     return (v, u2), (u1,), ()
 
 
-def dynamic_flatness_law(p, r, y, c):
+def dynamic_flatness_law(p, r, y, c, cs):
     """Law (21) + (15) + torque recovery.
 
     ``r = (xd, yd, xd', yd', xd'', yd'', xd''', yd''', a1x, a2x, a3x, a1y, a2y, a3y)``;
@@ -130,14 +146,14 @@ def dynamic_flatness_law(p, r, y, c):
     division (0 for the paper's law). Returns ``u = (tau_r, tau_l)``,
     ``c' = (w1,)``, ``aux = (u2bar,)``.
     """
-    theta, v, omega, a = y[2], y[3], y[4], c[0]
-    ct, st = np.cos(theta), np.sin(theta)
+    v, omega, a = y[3], y[4], c[0]
+    ct, st = cs
     uxbar = (
         r[6] - r[8] * (y[0] - r[0]) - r[9] * (v * ct - r[2]) - r[10] * (a * ct - v * omega * st - r[4])
     )
     uybar = (
         r[7] - r[11] * (y[1] - r[1]) - r[12] * (v * st - r[3]) - r[13] * (a * st + v * omega * ct - r[5])
     )
-    w1, u2bar = dynamic_decoupling(theta, v, omega, a, uxbar, uybar, guarded_speed(v, p[5]))
+    w1, u2bar = dynamic_decoupling(cs, v, omega, a, uxbar, uybar, guarded_speed(v, p[5]))
     tau_r, tau_l = torques(p, v, omega, a, u2bar)
     return (tau_r, tau_l), (w1,), (u2bar,)

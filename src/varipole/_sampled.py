@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from ._errors import ScenarioError, SimulationError
 from .controllers import Controller
 from .hardware import ControlSettings, Limits, SensorNoise, apply_limits
+from ._kernels import heading
 from .models import Plant, RobotParams, stack
 
 Array = NDArray[np.float64]
@@ -27,11 +28,14 @@ def _plant_step(plant: Plant, scalar: bool):
     if plant.kernel is not None and scalar:
         rhs, p = plant.kernel, plant.kernel_params
 
+        def f(y: tuple, u: tuple) -> tuple:
+            return rhs(p, y, u, heading(y))
+
         def step(y: tuple, u: tuple, h: float) -> tuple:
-            k1 = rhs(p, y, u)
-            k2 = rhs(p, tuple(a + 0.5 * h * b for a, b in zip(y, k1)), u)
-            k3 = rhs(p, tuple(a + 0.5 * h * b for a, b in zip(y, k2)), u)
-            k4 = rhs(p, tuple(a + h * b for a, b in zip(y, k3)), u)
+            k1 = f(y, u)
+            k2 = f(tuple(a + 0.5 * h * b for a, b in zip(y, k1)), u)
+            k3 = f(tuple(a + 0.5 * h * b for a, b in zip(y, k2)), u)
+            k4 = f(tuple(a + h * b for a, b in zip(y, k3)), u)
             return tuple(a + h / 6.0 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(y, k1, k2, k3, k4))
 
         return step
@@ -158,7 +162,8 @@ class DigitalController:
 
         def law(k: int, y: Array, c: Array) -> tuple[Array, Array]:
             with np.errstate(divide="ignore", invalid="ignore"):
-                u, c_dot, _ = kernel(params, rows[k], tuple(y.tolist()), tuple(c.tolist()))
+                yc = tuple(y.tolist())
+                u, c_dot, _ = kernel(params, rows[k], yc, tuple(c.tolist()), heading(yc))
             return np.array(u, dtype=float), np.array(c_dot, dtype=float)
 
         return law

@@ -521,7 +521,8 @@ class _KernelBaseline(Controller):
 
     def _kernel(self, ref: Array, y: Array, c: Array) -> tuple[tuple, tuple, tuple]:
         with np.errstate(divide="ignore", invalid="ignore"):
-            return self.kernel(self.kernel_params, components(ref), components(y), components(c))
+            yc = components(y)
+            return self.kernel(self.kernel_params, components(ref), yc, components(c), _k.heading(yc))
 
     def law(self, ref: Array, y: Array, c: Array) -> tuple[Array, Array]:
         u = stack(self._kernel(ref, y, c)[0])
@@ -615,7 +616,7 @@ class KanayamaController(_KinematicBaseline):
 
     def _speed_rate(self, r: tuple, y: tuple, u: tuple) -> Array:
         kx, ky, kth = self.kernel_params
-        ex, ey, eth = _bk.tracking_errors(r[0], r[1], r[2], y[0], y[1], y[2])
+        ex, ey, eth = _bk.tracking_errors(r[0], r[1], r[2], y[0], y[1], y[2], _k.heading(y))
         dex, dey, deth = _bk.error_rates(ex, ey, eth, r[3], r[4], u[0], u[1])
         return _bk.kanayama_command_rate(kx, ky, kth, ex, ey, eth, dex, dey, deth, r[3], r[5], r[6])[0]
 
@@ -709,7 +710,7 @@ class KinematicLTVLQRController(_LTVLQR, _KinematicBaseline):
     kernel = staticmethod(_bk.ltv_lqr_kinematic_law)
 
     def _speed_rate(self, r: tuple, y: tuple, u: tuple) -> Array:
-        ex, ey, eth = _bk.tracking_errors(r[0], r[1], r[2], y[0], y[1], y[2])
+        ex, ey, eth = _bk.tracking_errors(r[0], r[1], r[2], y[0], y[1], y[2], _k.heading(y))
         de = _bk.error_rates(ex, ey, eth, r[3], r[4], u[0], u[1])
         dk = self.table.gain_slope(r[3])[..., 0, :] * r[5][..., None]  # K' = (dK/dv) v_r' of the speed row
         return r[5] + sum(dk[..., j] * e + r[7 + j] * d for j, (e, d) in enumerate(zip((ex, ey, eth), de)))
@@ -905,7 +906,8 @@ class NMPCController(Controller):
         Pn = ca.reshape(par[n + n * (N + 1) + 2 * N :], n, n)
 
         def f(x: Any, u: Any) -> Any:
-            return ca.vertcat(*rhs(p, [x[i] for i in range(n)], [u[0], u[1]]))
+            xs = [x[i] for i in range(n)]
+            return ca.vertcat(*rhs(p, xs, [u[0], u[1]], _k.heading(xs)))
 
         def step(x: Any, u: Any) -> Any:
             dt = h / s.substeps
@@ -918,7 +920,7 @@ class NMPCController(Controller):
             return x
 
         def error(x: Any, r: Any) -> Any:
-            e = _bk.tracking_errors(r[0], r[1], r[2], x[0], x[1], x[2])
+            e = _bk.tracking_errors(r[0], r[1], r[2], x[0], x[1], x[2], _k.heading(x))
             return ca.vertcat(*e, *[r[i] - x[i] for i in range(3, n)])
 
         def effort(x: Any, u: Any) -> Any:

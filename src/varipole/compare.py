@@ -39,7 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import __version__
 from ._errors import ScenarioError, VaripoleError
-from ._kernels import unicycle_rhs
+from ._kernels import heading, unicycle_rhs
 from .baselines import (
     POLE_RULES,
     Bandwidth,
@@ -254,18 +254,18 @@ def _kernel_times(controller: Controller, c0: Array, t: Array, y: Array) -> Arra
     if controller.kernel is None:
         return None
     try:
-        from ._jit import jitted
-    except ImportError:
+        law = controller.compiled_law(y.shape[-1])
+    except ScenarioError:  # no numba
         return None
-    law, p = jitted(controller.kernel), controller.kernel_params
     rows = np.ascontiguousarray(controller.reference(t))
     c = np.ascontiguousarray(c0, dtype=float)
-    law(p, rows[0], y[0], c)  # compile or load from the disk cache
+    y = np.ascontiguousarray(y, dtype=float)
+    law(rows[0], y[0], c)  # compile or load from the disk cache
     out = np.empty(t.size)
     clock = time.perf_counter_ns
     for k in range(t.size):
         start = clock()
-        law(p, rows[k], y[k], c)
+        law(rows[k], y[k], c)
         out[k] = clock() - start
     return out / 1e3
 
@@ -526,7 +526,8 @@ class _MiscalibratedUnicycle(KinematicPlant):
     def rhs(self, y: Array, u: Array) -> Array:
         # asarray: the sampled loop hands a plant without a kernel tuples when it drives one robot
         y, u = np.asarray(y, dtype=float), self.scale * np.asarray(u, dtype=float)
-        return np.stack(unicycle_rhs(None, (y[..., 0], y[..., 1], y[..., 2]), (u[..., 0], u[..., 1])), axis=-1)
+        yc = (y[..., 0], y[..., 1], y[..., 2])
+        return np.stack(unicycle_rhs(None, yc, (u[..., 0], u[..., 1]), heading(yc)), axis=-1)
 
 
 def _plant(scenario: Scenario) -> Plant:

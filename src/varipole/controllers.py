@@ -45,7 +45,7 @@ class Controller(ABC):
     input_names : tuple of str
         Names of the plant inputs it commands.
     kernel : callable or None
-        The component-form law ``(p, r, y, c) -> (u, c', aux)`` of the
+        The component-form law ``(p, r, y, c, cs) -> (u, c', aux)`` of the
         built-ins (see :mod:`varipole._kernels`), which lets the simulator
         compile them; ``None`` for controllers written with arrays.
     """
@@ -86,6 +86,41 @@ class Controller(ABC):
         u : ndarray, shape (..., n_input)
         c_dot : ndarray, shape (..., n_state)
         """
+
+    def compiled_law(self, n_plant_state: int, *, checked: bool = True) -> Callable[..., tuple[float, ...]]:
+        """The law of one robot compiled by numba, for a control loop written in Python.
+
+        Parameters
+        ----------
+        n_plant_state : int
+            Size of the plant state ``y`` (3 for the unicycle, 5 for the dynamic model).
+        checked : bool
+            Call through numba's dispatcher, which refuses anything but 1-D
+            contiguous float64 arrays (``TypeError``). ``False`` enters the
+            compiled code directly, about 0.3 µs faster per call, and leaves
+            those types to the caller (other dtypes are misread).
+
+        Returns
+        -------
+        callable
+            ``f(ref_row, y, c)`` with ``ref_row`` a row of :meth:`reference`
+            (shape ``(n_ref,)``), ``y`` shape ``(n_plant_state,)``, ``c`` shape
+            ``(n_state,)``; returns ``u`` followed by ``c'`` as one tuple of
+            floats. Other sizes raise ``ValueError``.
+
+        Raises
+        ------
+        ScenarioError
+            The controller has no kernel, or numba is not installed.
+        """
+        if self.kernel is None:
+            raise ScenarioError("controller", f"{type(self).__name__} has no kernel to compile (it is written with arrays).")
+        try:
+            from . import _jit
+        except ImportError:
+            raise ScenarioError("backend", "a compiled law needs the numba package: pip install 'varipole[fast]'.") from None
+        sizes = (int(np.shape(self.reference(0.0))[-1]), int(n_plant_state), self.n_state)
+        return _jit.one_robot_law(self.kernel, self.kernel_params, sizes, checked=checked)
 
     def __call__(self, t: ArrayLike, y: ArrayLike, c: ArrayLike) -> tuple[Array, Array]:
         """``law(reference(t), y, c)``."""
@@ -175,7 +210,8 @@ class _FlatnessController(Controller):
 
     def _kernel(self, ref: Array, y: Array, c: Array) -> tuple[tuple, tuple, tuple]:
         with np.errstate(divide="ignore", invalid="ignore"):
-            return self.kernel(self.kernel_params, components(ref), components(y), components(c))
+            yc = components(y)
+            return self.kernel(self.kernel_params, components(ref), yc, components(c), _k.heading(yc))
 
     def law(self, ref: Array, y: Array, c: Array) -> tuple[Array, Array]:
         u, c_dot, _ = self._kernel(ref, y, c)

@@ -176,7 +176,8 @@ def kinematic_decoupling(
         ``u1 = v'`` and ``u2 = omega``. Singular (infinite ``u2``) at ``v = 0``.
     """
     with np.errstate(divide="ignore", invalid="ignore"):
-        return _k.kinematic_decoupling(*(np.asarray(a, float) for a in (theta, v, ux, uy)))
+        theta = np.asarray(theta, float)
+        return _k.kinematic_decoupling((np.cos(theta), np.sin(theta)), *(np.asarray(a, float) for a in (v, ux, uy)))
 
 
 def third_derivative_terms(
@@ -196,7 +197,7 @@ def third_derivative_terms(
     """
     theta, v, omega, a = (np.asarray(x, dtype=float) for x in (theta, v, omega, a))
     c, s = np.cos(theta), np.sin(theta)
-    C = stack(_k.third_derivative_drift(theta, v, omega, a))
+    C = stack(_k.third_derivative_drift((c, s), v, omega, a))
     D = np.stack([stack([c, -v * s]), stack([s, v * c])], axis=-2)
     return C, D
 
@@ -217,8 +218,9 @@ def dynamic_decoupling(
         at ``v = 0``.
     """
     with np.errstate(divide="ignore", invalid="ignore"):
-        v = np.asarray(v, float)
-        return _k.dynamic_decoupling(*(np.asarray(x, float) for x in (theta, v, omega, a, uxbar, uybar)), v)
+        theta, v = np.asarray(theta, float), np.asarray(v, float)
+        cs = (np.cos(theta), np.sin(theta))
+        return _k.dynamic_decoupling(cs, *(np.asarray(x, float) for x in (v, omega, a, uxbar, uybar)), v)
 
 
 def prolonged_kinematic_rhs(q: ArrayLike, u: ArrayLike) -> Array:
@@ -236,7 +238,7 @@ def prolonged_kinematic_rhs(q: ArrayLike, u: ArrayLike) -> Array:
     ndarray, shape (..., 4)
     """
     q, u = components(q), components(u)
-    return stack(_k.unicycle_rhs(None, q, (q[3], u[1])) + (u[0],))
+    return stack(_k.unicycle_rhs(None, q, (q[3], u[1]), _k.heading(q)) + (u[0],))
 
 
 def prolonged_dynamic_rhs(q: ArrayLike, w: ArrayLike) -> Array:
@@ -255,7 +257,7 @@ def prolonged_dynamic_rhs(q: ArrayLike, w: ArrayLike) -> Array:
     ndarray, shape (..., 6)
     """
     q, w = components(q), components(w)
-    return stack(_k.unicycle_rhs(None, q, (q[3], q[4])) + (q[5], w[1], w[0]))
+    return stack(_k.unicycle_rhs(None, q, (q[3], q[4]), _k.heading(q)) + (q[5], w[1], w[0]))
 
 
 class Plant(ABC):
@@ -305,7 +307,8 @@ class _KernelPlant(Plant):
     kernel: Callable[..., tuple[Any, ...]]
 
     def rhs(self, y: Array, u: Array) -> Array:
-        return stack(self.kernel(self.kernel_params, components(y), components(u)))
+        yc = components(y)
+        return stack(self.kernel(self.kernel_params, yc, components(u), _k.heading(yc)))
 
 
 @dataclass(frozen=True)

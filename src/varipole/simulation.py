@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._errors import ScenarioError, SimulationError
+from ._kernels import heading
 from .controllers import Controller
 from .hardware import ControlSettings, Limits, SensorNoise
 from .models import Plant, RobotParams
@@ -205,8 +206,9 @@ def _kernel_runner(plant, controller, scalar):
 
     def f(r, s):
         y, c = s[:ny], s[ny:]
-        u, c_dot, _ = law(pc, r, y, c)
-        return rhs(pp, y, u) + c_dot
+        cs = heading(y)
+        u, c_dot, _ = law(pc, r, y, c, cs)
+        return rhs(pp, y, u, cs) + c_dot
 
     def run(ref, s0, h, n, stride, out):
         h2, h6 = 0.5 * h, h / 6.0
