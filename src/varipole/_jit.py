@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import math
 import sys
 import types
 from pathlib import Path
@@ -99,16 +100,22 @@ SMALL_ANGLE = 0.1
 _STAGE_WEIGHTS = (0.0, 0.5, 0.5, 1.0)
 
 
+#: ``1/3!, 1/5!, …, 1/11!`` and ``1/4!, 1/6!, …, 1/10!``: multiplications, not divisions, in the stages.
+_S = tuple(1.0 / math.factorial(k) for k in (3, 5, 7, 9, 11))
+_C = tuple(1.0 / math.factorial(k) for k in (4, 6, 8, 10))
+
+
 def _rotation(d):
     """``(cos d, sin d)`` by their Taylor series, exact to round-off for ``|d| <= SMALL_ANGLE``.
 
     The first omitted terms, ``d^12/12!`` and ``d^13/13!``, are below 3e-21
-    relative there; what remains is the round-off of the Horner sums (within
-    an ulp or two of libm, checked by the tests).
+    relative there; what remains is the round-off of the sums (within an ulp
+    of libm, checked by the tests).
     """
     q = d * d
-    sin = d * (1.0 - q / 6.0 * (1.0 - q / 20.0 * (1.0 - q / 42.0 * (1.0 - q / 72.0 * (1.0 - q / 110.0)))))
-    cos = 1.0 - q / 2.0 * (1.0 - q / 12.0 * (1.0 - q / 30.0 * (1.0 - q / 56.0 * (1.0 - q / 90.0))))
+    q2 = q * q  # pairs of terms (Estrin's scheme): a shorter chain of dependent operations than Horner's
+    sin = d * ((1.0 - q * _S[0]) + q2 * ((_S[1] - q * _S[2]) + q2 * (_S[3] - q * _S[4])))
+    cos = (1.0 - q * 0.5) + q2 * ((_C[0] - q * _C[1]) + q2 * (_C[2] - q * _C[3]))
     return cos, sin
 
 
@@ -192,7 +199,7 @@ _HELPERS: dict[str, Callable] = {}
 def _loop_helpers() -> dict[str, Callable]:
     """The loop's own small functions, compiled once (their module's digest in the cache tag)."""
     if not _HELPERS:
-        ns = {"__name__": __name__, "tuple_setitem": tuple_setitem}
+        ns = {"__name__": __name__, "tuple_setitem": tuple_setitem, "_S": _S, "_C": _C}
         for fn in (_rotation, _stage_state):
             twin = types.FunctionType(fn.__code__, ns, fn.__name__)
             twin.__qualname__ = f"{fn.__name__}__{_tag(sys.modules[__name__])}"
