@@ -528,8 +528,8 @@ class _KernelBaseline(Controller):
         u = stack(self._kernel(ref, y, c)[0])
         return u, np.zeros(u.shape[:-1] + (0,))
 
-    def signals(self, t: ArrayLike, y: ArrayLike, c: ArrayLike) -> dict[str, Array]:
-        ref = self.reference(t)
+    def signals_at(self, ref: ArrayLike, y: ArrayLike, c: ArrayLike) -> dict[str, Array]:
+        ref = np.asarray(ref, dtype=float)
         y, c = np.asarray(y, dtype=float), np.asarray(c, dtype=float)
         u, _, aux = self._kernel(ref, y, c)
         out = {"x": y[..., 0], "y": y[..., 1], "theta": y[..., 2], "x_d": ref[..., 0], "y_d": ref[..., 1]}

@@ -404,8 +404,10 @@ def simulate(
             peak_limit_ratio=ratio.max(axis=-1),
         )
     else:
-        u, _ = controller(t, y, c)
-        signals = controller.signals(t, y, c)
+        ref = controller.reference(t)  # once for the commands and, by Controller.signals' contract, the signals
+        u, _ = controller.law(ref, y, c)
+        own = type(controller).signals is not Controller.signals
+        signals = controller.signals(t, y, c) if own else controller.signals_at(ref, y, c)
         if control.low_speed == "error" and hasattr(controller, "speed"):
             _check_speed(controller, t, y, c, control.v_min, plant)
     return SimulationResult(
