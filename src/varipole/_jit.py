@@ -51,13 +51,14 @@ def _namespace(module: types.ModuleType) -> dict[str, object]:
     if module.__name__ not in _NAMESPACES:
         ns: dict[str, object] = dict(vars(module))
         _NAMESPACES[module.__name__] = ns
+        options = {**_OPTIONS, **getattr(module, "JIT_OPTIONS", {})}  # the module's own are in its source
         for name, fn in vars(module).items():
             if not isinstance(fn, types.FunctionType):
                 continue
             if fn.__module__ == module.__name__:
                 twin = types.FunctionType(fn.__code__, ns, name)
                 twin.__qualname__ = f"{name}__{_tag(*_kernel_modules(module))}"
-                ns[name] = numba.njit(**_OPTIONS)(twin)
+                ns[name] = numba.njit(**options)(twin)
             elif fn.__module__.startswith("varipole."):  # a kernel imported from another kernel module
                 ns[name] = jitted(fn)
     return _NAMESPACES[module.__name__]
@@ -77,7 +78,8 @@ def jitted(fn: Callable) -> Callable:
 
     ``fn`` must follow the rules of :mod:`varipole._kernels`; it may call
     functions of its own module and kernels imported from other varipole
-    modules, so any module may hold kernels.
+    modules, so any module may hold kernels. A module's ``JIT_OPTIONS``
+    (a dict) add to or override the options of its functions.
     """
     return _namespace(sys.modules[fn.__module__])[fn.__name__]  # type: ignore[return-value]
 
