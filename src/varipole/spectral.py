@@ -15,19 +15,22 @@ derivatives up to order ``n - 1``.
 Arrays follow one layout: a spectrum with its derivatives is ``rho`` of shape
 ``(..., n, n)`` with ``rho[..., k, j] = ρ_k^{(j)}(t)``; gains are ``(..., n)``
 with ``alpha[..., j - 1] = α_j``.
+
+The arithmetic is written once, in :mod:`varipole._synthesis`; this module
+runs it vectorised with numpy.
 """
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
-from math import comb
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import _synthesis as _s
 from ._errors import ScenarioError, SingularityError
+from ._synthesis import IMAG_RTOL, SINGULAR_RTOL
 
 if TYPE_CHECKING:  # pragma: no cover
     from .poles import PoleSchedule
@@ -42,12 +45,9 @@ __all__ = [
     "solve_small",
 ]
 
-#: Relative size of ``det`` of the generalised Vandermonde matrix below which
-#: the PD-eigenvalues count as repeated.
-SINGULAR_RTOL = 1e-12
-#: Relative size of the imaginary part of a gain above which the spectrum is
-#: declared neither real nor in conjugate pairs.
-IMAG_RTOL = 1e-8
+#: numpy's warnings silenced where the synthesis divides by zero or
+#: overflows: the results are checked.
+_QUIET = {"divide": "ignore", "invalid": "ignore", "over": "ignore"}
 
 
 def riccati_polynomials(rho: ArrayLike, n: int | None = None) -> NDArray[np.complex128]:
@@ -72,41 +72,26 @@ def riccati_polynomials(rho: ArrayLike, n: int | None = None) -> NDArray[np.comp
     n = m if n is None else n
     if n > m:
         raise ValueError(f"`rho` must hold derivatives up to order {n - 1}; got {m - 1}.")
-    table = _riccati(rho, n)
-    P = np.zeros(rho.shape[:-1] + (n + 1, m + 1), dtype=complex)
-    for j, derivs in enumerate(table):
-        for l, value in enumerate(derivs):
-            P[..., j, l] = value
-    return P
+    tr, ti = _riccati(rho, n)
+    return np.moveaxis(tr + 1j * ti, (0, 1), (-1, -2))
 
 
-def _riccati(rho: NDArray[np.complex128], n: int) -> list[list[NDArray]]:
-    """The recursion: ``table[j][l]`` is ``P_j(ρ)^{(l)}``, shape ``rho.shape[:-1]``, for ``l <= m - j``.
+def _riccati(rho: NDArray[np.complex128], n: int) -> tuple[NDArray, NDArray]:
+    """:func:`varipole._synthesis.riccati` of every eigenvalue ``rho[...]`` (shape ``(..., m)``) at once.
 
-    ``P_{j+1}^{(l)} = Σ_i C(l, i) ρ^{(i)} P_j^{(l-i)} + P_j^{(l+1)}`` (Leibniz on
-    ``P_{j+1} = ρ P_j + P_j'``), kept as separate contiguous arrays.
+    Returns
+    -------
+    tr, ti : ndarray, shape (m + 1, n + 1, ...)
+        ``P_j^{(l)}`` at ``[l, j]``, zero where undefined.
     """
     m = rho.shape[-1]
-    d = [np.ascontiguousarray(rho[..., i]) for i in range(m)]
-    one = np.ones(rho.shape[:-1], dtype=complex)
-    table = [[one] + [np.zeros_like(one)] * m]
-    for j in range(n):
-        prev = table[-1]
-        row = []
-        for l in range(m - j):
-            acc = prev[l + 1] + d[0] * prev[l]  # row j holds l = 0 .. m - j
-            for i in range(1, l + 1):
-                acc = acc + comb(l, i) * d[i] * prev[l - i]
-            row.append(acc)
-        table.append(row)
-    return table
-
-
-def _matrix_and_rhs(rho: NDArray[np.complex128]) -> tuple[NDArray, NDArray, NDArray]:
-    n = rho.shape[-2]
-    values = [derivs[0] for derivs in _riccati(rho, n)]  # P_0 .. P_n, each (..., n_poles)
-    P = np.stack(values, axis=-1)  # (..., n_poles, n + 1)
-    return P[..., :n], -P[..., n], P
+    tr = np.zeros((1, m + 1, max(n, 1) + 1) + rho.shape[:-1])  # column P_1 holds the input
+    ti = np.zeros_like(tr)
+    d = np.moveaxis(rho, -1, 0)
+    tr[0, :m, 1], ti[0, :m, 1] = d.real, d.imag
+    with np.errstate(**_QUIET):
+        _s.riccati(tr, ti, 0)
+    return tr[0, :, : n + 1], ti[0, :, : n + 1]
 
 
 def gains_from_spectrum(
@@ -140,45 +125,62 @@ def gains_from_spectrum(
     rho = np.asarray(rho, dtype=complex)
     if rho.ndim < 2 or rho.shape[-1] != rho.shape[-2]:
         raise ValueError(f"`rho` must have shape (..., n, n); got {rho.shape}.")
-    M, rhs, P = _matrix_and_rhs(rho)
-    alpha, det = solve_small(M, rhs)
-    singular = ~(np.abs(det) > SINGULAR_RTOL * _det_scale(M, np.abs(rho[..., 0])))
+    batch, n = rho.shape[:-2], rho.shape[-1]
+    flat = rho.reshape((-1, n, n))
+    alpha_r, alpha_i, flags = _vectorised(flat)
+    if np.any(flags):
+        _raise(flags.reshape(batch), np.abs(alpha_i), t, field)
+    return alpha_r.reshape(batch + (n,))
+
+
+def _vectorised(rho: NDArray[np.complex128]) -> tuple[NDArray, NDArray, NDArray]:
+    """The synthesis of every point at once, the kernels on arrays.
+
+    Parameters
+    ----------
+    rho : ndarray, shape (N, n, n)
+
+    Returns
+    -------
+    alpha_r, alpha_i : ndarray, shape (N, n)
+    flags : ndarray, shape (N,)
+        :data:`varipole._synthesis.SINGULAR` and ``COMPLEX`` bits.
+    """
+    n = rho.shape[-1]
+    ar, ai = (np.ascontiguousarray(np.moveaxis(p[0], -1, 0)) for p in _riccati(rho, n))  # (n, n + 1, N)
+    with np.errstate(**_QUIET):
+        scale = _s.det_scale(ar, ai)
+        xr, xi, (detr, deti) = _solve(ar, ai)
+        singular = ~_s.regular(detr, deti, scale)
+        bad = np.any(_s.complex_gain(xr, xi), axis=0)
+    alpha_r, alpha_i = -xr.T, -xi.T
+    flags = np.where(singular, _s.SINGULAR, 0) | np.where(bad, _s.COMPLEX, 0)
+    return np.ascontiguousarray(alpha_r), np.ascontiguousarray(alpha_i), flags
+
+
+def _raise(flags: NDArray, imag: NDArray, t: ArrayLike | None, field: str) -> None:
+    """The error for the points flagged by the synthesis, singular ones first.
+
+    Parameters
+    ----------
+    flags : ndarray, shape (...)
+        :data:`varipole._synthesis.SINGULAR` and ``COMPLEX`` bits.
+    imag : ndarray, shape (..., n)
+        ``|Im α|``.
+    """
+    singular = (flags & _s.SINGULAR) != 0
     if np.any(singular):
         raise SingularityError(
             f"`{field}`: the PD-eigenvalues are repeated (singular Vandermonde matrix)",
             _first_time(singular, t),
         )
-    imag = np.abs(alpha.imag)
-    bad = imag > IMAG_RTOL * np.maximum(np.abs(alpha.real), 1.0)
-    if np.any(bad):
-        at = _first_time(bad.any(axis=-1), t)
-        where = "" if at is None else f" at t = {at:.6g} s"
-        raise ScenarioError(
-            field,
-            "the PD-eigenvalues must be real or in complex-conjugate pairs; the gains "
-            f"come out complex{where} (largest imaginary part {imag.max():.3g}).",
-        )
-    return alpha.real.copy()
-
-
-def _det_scale(M: NDArray, mag: NDArray) -> NDArray:
-    """A scale-invariant yardstick for ``|det M|``.
-
-    Column ``j`` of the generalised Vandermonde matrix grows like ``c^j``
-    with ``c`` the eigenvalues' magnitude; with the columns divided by
-    ``c^j``, Hadamard's bound (the product of the row norms, here the
-    largest entries: the same up to a factor ``n^{n/2}``) compares ``det``
-    with what distinct eigenvalues of that size give, whatever ``c``.
-    """
-    n = M.shape[-1]
-    # loops over the n (<= 6) entries: numpy's reductions over tiny axes are slow
-    c = np.maximum(functools.reduce(np.maximum, [mag[..., k] for k in range(n)]), np.finfo(float).tiny)
-    absM = np.abs(M)
-    scale = np.ones_like(c)
-    for k in range(n):
-        row = functools.reduce(np.maximum, [absM[..., k, j] / c**j for j in range(n)])
-        scale = scale * row * c**k
-    return scale
+    at = _first_time((flags & _s.COMPLEX) != 0, t)
+    where = "" if at is None else f" at t = {at:.6g} s"
+    raise ScenarioError(
+        field,
+        "the PD-eigenvalues must be real or in complex-conjugate pairs; the gains "
+        f"come out complex{where} (largest imaginary part {imag.max():.3g}).",
+    )
 
 
 def solve_small(M: NDArray, b: NDArray) -> tuple[NDArray, NDArray]:
@@ -187,7 +189,8 @@ def solve_small(M: NDArray, b: NDArray) -> tuple[NDArray, NDArray]:
     Gaussian elimination with partial pivoting, vectorised over the batch
     (Cramer's rule for ``n = 2``): for the ``n <= 6`` systems of the
     synthesis this is several times faster than LAPACK's per-matrix calls.
-    Singular rows give non-finite ``x``.
+    The arithmetic is that of :mod:`varipole._synthesis`, on real and
+    imaginary parts. Singular rows give non-finite ``x``.
 
     Parameters
     ----------
@@ -199,35 +202,43 @@ def solve_small(M: NDArray, b: NDArray) -> tuple[NDArray, NDArray]:
     x : ndarray, shape (..., n)
     det : ndarray, shape (...)
     """
+    M, b = np.asarray(M), np.asarray(b)
     n = M.shape[-1]
-    if n == 2:  # Cramer's rule: the synthesis of the kinematic law, at every stage time of a run
-        det = M[..., 0, 0] * M[..., 1, 1] - M[..., 0, 1] * M[..., 1, 0]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x0 = (b[..., 0] * M[..., 1, 1] - M[..., 0, 1] * b[..., 1]) / det
-            x1 = (M[..., 0, 0] * b[..., 1] - b[..., 0] * M[..., 1, 0]) / det
-        return np.stack([x0, x1], axis=-1), det
-    A = np.concatenate([M, b[..., None]], axis=-1).astype(np.result_type(M, b, float), copy=True)
-    det = np.ones(M.shape[:-2], dtype=A.dtype)
-    rows = np.arange(n)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for k in range(n):
-            piv = k + np.argmax(np.abs(A[..., k:, k]), axis=-1)
-            swap = piv != k
-            if k < n - 1 and swap.any():
-                perm = np.broadcast_to(rows, piv.shape + (n,)).copy()
-                perm[..., k] = piv
-                np.put_along_axis(perm, piv[..., None], k, axis=-1)
-                A = np.take_along_axis(A, perm[..., None], axis=-2)
-                det = np.where(swap, -det, det)
-            pivot = A[..., k, k]
-            det = det * pivot
-            factors = A[..., k + 1 :, k] / pivot[..., None]
-            A[..., k + 1 :, :] -= factors[..., None] * A[..., k, None, :]
-        x = np.empty(b.shape, dtype=A.dtype)
-        for k in range(n - 1, -1, -1):
-            acc = A[..., k, n] - np.einsum("...j,...j->...", A[..., k, k + 1 : n], x[..., k + 1 :])
-            x[..., k] = acc / A[..., k, k]
+    A = np.concatenate([M, b[..., None]], axis=-1).reshape((-1, n, n + 1))
+    comp = np.moveaxis(A, 0, -1)  # (n, n + 1, N)
+    ar, ai = np.array(comp.real, dtype=float, order="C"), np.array(comp.imag, dtype=float, order="C")
+    with np.errstate(**_QUIET):
+        xr, xi, (detr, deti) = _solve(ar, ai)
+    x, det = xr.T.reshape(b.shape), detr.reshape(M.shape[:-2])
+    if np.iscomplexobj(A):
+        x, det = x + 1j * xi.T.reshape(b.shape), det + 1j * deti.reshape(M.shape[:-2])
     return x, det
+
+
+def _solve(ar: NDArray, ai: NDArray) -> tuple[NDArray, NDArray, tuple[NDArray, NDArray]]:
+    """:func:`varipole._synthesis.solve` on arrays: ``[M | b]`` of shape (n, n + 1, N), destroyed.
+
+    Returns
+    -------
+    xr, xi : ndarray, shape (n, N)
+    det : tuple of ndarray, shape (N,)
+        Real and imaginary parts of ``det M``.
+    """
+    xr, xi = np.empty(ar.shape[:1] + ar.shape[2:]), np.empty(ar.shape[:1] + ar.shape[2:])
+    if ar.shape[0] == 2:
+        return xr, xi, _s.cramer(ar, ai, xr, xi)
+    detr, deti = np.ones(ar.shape[2:]), np.zeros(ar.shape[2:])
+    points = np.arange(ar.shape[2])
+    for k in range(ar.shape[0]):
+        p = k + np.argmax(_s.cabs1(ar[k:, k], ai[k:, k]), axis=0)  # as _synthesis.pivot
+        swap = p != k
+        if swap.any():
+            for a in (ar, ai):
+                a[k], a[p, :, points] = a[p, :, points].T, a[k].T.copy()
+            detr, deti = np.where(swap, -detr, detr), np.where(swap, -deti, deti)
+        detr, deti = _s.eliminate(ar, ai, k, detr, deti)
+    _s.back_substitute(ar, ai, xr, xi)
+    return xr, xi, (detr, deti)
 
 
 def _first_time(mask: NDArray[np.bool_], t: ArrayLike | None) -> float | None:
