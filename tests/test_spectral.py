@@ -9,20 +9,25 @@ Oracles, all independent of the code under test:
   equation, with ``y_k^(j)`` differentiated exactly by sympy;
 * numerical integration of the error equation (scipy) against the analytic
   fundamental solutions;
-* numpy.linalg for the small linear solver.
+* numpy.linalg for the small linear solver;
+* the vectorised numpy path for the compiled one (numba), which must give
+  the same numbers.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import sympy as sp
 from scipy.integrate import solve_ivp
 
-from varipole._errors import ScenarioError, SingularityError
+from varipole import spectral
+from varipole._errors import ScenarioError, SingularityError, VaripoleError
 from varipole.poles import ConstantPoles, ExpressionPoles, PolynomialPoles, paper_poles
 from varipole.spectral import (
     check_stability,
@@ -50,6 +55,11 @@ FD_RTOL = 1e-7
 LINALG_RTOL = 1e-10
 #: Trapezoidal quadrature in check_stability, for the closed-form means.
 MEAN_RTOL = 1e-6
+#: Compiled against vectorised synthesis: both run the kernels of
+#: varipole._synthesis, IEEE operations in the same order, so they agree
+#: exactly today; four ulps of slack still accept a compiler that rounds one
+#: operation differently, and reject anything that changes the arithmetic.
+COMPILED_RTOL = 4 * np.finfo(float).eps
 
 T = sp.Symbol("t", real=True)
 TIMES = np.array([0.0, 0.35, 1.0, 1.7, 2.5])
@@ -454,6 +464,131 @@ def test_solve_small_does_not_modify_inputs():
     solve_small(M, b)
     np.testing.assert_array_equal(M, M0)
     np.testing.assert_array_equal(b, b0)
+
+
+# ------------------------------------------------------ compiled synthesis
+@pytest.fixture
+def jit(monkeypatch):
+    """varipole._jit loaded (so numba), and a spy on the compiled loops it hands out."""
+    pytest.importorskip("numba")
+    from varipole import _jit
+
+    runner = _jit.synthesis_runner
+    orders: list[int] = []
+    monkeypatch.setattr(_jit, "synthesis_runner", lambda n: orders.append(n) or runner(n))
+    return orders
+
+
+def _on_both_paths(monkeypatch, fn):
+    """``fn()`` on the vectorised path, then on the compiled one (``jit`` must be loaded)."""
+    monkeypatch.setattr(spectral, "COMPILED_FROM", sys.maxsize)
+    vectorised = fn()
+    monkeypatch.setattr(spectral, "COMPILED_FROM", 1)
+    return vectorised, fn()
+
+
+def _error(fn):
+    with pytest.raises(VaripoleError) as info:
+        fn()
+    return info.value
+
+
+def _random_spectrum(seed, batch, n, pairs):
+    """``batch + (n, n)`` PD-spectra: ``pairs`` complex-conjugate pairs, the rest real; distinct."""
+    rng = np.random.default_rng(seed)
+    rho = rng.normal(scale=0.3, size=batch + (n, n)) + 0j
+    rho[..., 0] = -np.arange(1.0, n + 1) - rng.uniform(0.0, 0.5, batch + (n,))
+    for k in range(0, 2 * pairs, 2):
+        rho[..., k, :] += 1j * rng.normal(scale=0.3, size=batch + (n,))
+        rho[..., k, 0] = rho[..., k, 0].real + 1j * rng.uniform(0.5, 2.0, batch)
+        rho[..., k + 1, :] = rho[..., k, :].conj()
+    return rho
+
+
+@pytest.mark.parametrize("batch", [(), (7,), (3, 5)])
+@pytest.mark.parametrize("n, pairs", [(1, 0), (2, 0), (2, 1), (3, 0), (3, 1), (4, 2), (5, 1), (6, 0), (6, 3)])
+def test_compiled_synthesis_matches_vectorised(monkeypatch, jit, n, pairs, batch):
+    rho = _random_spectrum(10 * n + pairs, batch, n, pairs)
+    vectorised, compiled = _on_both_paths(monkeypatch, lambda: gains_from_spectrum(rho))
+    assert jit == [n]
+    assert compiled.shape == vectorised.shape == batch + (n,)
+    assert compiled.dtype == np.float64 and compiled.flags.c_contiguous
+    np.testing.assert_allclose(compiled, vectorised, rtol=COMPILED_RTOL, atol=0)
+
+
+@pytest.mark.parametrize("count", [4097, 40001])
+@pytest.mark.parametrize("order", [2, 3])
+def test_compiled_gains_of_the_paper_runs_are_bitwise_those_of_numpy(monkeypatch, jit, order, count):
+    t = np.linspace(0.0, 20.0, count)  # a chunk of stage times, and a 20 s run at 1 ms
+    vectorised, compiled = _on_both_paths(monkeypatch, lambda: gains(paper_poles(order), t))
+    assert jit == [order]
+    np.testing.assert_array_equal(compiled, vectorised)
+
+
+@pytest.mark.parametrize("t", [np.linspace(0.0, 2.0, 5), np.linspace(0.0, 2.0, 4097),
+                               np.linspace(2.0, 0.0, 4097).reshape(17, 241)])
+def test_compiled_synthesis_names_the_same_singular_time(monkeypatch, jit, t):
+    schedule = PolynomialPoles([[-1.0, -1.0], [-3.0, 1.0]])  # equal (-2) at t = 1
+    errors = _on_both_paths(monkeypatch, lambda: _error(lambda: gains(schedule, t, field="poles.y")))
+    assert jit == [2]
+    assert all(type(e) is SingularityError and e.time == 1.0 for e in errors)
+    assert str(errors[0]) == str(errors[1])
+
+
+def test_compiled_synthesis_raises_the_same_complex_gains_error(monkeypatch, jit):
+    schedule = PolynomialPoles([[-1 + 1j, 0.0, 0.0], [-1 - 1j, 0.0, 0.0], [-2.0, 0.0, 0.1j]])  # ρ3 without a twin
+    t = np.linspace(1.0, 0.02, 50)  # the first time is the earliest, not the first row
+    errors = _on_both_paths(monkeypatch, lambda: _error(lambda: gains(schedule, t, field="poles.x")))
+    assert jit == [3]
+    assert all(type(e) is ScenarioError and e.field == "poles.x" for e in errors)
+    assert "at t = 0.02 s" in str(errors[0])
+    assert str(errors[0]) == str(errors[1])
+
+
+def test_compiled_synthesis_reports_singular_before_complex(monkeypatch, jit):
+    rho = np.stack([ConstantPoles([-1 + 1j, -1 + 2j]).derivatives(0.0, 2),  # complex gains
+                    ConstantPoles([-2.0, -2.0]).derivatives(0.0, 2)])  # singular, later
+    errors = _on_both_paths(monkeypatch, lambda: _error(lambda: gains_from_spectrum(rho, t=[0.0, 1.0])))
+    assert all(type(e) is SingularityError and e.time == 1.0 for e in errors)
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, complex(math.inf, math.inf)])
+def test_compiled_synthesis_treats_non_finite_poles_as_singular(monkeypatch, jit, value):
+    rho = paper_poles(3).derivatives(np.linspace(0.0, 1.0, 64), 3)
+    rho[40, 2, 0] = value
+    errors = _on_both_paths(monkeypatch, lambda: _error(lambda: gains_from_spectrum(rho, t=np.arange(64.0))))
+    assert all(type(e) is SingularityError and e.time == 40.0 for e in errors)
+
+
+def test_compiled_synthesis_passes_non_finite_derivatives_through(monkeypatch, jit):
+    # for n = 2 the matrix holds no derivative: an infinite ρ' gives NaN gains, not an error
+    rho = paper_poles(2).derivatives(np.linspace(0.0, 1.0, 64), 2)
+    rho[40, 1, 1] = math.inf
+    vectorised, compiled = _on_both_paths(monkeypatch, lambda: gains_from_spectrum(rho))
+    np.testing.assert_array_equal(compiled, vectorised)
+    assert np.all(np.isnan(compiled[40])) and np.all(np.isfinite(np.delete(compiled, 40, axis=0)))
+
+
+def test_compiled_synthesis_waits_for_the_threshold(monkeypatch, jit):
+    monkeypatch.setattr(spectral, "COMPILED_FROM", 10)
+    gains(paper_poles(2), np.linspace(0.0, 1.0, 9))
+    assert jit == []
+    gains(paper_poles(2), np.linspace(0.0, 1.0, 10).reshape(2, 5))  # counts time points, not rows
+    assert jit == [2]
+
+
+def test_compiled_synthesis_only_once_the_simulator_loaded_numba(monkeypatch, jit):
+    monkeypatch.delitem(sys.modules, "varipole._jit")
+    gains(paper_poles(3), np.linspace(0.0, 20.0, 40001))
+    assert jit == []
+
+
+def test_gains_do_not_import_numba():
+    code = ("import sys, numpy as np; from varipole.spectral import gains; from varipole.poles import paper_poles; "
+            "gains(paper_poles(2), np.linspace(0.0, 20.0, 40001)); "
+            "assert not {'numba', 'varipole._jit'} & set(sys.modules), sorted(sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
 
 
 # ------------------------------------------------------------ check_stability

@@ -22,8 +22,10 @@ from typing import Callable
 import numba
 import numpy as np
 
+from . import _synthesis
 
-__all__ = ["jitted", "rk4_runner"]
+
+__all__ = ["jitted", "rk4_runner", "synthesis_runner"]
 
 _NAMESPACES: dict[str, dict[str, object]] = {}
 
@@ -173,3 +175,50 @@ def rk4_runner(plant, controller, shape: tuple[int, ...]):
         return s.reshape(shape), int(failed.min()) if failed.size else -1
 
     return run
+
+
+def _synthesis_loop(rho, alpha_r, alpha_i, flags):
+    """:func:`varipole._synthesis.synthesise` at every time point.
+
+    ``n`` and ``synthesise`` are globals bound per order by
+    :func:`synthesis_runner`: with ``n`` a constant the kernels' loops
+    unroll (three times faster). Points are copied in and out entry by
+    entry: a view per point costs reference counting. Serial: on a shared
+    2-core machine, waiting for the second core costs more than it saves.
+    """
+    tr, ti = np.zeros((n, n + 1, n + 1)), np.zeros((n, n + 1, n + 1))  # noqa: F821 (bound per order)
+    ar, ai = tr[:, 0], ti[:, 0]
+    xr, xi = np.empty(n), np.empty(n)  # noqa: F821
+    for p in range(rho.shape[0]):
+        for k in range(n):  # noqa: F821
+            for i in range(n):  # noqa: F821
+                z = rho[p, k, i]
+                tr[k, i, 1], ti[k, i, 1] = z.real, z.imag
+        ok, bad = synthesise(tr, ti, ar, ai, xr, xi)  # noqa: F821
+        for j in range(n):  # noqa: F821
+            alpha_r[p, j], alpha_i[p, j] = -xr[j], -xi[j]
+        flags[p] = (0 if ok else _synthesis.SINGULAR) | (_synthesis.COMPLEX if bad else 0)
+
+
+_SYNTHESIS_LOOPS: dict[int, Callable] = {}
+
+
+def synthesis_runner(n: int) -> Callable:
+    """The compiled synthesis of order ``n``, cached on disk.
+
+    Returns
+    -------
+    callable
+        ``run(rho, alpha_r, alpha_i, flags)``: spectra of shape
+        ``(N, n, n)`` (complex, C-contiguous) in; gains ``(N, n)`` (real and
+        imaginary parts) and the flag bits of :mod:`varipole._synthesis`
+        per point ``(N,)`` out.
+    """
+    if n not in _SYNTHESIS_LOOPS:
+        ns = {"__name__": __name__, "np": np, "n": n, "synthesise": jitted(_synthesis.synthesise),
+              "_synthesis": _synthesis}  # fmt: skip
+        fn = types.FunctionType(_synthesis_loop.__code__, ns, "_synthesis_loop")
+        digest = _tag(*_kernel_modules(_synthesis), sys.modules[__name__], extra=str(n))
+        fn.__qualname__ = f"synthesis__n{n}__{digest}"
+        _SYNTHESIS_LOOPS[n] = numba.njit(**_OPTIONS)(fn)
+    return _SYNTHESIS_LOOPS[n]

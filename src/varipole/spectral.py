@@ -17,11 +17,13 @@ Arrays follow one layout: a spectrum with its derivatives is ``rho`` of shape
 with ``alpha[..., j - 1] = α_j``.
 
 The arithmetic is written once, in :mod:`varipole._synthesis`; this module
-runs it vectorised with numpy.
+runs it vectorised with numpy, or compiled one time point at a time when
+numba is already loaded (see :func:`gains_from_spectrum`).
 """
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -45,8 +47,15 @@ __all__ = [
     "solve_small",
 ]
 
-#: numpy's warnings silenced where the synthesis divides by zero or
-#: overflows: the results are checked.
+#: Time points from which :func:`gains_from_spectrum` runs compiled, when
+#: :mod:`varipole._jit` (so numba) is already loaded. Measured
+#: (``benchmarks/bench_synthesis.py``): there is no crossover, one point
+#: takes 0.02 ms compiled against 0.3 ms (n = 2) and 0.7 ms (n = 3) in
+#: numpy, and the per-sample loops of limit-aware poles ask for one point.
+COMPILED_FROM = 1
+
+#: numpy's warnings silenced where the vectorised path divides by zero or
+#: overflows: the results are checked, and the compiled path cannot warn.
 _QUIET = {"divide": "ignore", "invalid": "ignore", "over": "ignore"}
 
 
@@ -99,6 +108,10 @@ def gains_from_spectrum(
 ) -> NDArray[np.float64]:
     """Solve for the real gains ``α_1 … α_n`` of a PD-spectrum.
 
+    Runs the compiled loop of :mod:`varipole._synthesis` from
+    :data:`COMPILED_FROM` time points on when :mod:`varipole._jit` is loaded,
+    the vectorised numpy path otherwise; both give the same bits.
+
     Parameters
     ----------
     rho : array_like, shape (..., n, n)
@@ -127,10 +140,24 @@ def gains_from_spectrum(
         raise ValueError(f"`rho` must have shape (..., n, n); got {rho.shape}.")
     batch, n = rho.shape[:-2], rho.shape[-1]
     flat = rho.reshape((-1, n, n))
-    alpha_r, alpha_i, flags = _vectorised(flat)
+    alpha_r, alpha_i, flags = (_compiled if _compiles(flat.shape[0]) else _vectorised)(flat)
     if np.any(flags):
         _raise(flags.reshape(batch), np.abs(alpha_i), t, field)
     return alpha_r.reshape(batch + (n,))
+
+
+def _compiles(count: int) -> bool:
+    """Whether a batch of ``count`` points runs compiled: big enough, and numba already loaded."""
+    return count >= COMPILED_FROM and "varipole._jit" in sys.modules
+
+
+def _compiled(rho: NDArray[np.complex128]) -> tuple[NDArray, NDArray, NDArray]:
+    """:func:`_vectorised`'s results from the compiled loop of :func:`varipole._jit.synthesis_runner`."""
+    count, n = rho.shape[:2]
+    alpha_r, alpha_i = np.empty((count, n)), np.empty((count, n))
+    flags = np.empty(count, dtype=np.uint8)
+    sys.modules["varipole._jit"].synthesis_runner(n)(np.ascontiguousarray(rho), alpha_r, alpha_i, flags)
+    return alpha_r, alpha_i, flags
 
 
 def _vectorised(rho: NDArray[np.complex128]) -> tuple[NDArray, NDArray, NDArray]:
