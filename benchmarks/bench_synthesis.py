@@ -58,8 +58,9 @@ def main() -> None:
         for count in (4097, 40001):
             t = np.linspace(0.0, 20.0, count)
             rho = schedule.derivatives(t, order)
-            for name, fn in (("gains_from_spectrum", lambda: spectral.gains_from_spectrum(rho, t=t)),
-                             ("gains", lambda: spectral.gains(schedule, t))):  # fmt: skip
+            calls = {"gains_from_spectrum": lambda rho=rho, t=t: spectral.gains_from_spectrum(rho, t=t),
+                     "gains": lambda schedule=schedule, t=t: spectral.gains(schedule, t)}  # fmt: skip
+            for name, fn in calls.items():
                 numpy_ms = median_ms(on_path(False, fn), args.repeats)
                 compiled_ms = median_ms(on_path(True, fn), args.repeats)
                 same = np.array_equal(on_path(False, fn)(), on_path(True, fn)())
@@ -70,7 +71,10 @@ def main() -> None:
         for count in (1, 2, 4, 16, 64, 256):
             t = np.linspace(0.0, 20.0, count)
             rho = paper_poles(order).derivatives(t, order)
-            fn = lambda: spectral.gains_from_spectrum(rho, t=t)  # noqa: E731
+
+            def fn(rho=rho, t=t):
+                return spectral.gains_from_spectrum(rho, t=t)
+
             numpy_ms = median_ms(on_path(False, fn), args.repeats)
             compiled_ms = median_ms(on_path(True, fn), args.repeats)
             print(f"{order:>5} {count:>7} {'':<20} {numpy_ms:>9.3f} {compiled_ms:>11.3f} {numpy_ms / compiled_ms:>5.1f}x")

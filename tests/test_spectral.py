@@ -587,7 +587,7 @@ def test_gains_do_not_import_numba():
     code = ("import sys, numpy as np; from varipole.spectral import gains; from varipole.poles import paper_poles; "
             "gains(paper_poles(2), np.linspace(0.0, 20.0, 40001)); "
             "assert not {'numba', 'varipole._jit'} & set(sys.modules), sorted(sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
 
 

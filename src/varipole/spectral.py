@@ -32,7 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _synthesis as _s
 from ._errors import ScenarioError, SingularityError
-from ._synthesis import IMAG_RTOL, SINGULAR_RTOL
+from ._synthesis import IMAG_RTOL, SINGULAR_RTOL  # noqa: F401 (public here before _synthesis held them)
 
 if TYPE_CHECKING:  # pragma: no cover
     from .poles import PoleSchedule
