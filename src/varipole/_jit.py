@@ -27,10 +27,11 @@ import numba
 import numpy as np
 from numba.cpython.unsafe.tuple import tuple_setitem  # builds the stage tuples without heap memory
 
+from . import _synthesis
 from ._kernels import HEADING, heading
 
 
-__all__ = ["jitted", "rk4_runner", "one_robot_law"]
+__all__ = ["jitted", "rk4_runner", "one_robot_law", "synthesis_runner"]
 
 _NAMESPACES: dict[str, dict[str, object]] = {}
 
@@ -58,13 +59,14 @@ def _namespace(module: types.ModuleType) -> dict[str, object]:
     if module.__name__ not in _NAMESPACES:
         ns: dict[str, object] = dict(vars(module))
         _NAMESPACES[module.__name__] = ns
+        options = {**_OPTIONS, **getattr(module, "JIT_OPTIONS", {})}  # the module's own are in its source
         for name, fn in vars(module).items():
             if not isinstance(fn, types.FunctionType):
                 continue
             if fn.__module__ == module.__name__:
                 twin = types.FunctionType(fn.__code__, ns, name)
                 twin.__qualname__ = f"{name}__{_tag(*_kernel_modules(module))}"
-                ns[name] = numba.njit(**_OPTIONS)(twin)
+                ns[name] = numba.njit(**options)(twin)
             elif fn.__module__.startswith("varipole."):  # a kernel imported from another kernel module
                 ns[name] = jitted(fn)
     return _NAMESPACES[module.__name__]
@@ -84,7 +86,8 @@ def jitted(fn: Callable) -> Callable:
 
     ``fn`` must follow the rules of :mod:`varipole._kernels`; it may call
     functions of its own module and kernels imported from other varipole
-    modules, so any module may hold kernels.
+    modules, so any module may hold kernels. A module's ``JIT_OPTIONS``
+    (a dict) add to or override the options of its functions.
     """
     return _namespace(sys.modules[fn.__module__])[fn.__name__]  # type: ignore[return-value]
 
@@ -302,3 +305,50 @@ def one_robot_law(law: Callable, params: np.ndarray, sizes: tuple[int, int, int]
     p = np.ascontiguousarray(params, dtype=float)
     entry = dispatcher if checked else dispatcher.overloads[(_VECTOR,) * 4].entry_point
     return functools.partial(entry, p)
+
+
+def _synthesis_loop(rho, alpha_r, alpha_i, flags):
+    """:func:`varipole._synthesis.synthesise` at every time point.
+
+    ``n`` and ``synthesise`` are globals bound per order by
+    :func:`synthesis_runner`: with ``n`` a constant the kernels' loops
+    unroll (three times faster). Points are copied in and out entry by
+    entry: a view per point costs reference counting. Serial: on a shared
+    2-core machine, waiting for the second core costs more than it saves.
+    """
+    tr, ti = np.zeros((n, n + 1, n + 1)), np.zeros((n, n + 1, n + 1))  # noqa: F821 (bound per order)
+    ar, ai = tr[:, 0], ti[:, 0]
+    xr, xi = np.empty(n), np.empty(n)  # noqa: F821
+    for p in range(rho.shape[0]):
+        for k in range(n):  # noqa: F821
+            for i in range(n):  # noqa: F821
+                z = rho[p, k, i]
+                tr[k, i, 1], ti[k, i, 1] = z.real, z.imag
+        ok, bad = synthesise(tr, ti, ar, ai, xr, xi)  # noqa: F821
+        for j in range(n):  # noqa: F821
+            alpha_r[p, j], alpha_i[p, j] = -xr[j], -xi[j]
+        flags[p] = (0 if ok else _synthesis.SINGULAR) | (_synthesis.COMPLEX if bad else 0)
+
+
+_SYNTHESIS_LOOPS: dict[int, Callable] = {}
+
+
+def synthesis_runner(n: int) -> Callable:
+    """The compiled synthesis of order ``n``, cached on disk.
+
+    Returns
+    -------
+    callable
+        ``run(rho, alpha_r, alpha_i, flags)``: spectra of shape
+        ``(N, n, n)`` (complex, C-contiguous) in; gains ``(N, n)`` (real and
+        imaginary parts) and the flag bits of :mod:`varipole._synthesis`
+        per point ``(N,)`` out.
+    """
+    if n not in _SYNTHESIS_LOOPS:
+        ns = {"__name__": __name__, "np": np, "n": n, "synthesise": jitted(_synthesis.synthesise),
+              "_synthesis": _synthesis}  # fmt: skip
+        fn = types.FunctionType(_synthesis_loop.__code__, ns, "_synthesis_loop")
+        digest = _tag(*_kernel_modules(_synthesis), sys.modules[__name__], extra=str(n))
+        fn.__qualname__ = f"synthesis__n{n}__{digest}"
+        _SYNTHESIS_LOOPS[n] = numba.njit(**_OPTIONS)(fn)
+    return _SYNTHESIS_LOOPS[n]
