@@ -122,18 +122,26 @@ def _rotation(d):
     return cos, sin
 
 
-def _stage_state(template, s, k, w, offset, b):
-    """The tuple ``s[offset + j, b] + w k[offset + j, b]`` for ``j < len(template)`` (no heap memory)."""
+def _stage_state(template, s, k, stage, w, offset, b):
+    """The tuple ``s[offset + j, b] + w k[stage, offset + j, b]`` for ``j < len(template)`` (no heap memory)."""
     for j in range(len(template)):
-        template = tuple_setitem(template, j, s[offset + j, b] + w * k[offset + j, b])
+        template = tuple_setitem(template, j, s[offset + j, b] + w * k[stage, offset + j, b])
     return template
 
 
-def _rk4_batch(pc, pp, y_template, c_template, ref, s0, h, n, stride, out, bad):
+def _row(template, ref, i):
+    """The tuple ``ref[i, :len(template)]``: a reference row without a view (whose reference counting costs)."""
+    for j in range(len(template)):
+        template = tuple_setitem(template, j, ref[i, j])
+    return template
+
+
+def _rk4_batch(pc, pp, r_template, y_template, c_template, ref, s0, h, n, stride, out, bad):
     """RK4 of ``n`` steps for robots ``s0[b]``; samples every ``stride`` into ``out[b]``.
 
     ``law`` and ``rhs`` are globals bound per pair by :func:`_loop`; the
-    templates are zero tuples of the plant's and the law's state sizes.
+    templates are zero tuples of the sizes of a reference row, the plant's
+    state and the law's state.
     Each step takes the heading's cosine and sine once; the inner stages
     rotate them by their own heading increment (angle addition).
     """
@@ -154,31 +162,30 @@ def _rk4_batch(pc, pp, y_template, c_template, ref, s0, h, n, stride, out, bad):
                 cos0[b] = np.cos(s[HEADING, b])
                 sin0[b] = np.sin(s[HEADING, b])
             for stage in range(4):
-                r = ref[2 * i + (stage + 1) // 2]
+                r = _row(r_template, ref, 2 * i + (stage + 1) // 2)
                 w = _STAGE_WEIGHTS[stage] * h
-                k_in, k_out = k[stage], k[stage + 1]
                 for b in range(m):
-                    dc, ds = _rotation(w * k_in[HEADING, b])
+                    dc, ds = _rotation(w * k[stage, HEADING, b])
                     cos_s[b] = cos0[b] * dc - sin0[b] * ds
                     sin_s[b] = sin0[b] * dc + cos0[b] * ds
                 for b in range(m):
-                    if not abs(w * k_in[HEADING, b]) <= SMALL_ANGLE:  # a fast turn or a long step
-                        cos_s[b] = np.cos(s[HEADING, b] + w * k_in[HEADING, b])
-                        sin_s[b] = np.sin(s[HEADING, b] + w * k_in[HEADING, b])
+                    if not abs(w * k[stage, HEADING, b]) <= SMALL_ANGLE:  # a fast turn or a long step
+                        cos_s[b] = np.cos(s[HEADING, b] + w * k[stage, HEADING, b])
+                        sin_s[b] = np.sin(s[HEADING, b] + w * k[stage, HEADING, b])
                 for b in range(m):
-                    y = _stage_state(y_template, s, k_in, w, 0, b)
+                    y = _stage_state(y_template, s, k, stage, w, 0, b)
                     if len(c_template) == 0:  # a static law; the branch is pruned at compile time
                         c = c_template
                     else:
-                        c = _stage_state(c_template, s, k_in, w, ny, b)
+                        c = _stage_state(c_template, s, k, stage, w, ny, b)
                     cs = (cos_s[b], sin_s[b])
                     u, c_dot, aux = law(pc, r, y, c, cs)  # noqa: F821
                     dy = rhs(pp, y, u, cs)  # noqa: F821
                     for j in range(ny):
-                        k_out[j, b] = dy[j]
+                        k[stage + 1, j, b] = dy[j]
                     if len(c_template) != 0:  # numba cannot index an empty tuple, even in a dead loop
                         for j in range(nc):
-                            k_out[ny + j, b] = c_dot[j]
+                            k[stage + 1, ny + j, b] = c_dot[j]
             for j in range(ny + nc):
                 for b in range(m):
                     s[j, b] += h6 * (k[1, j, b] + 2.0 * (k[2, j, b] + k[3, j, b]) + k[4, j, b])
@@ -203,7 +210,7 @@ def _loop_helpers() -> dict[str, Callable]:
     """The loop's own small functions, compiled once (their module's digest in the cache tag)."""
     if not _HELPERS:
         ns = {"__name__": __name__, "tuple_setitem": tuple_setitem, "_S": _S, "_C": _C}
-        for fn in (_rotation, _stage_state):
+        for fn in (_rotation, _stage_state, _row):
             twin = types.FunctionType(fn.__code__, ns, fn.__name__)
             twin.__qualname__ = f"{fn.__name__}__{_tag(sys.modules[__name__])}"
             ns[fn.__name__] = _HELPERS[fn.__name__] = numba.njit(**_OPTIONS)(twin)
@@ -244,7 +251,7 @@ def rk4_runner(plant, controller, shape: tuple[int, ...]):
     pc, pp = controller.kernel_params, plant.kernel_params
     ny = plant.n_state
     ns = shape[-1]
-    templates = (0.0,) * ny, (0.0,) * (ns - ny)
+    states = (0.0,) * ny, (0.0,) * (ns - ny)
     batch = int(np.prod(shape[:-1], dtype=int))
     loop = _loop(controller.kernel, plant.kernel, batch >= PARALLEL_FROM)
 
@@ -252,7 +259,7 @@ def rk4_runner(plant, controller, shape: tuple[int, ...]):
         s = np.ascontiguousarray(s0, dtype=float).reshape(batch, ns).copy()
         flat_out = np.empty((batch, n // stride, ns))
         bad = np.full(batch, -1, dtype=np.int64)
-        loop(pc, pp, *templates, np.ascontiguousarray(ref), s, h, n, stride, flat_out, bad)
+        loop(pc, pp, (0.0,) * ref.shape[-1], *states, np.ascontiguousarray(ref), s, h, n, stride, flat_out, bad)
         out[...] = np.moveaxis(flat_out, 0, 1).reshape(out.shape)
         failed = bad[bad >= 0]
         return s.reshape(shape), int(failed.min()) if failed.size else -1
