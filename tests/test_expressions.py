@@ -9,11 +9,15 @@ from __future__ import annotations
 
 import pickle
 import re
+import subprocess
+import sys
 import time
+from fractions import Fraction
 
 import numpy as np
 import pytest
 
+from varipole import expressions
 from varipole._errors import ExpressionError
 from varipole.expressions import (
     MAX_DEPTH,
@@ -21,6 +25,7 @@ from varipole.expressions import (
     MAX_LENGTH,
     MAX_NODES,
     Expression,
+    Stack,
     parse,
 )
 
@@ -264,3 +269,243 @@ def test_evaluation_is_fast():
     for k in range(3):
         x(times, k)
     assert (time.perf_counter() - start) / 3 < 0.05  # well under 10 ms in practice
+
+
+# ------------------------------------------------------------ the compiled tape
+# varipole._tape records the numpy path's own operations, in its order, and runs
+# them with the kernels numpy uses (IEEE arithmetic, the C library's functions),
+# refusing what it cannot reproduce. So its oracle is the numpy path and the
+# agreement is exact, bit for bit (signed zeros included); only NaN payloads are
+# free, as numpy does not define them. A tolerance would hide a changed order of
+# operations, which can move results by far more than an ulp (cancellation).
+
+FD_TEXTS = ["sin(cos(t))**3 / (2 + sin(t))", "1/sqrt(1 + t**2) - t**5/7", "exp(sin(t))*log(2 + cos(t))"]
+TAPE_CORPUS = [case[0] for case in SYMPY_CASES] + FD_TEXTS + [
+    "t**3 - t", "2*pi", "I*t + 1", "3*I", "t", "log(t) + sqrt(t)", "sqrt(t) + 2*I", "t**0.5 - t**-0.5",
+    "2**t + t**t", "(t + I)**-3 - 1/(t - 3)", "t**(2 + 0*I) + t**I", "tan(t)**2 - cos(t/3 + I)",
+    "exp(-t)*(t - 1)**-4", "(1 - 2*I)**t + sqrt(t - I)", "-(1 + 0.25*t) - (1 + 0.25*t)*I", "-2 - 0.25*t",
+    "3.75e-4*t**3 - 1.125e-2*t**2 + 0.15*t", "0*t + 1", "-0.0*t",
+]
+TAPE_ORDERS = range(5)
+
+
+@pytest.fixture(scope="module")
+def tape():
+    """varipole._tape, with the compiled path on (the simulator's backend, varipole._jit, loaded)."""
+    pytest.importorskip("numba")
+    import varipole._jit  # noqa: F401
+    from varipole import _tape
+
+    return _tape
+
+
+def _tape_times(tape):
+    """Times of every test shape: scalar, (7,), (3, 5) and a length crossing blocks (not a multiple)."""
+    long = np.linspace(-2.5, 3.5, 3 * tape.BLOCK + 17)
+    long[[5, 400]] = 0.0, -0.0
+    return [np.array(0.7), np.linspace(-1.5, 2.0, 7), np.linspace(-3.0, 3.0, 15).reshape(3, 5), long]
+
+
+def _numpy_path(call, monkeypatch):
+    with monkeypatch.context() as m:
+        m.setattr(expressions, "TAPE_FROM", sys.maxsize)
+        return call()
+
+
+def _assert_same_bits(got, want):
+    assert got.dtype == want.dtype and got.shape == want.shape
+    g, w = (np.ascontiguousarray(a).reshape(-1).view(np.float64) for a in (got, want))
+    nan = np.isnan(w)
+    np.testing.assert_array_equal(np.isnan(g), nan)
+    np.testing.assert_array_equal(g[~nan].view(np.int64), w[~nan].view(np.int64))
+
+
+def _check_tape_against_numpy(expr, tape, monkeypatch):
+    """Every order and shape; returns the orders checked and those that ran on the tape."""
+    checked, taped = set(), set()
+    for k in TAPE_ORDERS:
+        try:
+            expr.derivative(k)
+        except ExpressionError:  # too large: refused alike on both paths
+            continue
+        for t in _tape_times(tape):
+            got = expr(t, k)
+            want = _numpy_path(lambda: expr(t, k), monkeypatch)
+            _assert_same_bits(got, want)
+        checked.add(k)
+        if expr._tapes[k] is not None:
+            taped.add(k)
+    return checked, taped
+
+
+def _everything_taped(tape):
+    """Whether this machine's numpy uses only kernels the tape reproduces (see varipole._tape)."""
+    return tape.COMPLEX and tape.REAL_FUNCTIONS == {"sin", "cos", "tan", "exp", "log", "pow"}
+
+
+@pytest.mark.parametrize("text", TAPE_CORPUS)
+def test_tape_equals_numpy_bit_for_bit_on_the_corpus(text, tape, monkeypatch):
+    checked, taped = _check_tape_against_numpy(Expression(text), tape, monkeypatch)
+    assert checked == set(TAPE_ORDERS)
+    assert taped == checked or not _everything_taped(tape)
+
+
+def _random_text(rng, depth, with_i):
+    """A random whitelisted expression: sums, products, quotients, powers, functions, constants."""
+    if depth == 0 or rng.random() < 0.2:
+        return str(rng.choice(["t", "t", "2", "0.5", "pi", "1.5", "3"] + ["I", "(1 - 2*I)"] * with_i))
+    a, b = _random_text(rng, depth - 1, with_i), _random_text(rng, depth - 1, with_i)
+    kind = rng.integers(7)
+    if kind == 0:
+        return f"({a} + {b})"
+    if kind == 1:
+        return f"({a} - {b})"
+    if kind == 2:
+        return f"{a}*{b}"
+    if kind == 3:
+        return f"{a}/({b} + 3)"
+    if kind == 4:
+        return f"({a})**{rng.choice(['2', '3', '-1', '-2', '5', '0.5', '1.5', '-0.5', '2.5'])}"
+    if kind == 5:
+        return f"2**({a})" if rng.random() < 0.5 else f"t**({a})"
+    return f"{rng.choice(['sin', 'cos', 'tan', 'exp', 'log', 'sqrt'])}({a})"
+
+
+@pytest.mark.parametrize("with_i", [False, True], ids=["real", "complex"])
+@pytest.mark.parametrize("seed", range(4))
+def test_tape_equals_numpy_bit_for_bit_on_random_expressions(seed, with_i, tape, monkeypatch):
+    rng = np.random.default_rng(seed + 10 * with_i)
+    checked = 0
+    while checked < 8:
+        text = _random_text(rng, 3, with_i) + (" + I*t" if with_i else "")
+        try:
+            expr = Expression(text)
+        except ExpressionError:  # e.g. log(-2) folded, (-x)**t
+            continue
+        assert expr.is_complex == with_i
+        orders, taped = _check_tape_against_numpy(expr, tape, monkeypatch)
+        assert taped == orders or not _everything_taped(tape)
+        checked += 1
+
+
+@pytest.mark.parametrize("text", ["t**(2 + 0*I)", "t**(3 + 0*I)", "t**(-3 + 0*I)", "t**(7 + 0*I)", "t**(0.5 + 0*I)",
+                                  "t**(1.5 + 0*I)", "t**I", "I/t + t**-2", "(2*I)**t", "log(t) + sqrt(t)*exp(t) + I",
+                                  "tan(t) + sin(t)/cos(t) + I"])
+def test_tape_equals_numpy_at_special_complex_points(text, tape, monkeypatch):
+    """numpy's special cases of complex powers, quotients and functions: signed zeros, inf, nan, 0**b."""
+    inf, nan = np.inf, np.nan
+    t = np.array([2 - 0j, complex(-0.0, 0.0), 0j, complex(-0.0, -0.0), -2 + 0j, 1e200 - 1e200j, 1e-200 - 1e-200j,
+                  complex(3, inf), complex(inf, -0.0), complex(nan, 1), 0.5 - 0j, -1.5 - 2j] * 3)
+    expr = Expression(text)
+    for k in range(3):
+        _assert_same_bits(expr(t, k), _numpy_path(lambda: expr(t, k), monkeypatch))
+    assert expr._tapes[2] is not None or not tape.COMPLEX
+
+
+def test_tape_real_log_and_sqrt_of_negatives_are_nan_without_warnings(tape):
+    expr = Expression("log(t) + sqrt(t)")
+    t = np.linspace(-2.0, 4.0, 1000)
+    with np.errstate(all="raise"):
+        out = expr(t)
+    assert expr._tapes[0] is not None
+    np.testing.assert_array_equal(np.isnan(out), t < 0)
+    assert np.isneginf(expr(np.array([0.0] * 3))).all()
+
+
+def test_tape_runs_every_order_and_shape_with_the_same_contract(tape):
+    real, cplx = Expression("sin(t)*t**2"), Expression("(1 + 2*I)*t")
+    for t in _tape_times(tape):
+        for k in range(3):
+            assert real(t, k).shape == t.shape and real(t, k).dtype == np.float64
+            assert cplx(t, k).shape == t.shape and cplx(t, k).dtype == np.complex128
+    assert set(real._tapes) == set(cplx._tapes) == {0, 1, 2}
+    assert cplx(np.array([1.0 + 2.0j] * 3))[0] == (1 + 2j) ** 2  # complex times are kept
+    for order in (-1, 1.5, True):
+        with pytest.raises(ExpressionError, match="order"):
+            real(np.ones(100), order)
+
+
+def test_tape_threshold(tape, monkeypatch):
+    expr = Expression("t**2 + sin(t)")
+    expr(np.ones(0), 1)  # an empty array stays with numpy
+    assert 1 not in expr._tapes
+    monkeypatch.setattr(expressions, "TAPE_FROM", 10)
+    expr(np.ones(9))
+    stack = Stack([(expr, 2)], float)
+    stack(np.ones(9))
+    assert 0 not in expr._tapes and stack._tapes == {}
+    expr(np.ones(10))
+    stack(np.ones(10))
+    assert expr._tapes[0] is not None and stack._tapes[False] is not None
+
+
+def test_tape_leaves_to_numpy_what_it_cannot_reproduce(tape, monkeypatch):
+    """Without libm-rounded real functions (numpy's SVML on AVX-512), trees using them stay on numpy."""
+    monkeypatch.setattr(tape, "REAL_FUNCTIONS", frozenset({"exp"}))
+    t = np.linspace(0.1, 3.0, 300)
+    for text, taped in [("sin(t) + t", False), ("t**1.5", False), ("exp(t)*t**2 + sqrt(t) + 1/t", True)]:
+        expr = Expression(text)
+        _assert_same_bits(expr(t), _numpy_path(lambda: expr(t), monkeypatch))
+        assert (expr._tapes[0] is not None) == taped
+        stack = Stack([(expr, 0), (Expression("t + 1"), 1)], float)
+        _assert_same_bits(stack(t), _numpy_path(lambda: stack(t), monkeypatch))
+
+
+def test_numpy_multiplies_complex_numbers_as_the_tape_assumes(tape):
+    """FUSED says whether numpy rounds a product's real part once (FMA): checked with exact rationals."""
+    x = 1.0 + 2.0**-30
+    ar, ai, br, bi = x, 1.0, x, x * x  # ai*bi is exactly the rounded ar*br: the real part cancels
+    real = (np.full(20, complex(ar, ai)) * np.full(20, complex(br, bi))).real
+    fused = float(Fraction(ar) * Fraction(br) - Fraction(ai * bi))
+    plain = ar * br - ai * bi
+    assert fused != plain
+    assert np.all(real == (fused if tape.FUSED else plain))
+
+
+def test_stack_equals_its_columns_evaluated_one_by_one(tape, monkeypatch):
+    x, y = Expression("3.75e-4*t**3 - 1.125e-2*t**2 + 0.15*t"), Expression("-3e-4*t**3 + 9e-3*t**2")
+    rho, sigma = Expression("-(1 + 0.25*t) + (1 + 0.25*t)*I"), Expression("-2 - 0.25*t")
+    t = np.linspace(0.0, 20.0, 1001).reshape(7, 143)
+    for pairs, dtype in [([(x, 0), (y, 0), (x, 2), (y, 1), (x, 7)], float),
+                         ([(rho, 0), (sigma, 0), (rho, 1), (sigma, 1), (x, 3)], complex)]:
+        stack = Stack(pairs, dtype)
+        got = stack(t)
+        assert got.shape == t.shape + (len(pairs),) and got.dtype == np.dtype(dtype)
+        for j, (e, k) in enumerate(pairs):
+            _assert_same_bits(got[..., j], _numpy_path(lambda: e(t, k), monkeypatch).astype(dtype))
+        _assert_same_bits(got, _numpy_path(lambda: stack(t), monkeypatch))
+    with pytest.raises(ExpressionError, match="order"):
+        Stack([(x, 0), (y, -1)], float)
+
+
+def test_tape_recording_is_linear_in_the_plan(tape, monkeypatch):
+    expr = Expression("*".join(f"sin({k}*t + {k})" for k in range(1, 17)))
+    root = expr.derivative(4)  # 155 281 nodes as a tree, 2022 distinct
+    plan = expressions._plan(root)
+    operands = sum(len(node.children) for node, _ in plan)
+    start = time.perf_counter()
+    program = tape.Tape.record((root,), np.float64)
+    elapsed = time.perf_counter() - start
+    assert len(plan) > 2000 and root.size > 150_000
+    # at most one instruction per operand, or 2 log2|n| + 1 for x**n (|n| <= 70)
+    assert len(program.code) <= operands + 13 * len(plan)
+    assert elapsed < 3e-5 * operands + 0.5  # about 5 us per operand here
+    t = np.linspace(0.0, 1.0, 300)
+    _assert_same_bits(expr(t, 4), _numpy_path(lambda: expr(t, 4), monkeypatch))
+
+
+def test_evaluating_does_not_import_numba():
+    """The tape waits for the simulator's backend: importing and evaluating stay cheap without it."""
+    code = ("import sys, numpy as np, varipole, varipole.expressions as ex; "
+            "e = ex.Expression('sin(t)**2 + 3*I*t'); e(np.linspace(0, 1, 5000), 2); "
+            "ex.Stack([(e, 0)], complex)(np.ones(5000)); "
+            "assert 'numba' not in sys.modules and 'varipole._tape' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_the_tape_runs_once_the_simulators_backend_is_loaded():
+    pytest.importorskip("numba")
+    code = ("import sys, numpy as np, varipole._jit, varipole.expressions as ex; "
+            "e = ex.Expression('sin(t)**2'); e(np.linspace(0, 1, 5000)); "
+            "assert 'varipole._tape' in sys.modules and e._tapes[0] is not None")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=600)

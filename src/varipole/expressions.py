@@ -5,7 +5,10 @@ as text such as ``"0.5*sin(2*pi*t/20) + exp(-t)*sqrt(1 + t**2)"``.  The text
 is never executed: it is parsed with :func:`ast.parse` and the syntax tree is
 checked against a strict whitelist while an immutable expression tree of our
 own is built.  Derivatives are computed symbolically on that tree and every
-tree is evaluated with numpy, vectorised over ``t``.
+tree is evaluated with numpy, vectorised over ``t``; from :data:`TAPE_FROM`
+times on, once the simulator's compiled backend is loaded, the same numpy
+operations run instead as a flat tape in a numba interpreter
+(:mod:`varipole._tape`), with the same results bit for bit.
 
 Whitelist: int/float literals, the name ``t``, the constants ``pi`` and ``I``
 (imaginary unit), binary ``+ - * / **``, unary ``+ -``, parentheses and calls
@@ -30,8 +33,9 @@ import functools
 import itertools
 import math
 import operator
+import sys
 import weakref
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -39,8 +43,8 @@ from numpy.typing import ArrayLike
 
 from ._errors import ExpressionError
 
-__all__ = ["MAX_LENGTH", "MAX_NODES", "MAX_DEPTH", "MAX_EXPONENT", "MAX_DERIVATIVE_NODES",
-           "Expression", "Node", "parse"]
+__all__ = ["MAX_LENGTH", "MAX_NODES", "MAX_DEPTH", "MAX_EXPONENT", "MAX_DERIVATIVE_NODES", "TAPE_FROM",
+           "Expression", "Node", "Stack", "parse"]
 
 MAX_LENGTH: int = 1000
 """Maximum length of an expression text, in characters."""
@@ -52,6 +56,15 @@ MAX_EXPONENT: float = 64.0
 """Maximum magnitude of a constant exponent in ``a ** b``."""
 MAX_DERIVATIVE_NODES: int = 200_000
 """Maximum size (nodes, counted as a tree) of a derivative; also bounds the work."""
+TAPE_FROM: int = 1
+"""Times from which evaluation runs on the compiled tape (:mod:`varipole._tape`).
+
+Only once ``varipole._jit`` is imported (the simulator imports it to run its
+compiled backend, so numba is present and loaded). Measured crossover: a VM
+call costs about as much as numpy spends on two nodes of a tree, so the tape
+wins from one point on (8 vs 47 µs for a cubic at one point, 84 vs 450 µs
+for a trajectory's flag at 4097); empty arrays stay with numpy.
+"""
 
 _FUNCTIONS = ("sin", "cos", "tan", "exp", "log", "sqrt")
 _ALLOWED = "use t, pi, I and the functions " + ", ".join(_FUNCTIONS)
@@ -515,7 +528,7 @@ class Expression:
         When the text breaks the whitelist or a limit (see the module docstring).
     """
 
-    __slots__ = ("_text", "_field", "_is_complex", "_trees", "_plans")
+    __slots__ = ("_text", "_field", "_is_complex", "_trees", "_plans", "_tapes")
 
     def __init__(self, text: str, *, field: str = "expression") -> None:
         try:
@@ -525,6 +538,7 @@ class Expression:
         self._text, self._field = text, field
         self._trees: list[Node] = [tree]  # derivatives of order 0, 1, ... (cached)
         self._plans: dict[int, list[tuple[Node, list[int]]]] = {}  # evaluation order
+        self._tapes: dict[int, Any] = {}  # compiled programs (varipole._tape.Tape) per order
         self._is_complex = any(isinstance(node.payload, complex) for node, _ in self._plan(0))
 
     @property
@@ -613,8 +627,16 @@ class Expression:
         """
         dtype = np.complex128 if self._is_complex else np.float64
         times = np.asarray(t, dtype=dtype)
-        plan = self._plan(self._check_order(order))
+        order = self._check_order(order)
+        plan = self._plan(order)
         flat = times.reshape(-1)
+        tapes = _tape_module(flat.size, self._is_complex)
+        if tapes is not None and order not in self._tapes:
+            self._tapes[order] = tapes.Tape.record((plan[-1][0],), dtype)  # None: not reproducible
+        if tapes is not None and self._tapes[order] is not None:
+            out = np.empty((flat.size, 1), dtype=dtype)
+            self._tapes[order].run(np.ascontiguousarray(flat), out, np.zeros(1, dtype=np.int64))
+            return out.reshape(times.shape)
         with np.errstate(all="ignore"):
             value = _walk(plan, lambda node, v: node._eval(v, flat))
         out = np.empty(flat.shape, dtype=dtype)
@@ -640,3 +662,92 @@ class Expression:
 def parse(text: str, *, field: str = "expression") -> Expression:
     """Parse ``text`` into an :class:`Expression` (see there); raises ExpressionError."""
     return Expression(text, field=field)
+
+
+class Stack:
+    """Derivatives of several expressions, evaluated together at the same times.
+
+    Column ``j`` of a result is ``e(t, k)`` for ``(e, k) = pairs[j]``, cast to
+    ``dtype``. Prepared once: on the compiled tape the real columns run as one
+    program and the complex ones as another, so work that columns share
+    (``t**2`` in ``x`` and in ``y'``) is done once.
+
+    Parameters
+    ----------
+    pairs : sequence of (Expression, int)
+        Expressions and derivative orders.
+    dtype : type
+        ``float`` or ``complex``: the dtype of the results.
+
+    Raises
+    ------
+    ExpressionError
+        As :meth:`Expression.derivative`, for the first pair that fails.
+    """
+
+    __slots__ = ("_pairs", "_dtype", "_groups", "_tapes")
+
+    def __init__(self, pairs: Sequence[tuple[Expression, int]], dtype: type) -> None:
+        self._pairs = tuple(pairs)
+        self._dtype = np.dtype(dtype)
+        roots = [e.derivative(k) for e, k in self._pairs]
+        self._groups = []  # (complex?, columns, their trees) of each kind present
+        for is_complex in (False, True):
+            columns = [j for j, (e, _) in enumerate(self._pairs) if e.is_complex == is_complex]
+            if columns:
+                self._groups.append((is_complex, np.array(columns, dtype=np.int64), tuple(roots[j] for j in columns)))
+        self._tapes: dict[bool, Any] = {}  # varipole._tape.Tape per kind, on first use
+
+    def __call__(self, t: ArrayLike) -> np.ndarray:
+        """Evaluate at ``t``.
+
+        Parameters
+        ----------
+        t : array_like of float, shape (...)
+            Times (s).
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., len(pairs))
+        """
+        times = np.asarray(t, dtype=float)
+        flat = np.ascontiguousarray(times.reshape(-1))
+        out = np.empty((flat.size, len(self._pairs)), dtype=self._dtype)
+        for is_complex, columns, roots in self._groups:
+            tape = self._tape(flat.size, is_complex, roots)
+            if tape is not None:
+                tape.run(flat, out, columns)  # a complex tape reads real t as t + 0j
+                continue
+            for j in columns:
+                e, k = self._pairs[j]
+                out[:, j] = e(flat, k)
+        return out.reshape(times.shape + (len(self._pairs),))
+
+    def _tape(self, size: int, is_complex: bool, roots: tuple[Node, ...]) -> Any:
+        """The compiled tape of one kind's columns, or None for numpy."""
+        # complex columns of a real result stay with numpy: its cast (and warning)
+        tapes = _tape_module(size, is_complex) if self._dtype.kind == "c" or not is_complex else None
+        if tapes is None:
+            return None
+        if is_complex not in self._tapes:  # None if not reproducible
+            self._tapes[is_complex] = tapes.Tape.record(roots, np.complex128 if is_complex else np.float64)
+        return self._tapes[is_complex]
+
+
+def _tape_module(size: int, is_complex: bool) -> Any:
+    """:mod:`varipole._tape` if ``size`` points of a (complex) tree should run on it, else None.
+
+    Never imports numba itself: the tape is used only once ``varipole._jit``
+    has been imported (see :data:`TAPE_FROM`).
+    """
+    if size < TAPE_FROM or "varipole._jit" not in sys.modules:
+        return None
+    tapes = _import_tape()
+    return tapes if tapes.COMPLEX or not is_complex else None
+
+
+@functools.cache
+def _import_tape() -> Any:
+    from . import _tape
+
+    return _tape

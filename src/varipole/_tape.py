@@ -1,0 +1,506 @@
+"""Compiled evaluation of expression trees: a flat tape run by a numba VM.
+
+:class:`varipole.expressions.Expression` evaluates a tree with numpy, one
+numpy call per node of a post-order plan. This module records that very walk
+instead: every node's ``_eval`` runs on :class:`_Value` stand-ins whose
+arithmetic appends instructions to a tape (an instruction already on the tape
+is not recorded twice), so the tape performs numpy's operations in numpy's
+order, operand for operand. The tape is data (opcodes, operand slots and a
+constant pool); nothing is compiled per expression. One numba-compiled
+interpreter per kind (float64, complex128) runs any tape over blocks of
+:data:`BLOCK` times that stay in cache, one tight loop per instruction.
+
+The VM reproduces numpy's kernels, so results are bitwise identical to the
+numpy path: IEEE arithmetic; the C library's real functions and ``pow``
+(used by numpy unless it has its own SIMD kernels, e.g. SVML on AVX-512:
+probed at import, see :data:`REAL_FUNCTIONS`); its C99 complex functions,
+called directly as numpy does; numpy's complex division and small integer
+complex powers; complex products fused (FMA) exactly when numpy's are
+(:data:`FUSED`, probed at import); ``x ** 0.5`` as ``sqrt``, as numpy does.
+A tree that needs an operation the VM cannot reproduce here is not taped
+(:meth:`Tape.record` gives None) and stays with numpy.
+
+Importing this module imports numba; :mod:`varipole.expressions` imports it
+only once the simulator has imported :mod:`varipole._jit`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import functools
+import math
+import platform
+import sys
+import types
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import llvmlite.binding
+import numba
+import numpy as np
+from llvmlite import ir
+from numba.core import cgutils
+from numba.core.extending import intrinsic, register_jitable
+from numpy.typing import NDArray
+
+from . import _jit
+from .expressions import Node, _plan, _walk
+
+__all__ = ["BLOCK", "COMPLEX", "FUSED", "REAL_FUNCTIONS", "Tape"]
+
+#: Times per block: the VM's registers (slots x BLOCK) stay in the L1/L2 cache.
+BLOCK = 256
+
+# opcodes; an instruction is (opcode, destination slot, operand slot, operand slot)
+_ADD, _MUL, _DIV, _POW, _SIN, _COS, _TAN, _EXP, _LOG, _SQRT = range(10)
+_UNARY = {"sin": _SIN, "cos": _COS, "tan": _TAN, "exp": _EXP, "log": _LOG, "sqrt": _SQRT}
+_NAMES = {_POW: "pow", **{code: name for name, code in _UNARY.items()}}
+
+
+# ------------------------------------------------------------------ recording
+class _Unreproducible(Exception):
+    """Internal: the traced walk needs a kernel whose numpy rounding the VM cannot match here."""
+
+
+class _Recorder:
+    """The instructions of a traced walk, each recorded once; value 0 is ``t``.
+
+    ``values[i]`` is ``(opcode, a, b)`` for an instruction on values ``a`` and
+    ``b`` (``b == a`` for a function), or ``(None, constant)``.
+    """
+
+    def __init__(self, dtype: type) -> None:
+        self.dtype = dtype
+        self.values: list[tuple] = [(None, None)]
+        self._index: dict[tuple, int] = {}
+
+    def _add(self, key: tuple, value: tuple) -> _Value:
+        if key not in self._index:
+            self._index[key] = len(self.values)
+            self.values.append(value)
+        return _Value(self, self._index[key])
+
+    def operand(self, x: Any) -> int:
+        """The value index of ``x``: a traced value or a Python number."""
+        if isinstance(x, _Value):
+            return x.index
+        c = self.dtype(x)  # numpy converts a Python scalar operand to the array's dtype
+        return self._add((None, c.tobytes()), (None, c)).index  # bytes: keeps -0.0 apart
+
+    def op(self, code: int, a: Any, b: Any = None) -> _Value:
+        if self.dtype is np.float64 and code in (_POW, _SIN, _COS, _TAN, _EXP, _LOG) \
+                and _NAMES[code] not in REAL_FUNCTIONS:
+            raise _Unreproducible(_NAMES[code])
+        a = self.operand(a)
+        b = a if b is None else self.operand(b)
+        return self._add((code, a, b), (code, a, b))
+
+
+class _Value:
+    """Stand-in for an array in ``Node._eval``: its operations record instructions.
+
+    Operands keep numpy's order (``2.0 * x`` records ``MUL(2.0, x)``): complex
+    products are not commutative bit for bit when numpy fuses them.
+    """
+
+    __slots__ = ("rec", "index")
+
+    def __init__(self, rec: _Recorder, index: int) -> None:
+        self.rec, self.index = rec, index
+
+    def __add__(self, other: Any) -> _Value:
+        return self.rec.op(_ADD, self, other)
+
+    def __radd__(self, other: Any) -> _Value:
+        return self.rec.op(_ADD, other, self)
+
+    def __mul__(self, other: Any) -> _Value:
+        return self.rec.op(_MUL, self, other)
+
+    def __rmul__(self, other: Any) -> _Value:
+        return self.rec.op(_MUL, other, self)
+
+    def __truediv__(self, other: Any) -> _Value:
+        return self.rec.op(_DIV, self, other)
+
+    def __rtruediv__(self, other: Any) -> _Value:
+        return self.rec.op(_DIV, other, self)
+
+    def __pow__(self, other: Any) -> _Value:
+        if type(other) is float and other == 0.5:  # numpy's fast path: array ** 0.5 is sqrt
+            return self.rec.op(_SQRT, self)
+        return self.rec.op(_POW, self, other)
+
+    def __rpow__(self, other: Any) -> _Value:
+        return self.rec.op(_POW, other, self)
+
+    def __array_ufunc__(self, ufunc: np.ufunc, method: str, *inputs: Any, **kwargs: Any) -> _Value:
+        if method != "__call__" or kwargs or len(inputs) != 1 or ufunc.__name__ not in _UNARY:
+            return NotImplemented
+        return self.rec.op(_UNARY[ufunc.__name__], inputs[0])
+
+
+# ------------------------------------------------------------------ assembling
+@dataclass(frozen=True)
+class Tape:
+    """A program for the VM: the traced evaluation of one or more trees.
+
+    Build it with :meth:`record`; run it with :meth:`run`.
+
+    Attributes
+    ----------
+    code : ndarray of int64, shape (n, 4)
+        Instructions ``(opcode, destination, a, b)``, by slot.
+    constants : ndarray, shape (k,)
+        Held in slots ``1 … k`` (slot 0 holds ``t``); float64 or complex128.
+    n_slots : int
+    roots : ndarray of int64, shape (r,)
+        Slot of each tree's value after the last instruction.
+    vm : callable
+        The compiled interpreter of the tape's kind.
+    """
+
+    code: NDArray[np.int64]
+    constants: NDArray
+    n_slots: int
+    roots: NDArray[np.int64]
+    vm: Callable = field(repr=False)
+
+    @classmethod
+    def record(cls, roots: tuple[Node, ...], dtype: type) -> Tape | None:
+        """The program that evaluates every tree of ``roots``, shared work done once.
+
+        Parameters
+        ----------
+        roots : tuple of Node
+            All real (``dtype`` float64) or all complex (complex128).
+        dtype : {numpy.float64, numpy.complex128}
+
+        Returns
+        -------
+        Tape or None
+            None when a tree needs a real function not in :data:`REAL_FUNCTIONS`.
+
+        Linear in the plans' size: a node records at most one instruction
+        per child, or ``2 log2 |n| + 1`` for ``x**n``.
+        """
+        rec = _Recorder(dtype)
+        time = _Value(rec, 0)
+        try:
+            outputs = [rec.operand(_walk(_plan(root), lambda node, v: node._eval(v, time))) for root in roots]
+        except _Unreproducible:
+            return None
+        return _assemble(rec, outputs)
+
+    def run(self, times: NDArray, out: NDArray, columns: NDArray[np.int64]) -> None:
+        """Evaluate the trees at ``times`` into columns of ``out``, as numpy would.
+
+        Parameters
+        ----------
+        times : ndarray of float64 (or, for a complex tape, complex128), shape (n,)
+            C-contiguous.
+        out : ndarray of float64 or complex128, shape (n, c)
+            C-contiguous; ``out[:, columns[j]]`` receives tree ``j``.
+        columns : ndarray of int64, shape (r,)
+        """
+        self.vm(self.code, self.constants, self.n_slots, self.roots, columns, times, out)
+
+
+def _assemble(rec: _Recorder, roots: list[int]) -> Tape:
+    """Give every value a slot; a slot is reused once its value's last reader has run.
+
+    A destination is never one of its own operands, so the VM's loops do not alias.
+    """
+    end = len(rec.values)
+    last = {}
+    for i, (code, *args) in enumerate(rec.values):
+        if code is not None:
+            last.update(dict.fromkeys(args, i))
+    last.update(dict.fromkeys(roots, end))
+    constants = [i for i, value in enumerate(rec.values) if value[0] is None and i > 0]
+    slot = {0: 0, **{i: k + 1 for k, i in enumerate(constants)}}
+    n_slots, free, code_rows = len(slot), [], []
+    for i, (code, *args) in enumerate(rec.values):
+        if code is None:
+            continue
+        if free:
+            slot[i] = free.pop()
+        else:
+            slot[i], n_slots = n_slots, n_slots + 1
+        code_rows.append((code, slot[i], slot[args[0]], slot[args[1]]))
+        free.extend(slot[a] for a in set(args) if last[a] == i and rec.values[a][0] is not None)
+    return Tape(
+        code=np.array(code_rows, dtype=np.int64).reshape(-1, 4),
+        constants=np.array([rec.values[i][1] for i in constants], dtype=rec.dtype),
+        n_slots=n_slots,
+        roots=np.array([slot[r] for r in roots], dtype=np.int64),
+        vm=_compiled(rec.dtype),
+    )
+
+
+# -------------------------------------------------------------- element kernels
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """``a*b + c`` rounded once (llvm.fma)."""
+    sig = numba.float64(numba.float64, numba.float64, numba.float64)
+    return sig, lambda context, builder, signature, args: builder.fma(*args)
+
+
+def _libm_complex(name: str, arity: int) -> Callable:
+    """An intrinsic calling the C library's ``double complex name(double complex, ...)``.
+
+    A ``double complex`` argument or result travels as two doubles in the
+    floating-point registers on the platforms of :data:`COMPLEX`.
+    """
+
+    def codegen(context, builder, signature, args):
+        double = ir.DoubleType()
+        fnty = ir.FunctionType(ir.LiteralStructType([double, double]), [double] * (2 * arity))
+        fn = cgutils.get_or_insert_function(builder.module, fnty, name)
+        parts = []
+        for z in args:
+            z = context.make_complex(builder, numba.complex128, value=z)
+            parts += [z.real, z.imag]
+        res = builder.call(fn, parts)
+        out = context.make_complex(builder, numba.complex128)
+        out.real, out.imag = builder.extract_value(res, 0), builder.extract_value(res, 1)
+        return out._getvalue()
+
+    sig = numba.complex128(*[numba.complex128] * arity)
+
+    def unary(typingctx, z):
+        return sig, codegen
+
+    def binary(typingctx, z, w):
+        return sig, codegen
+
+    impl = unary if arity == 1 else binary
+    impl.__name__ = impl.__qualname__ = f"_{name}"
+    return intrinsic(impl)
+
+
+_csin, _ccos, _ctan, _cexp, _clog, _csqrt = (_libm_complex(f"c{n}", 1) for n in _UNARY)
+_cpow_libm = _libm_complex("cpow", 2)
+
+
+@register_jitable
+def _cmul_plain(a: complex, b: complex) -> complex:
+    return complex(a.real * b.real - a.imag * b.imag, a.real * b.imag + a.imag * b.real)
+
+
+@register_jitable
+def _cmul_fused(a: complex, b: complex) -> complex:
+    """numpy's SIMD complex product on FMA hardware (``a`` the first operand)."""
+    return complex(_fma(a.real, b.real, -(a.imag * b.imag)), _fma(a.real, b.imag, a.imag * b.real))
+
+
+@register_jitable
+def _cdiv(a: complex, b: complex) -> complex:
+    """numpy's complex division (Smith's method with a reciprocal)."""
+    ar, ai, br, bi = a.real, a.imag, b.real, b.imag
+    abs_br, abs_bi = abs(br), abs(bi)
+    if abs_br >= abs_bi:
+        if abs_br == 0 and abs_bi == 0:
+            return complex(ar / abs_br, ai / abs_bi)
+        rat = bi / br
+        scl = 1.0 / (br + bi * rat)
+        return complex((ar + ai * rat) * scl, (ai - ar * rat) * scl)
+    rat = br / bi
+    scl = 1.0 / (bi + br * rat)
+    return complex((ar * rat + ai) * scl, (ai * rat - ar) * scl)
+
+
+@register_jitable
+def _cpow(a: complex, b: complex) -> complex:
+    """numpy's ``npy_cpow``: small integer powers by unfused products, else ``cpow``."""
+    if b.real == 0 and b.imag == 0:
+        return complex(1.0, 0.0)
+    if a.real == 0 and a.imag == 0:
+        return complex(0.0, 0.0) if b.real > 0 else complex(np.nan, np.nan)
+    if b.imag == 0 and -100 < b.real < 100 and int(b.real) == b.real:
+        n = int(b.real)
+        if n == 1:
+            return a
+        if n == 2:
+            return _cmul_plain(a, a)
+        if n == 3:
+            return _cmul_plain(a, _cmul_plain(a, a))
+        n, mask, acc, p = abs(n), 1, complex(1.0, 0.0), a
+        while True:
+            if n & mask:
+                acc = _cmul_plain(acc, p)
+            mask <<= 1
+            if n < mask:
+                break
+            p = _cmul_plain(p, p)
+        return _cdiv(complex(1.0, 0.0), acc) if b.real < 0 else acc
+    return _cpow_libm(a, b)
+
+
+@register_jitable
+def _mul(a, b):
+    return a * b
+
+
+@register_jitable
+def _div(a, b):
+    return a / b
+
+
+@register_jitable
+def _pow(a, b):
+    return a ** b
+
+
+@register_jitable
+def _load_real(r, s, i):
+    return r[s, i]
+
+
+@register_jitable
+def _store_real(r, s, i, v):
+    r[s, i] = v
+
+
+@register_jitable
+def _load_complex(r, s, i):
+    return complex(r[2 * s, i], r[2 * s + 1, i])
+
+
+@register_jitable
+def _store_complex(r, s, i, v):
+    r[2 * s, i] = v.real
+    r[2 * s + 1, i] = v.imag
+
+
+# ------------------------------------------------------------------------ VM
+def _vm(code, constants, n_slots, roots, columns, t, out):
+    """Run ``code`` over ``t`` block by block; ``out[:, columns[j]]`` gets slot ``roots[j]``.
+
+    The element kernels (``mul`` … ``sqrt``) and the register layout
+    (``width``, ``load``, ``store``) are globals bound per kind by
+    :func:`_compiled`. A complex slot is two float64 rows (real, imaginary
+    parts) so that the loops vectorise; rows are indexed in two dimensions,
+    not through views, which would cost reference counting per instruction.
+    """
+    n = t.shape[0]
+    block = max(1, min(BLOCK, n))  # no larger than needed for a few points
+    r = np.empty((n_slots * width, block))  # noqa: F821
+    nc = constants.shape[0]
+    for c in range(nc):
+        for i in range(block):
+            store(r, 1 + c, i, constants[c])  # noqa: F821
+    for start in range(0, n, block):
+        m = min(block, n - start)
+        for i in range(m):
+            store(r, 0, i, t[start + i])  # noqa: F821
+        for k in range(code.shape[0]):
+            op, z, x, y = code[k, 0], code[k, 1], code[k, 2], code[k, 3]
+            if op == _ADD and 0 < y <= nc:  # x + constant (a sum's constant comes last)
+                b = load(r, y, 0)  # noqa: F821
+                for i in range(m):
+                    store(r, z, i, load(r, x, i) + b)  # noqa: F821
+            elif op == _ADD:
+                for i in range(m):
+                    store(r, z, i, load(r, x, i) + load(r, y, i))  # noqa: F821
+            elif op == _MUL and 0 < x <= nc:  # coefficient * product
+                a = load(r, x, 0)  # noqa: F821
+                for i in range(m):
+                    store(r, z, i, mul(a, load(r, y, i)))  # noqa: F821
+            elif op == _MUL:
+                for i in range(m):
+                    store(r, z, i, mul(load(r, x, i), load(r, y, i)))  # noqa: F821
+            elif op == _DIV:
+                for i in range(m):
+                    store(r, z, i, div(load(r, x, i), load(r, y, i)))  # noqa: F821
+            elif op == _POW:
+                for i in range(m):
+                    store(r, z, i, power(load(r, x, i), load(r, y, i)))  # noqa: F821
+            elif op == _SIN:
+                for i in range(m):
+                    store(r, z, i, sin(load(r, x, i)))  # noqa: F821
+            elif op == _COS:
+                for i in range(m):
+                    store(r, z, i, cos(load(r, x, i)))  # noqa: F821
+            elif op == _TAN:
+                for i in range(m):
+                    store(r, z, i, tan(load(r, x, i)))  # noqa: F821
+            elif op == _EXP:
+                for i in range(m):
+                    store(r, z, i, exp(load(r, x, i)))  # noqa: F821
+            elif op == _LOG:
+                for i in range(m):
+                    store(r, z, i, log(load(r, x, i)))  # noqa: F821
+            else:
+                for i in range(m):
+                    store(r, z, i, sqrt(load(r, x, i)))  # noqa: F821
+        for j in range(roots.shape[0]):
+            s, c = roots[j], columns[j]
+            for i in range(m):
+                out[start + i, c] = load(r, s, i)  # noqa: F821
+
+
+def _complex_products() -> str | None:
+    """How numpy rounds a complex product's real part ``ar*br - ai*bi``.
+
+    With ``x = 1 + 2**-30``, ``(x + xj)**2`` has real part ``x*x - x*x``: 0
+    when each product is rounded ("plain"), the rounding error ``2**-60`` of
+    ``x*x`` when the first product is fused with the subtraction ("fused",
+    numpy's SIMD kernel on FMA hardware); None for anything else.
+    """
+    x = 1.0 + 2.0**-30
+    z = np.full(16, complex(x, x))  # long enough for numpy's SIMD loop and its tail
+    real = (z * z).real
+    return "fused" if np.all(real == 2.0**-60) else "plain" if np.all(real == 0.0) else None
+
+
+def _libm_has_complex() -> bool:
+    """Whether the C library's complex functions can be called (and are registered for the JIT)."""
+    if sys.platform == "win32" or platform.machine().lower() not in ("x86_64", "amd64", "arm64", "aarch64"):
+        return False
+    name = ctypes.util.find_library("m")
+    if name is None or not all(hasattr(ctypes.CDLL(name), f"c{n}") for n in (*_UNARY, "pow")):
+        return False
+    llvmlite.binding.load_library_permanently(name)
+    return True
+
+
+def _numpy_rounds_like_libm(name: str) -> bool:
+    """Whether numpy's float64 ``name`` equals the C library's (Python's :mod:`math`) on probe values."""
+    x = np.concatenate([np.linspace(-40.0, 40.0, 801), np.geomspace(1e-8, 700.0, 200)])
+    x = np.abs(x) + 1e-3 if name in ("log", "pow") else x
+    with np.errstate(all="ignore"):
+        got = np.power(x, 1.37) if name == "pow" else getattr(np, name)(x)
+    want = [math.pow(v, 1.37) if name == "pow" else getattr(math, name)(v) for v in x.tolist()]
+    return got.tolist() == want
+
+
+_PRODUCTS = _complex_products()
+#: numpy fuses complex products (its SIMD kernel on FMA hardware); the VM follows.
+FUSED: bool = _PRODUCTS == "fused"
+#: Complex tapes can run here: the VM can call the C library's complex functions
+#: and numpy's complex products round in a way it reproduces.
+COMPLEX: bool = _PRODUCTS is not None and _libm_has_complex()
+#: Real functions (of sin, cos, tan, exp, log, pow) that numpy computes with the
+#: C library here, as the VM does; ``sqrt`` is exact in both.
+REAL_FUNCTIONS: frozenset[str] = frozenset(n for n in ("sin", "cos", "tan", "exp", "log", "pow")
+                                           if _numpy_rounds_like_libm(n))
+
+_KERNELS: dict[type, dict[str, Any]] = {
+    np.float64: dict(width=1, load=_load_real, store=_store_real, mul=_mul, div=_div, power=_pow,
+                     sin=math.sin, cos=math.cos, tan=math.tan, exp=math.exp, log=math.log, sqrt=math.sqrt),
+    np.complex128: dict(width=2, load=_load_complex, store=_store_complex,
+                        mul=_cmul_fused if FUSED else _cmul_plain, div=_cdiv, power=_cpow,
+                        sin=_csin, cos=_ccos, tan=_ctan, exp=_cexp, log=_clog, sqrt=_csqrt),
+}  # fmt: skip
+
+
+@functools.cache
+def _compiled(dtype: type) -> Callable:
+    """The VM for one kind, compiled once and cached on disk under a source digest."""
+    kind = f"{np.dtype(dtype).name}{'_fused' if dtype is np.complex128 and FUSED else ''}"
+    ns = {**vars(sys.modules[__name__]), **_KERNELS[dtype]}
+    fn = types.FunctionType(_vm.__code__, ns, "_vm")
+    fn.__qualname__ = f"tape_vm__{kind}__{_jit._tag(sys.modules[__name__], extra=kind)}"
+    return numba.njit(**_jit._OPTIONS)(fn)
