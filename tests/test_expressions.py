@@ -7,6 +7,7 @@ derivatives numerically.
 
 from __future__ import annotations
 
+import copy
 import pickle
 import re
 import subprocess
@@ -476,6 +477,22 @@ def test_stack_equals_its_columns_evaluated_one_by_one(tape, monkeypatch):
         _assert_same_bits(got, _numpy_path(lambda: stack(t), monkeypatch))
     with pytest.raises(ExpressionError, match="order"):
         Stack([(x, 0), (y, -1)], float)
+
+
+def test_trajectory_flag_and_pole_derivatives_equal_the_generic_stacking(tape, monkeypatch):
+    from varipole.poles import ExpressionPoles, PoleSchedule
+    from varipole.trajectories import ExpressionTrajectory, Trajectory
+
+    traj = ExpressionTrajectory("0.5*sin(2*pi*t/20) + t", "exp(-t)*sqrt(1 + t**2)")
+    poles = ExpressionPoles(["-(1 + 0.25*t) + (1 + 0.25*t)*I", "-(1 + 0.25*t) - (1 + 0.25*t)*I", "-2 - t/4"])
+    for t in [np.array(1.3), np.linspace(0.0, 20.0, 4097)]:
+        _assert_same_bits(traj.flag(t, 4), _numpy_path(lambda: Trajectory.flag(traj, t, 4), monkeypatch))
+        _assert_same_bits(poles.derivatives(t, 3),
+                          _numpy_path(lambda: PoleSchedule.derivatives(poles, t, 3), monkeypatch))
+        assert traj(t, 2).shape == t.shape + (2,) and poles(t, 1).shape == t.shape + (3,)
+    clone = pickle.loads(pickle.dumps(traj))  # the prepared stacks (interned nodes) are rebuilt
+    _assert_same_bits(clone.flag(t, 3), traj.flag(t, 3))
+    _assert_same_bits(copy.deepcopy(poles)(t, 1), poles(t, 1))
 
 
 def test_tape_recording_is_linear_in_the_plan(tape, monkeypatch):

@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .expressions import Expression
+    from .expressions import Expression, Stack
 
 
 def check_order(order: int) -> int:
@@ -48,11 +48,47 @@ def polyval(coeffs: NDArray, t: ArrayLike, order: int) -> NDArray:
     return out
 
 
-def stack_expressions(exprs: Sequence[Expression], t: ArrayLike, order: int, dtype: type) -> NDArray:
-    """Evaluate several expressions' ``order``-th derivatives, stacked on the last axis."""
-    order = check_order(order)
-    t = np.asarray(t, dtype=float)
-    out = np.empty(t.shape + (len(exprs),), dtype=dtype)
-    for i, e in enumerate(exprs):
-        out[..., i] = e(t, order)
-    return out
+class ExpressionStacks:
+    """Derivatives of fixed expressions, stacked: one prepared Stack per layout.
+
+    Parameters
+    ----------
+    exprs : sequence of Expression
+    dtype : type
+        ``float`` or ``complex``: the dtype of the results.
+    """
+
+    def __init__(self, exprs: Sequence[Expression], dtype: type) -> None:
+        self.exprs, self.dtype = tuple(exprs), dtype
+        self._stacks: dict[tuple[tuple[int, ...], bool], tuple[Stack, tuple[int, int]]] = {}
+
+    def __call__(self, t: ArrayLike, orders: tuple[int, ...], by_expression: bool = False) -> NDArray:
+        """The derivatives ``orders`` of every expression at ``t``.
+
+        Parameters
+        ----------
+        t : array_like, shape (...)
+        orders : tuple of int
+            Valid derivative orders (see :func:`check_order`).
+        by_expression : bool
+            Layout of the result.
+
+        Returns
+        -------
+        ndarray, shape (..., len(orders), n), or (..., n, len(orders)) by expression
+            ``out[..., a, i]`` (``out[..., i, a]``) is ``exprs[i](t, orders[a])``.
+        """
+        key = (orders, by_expression)
+        if key not in self._stacks:
+            from .expressions import Stack
+
+            pairs = [(e, k) for e in self.exprs for k in orders] if by_expression else \
+                [(e, k) for k in orders for e in self.exprs]
+            inner = (len(self.exprs), len(orders)) if by_expression else (len(orders), len(self.exprs))
+            self._stacks[key] = Stack(pairs, self.dtype), inner
+        stack, inner = self._stacks[key]
+        out = stack(t)
+        return out.reshape(out.shape[:-1] + inner)
+
+    def __reduce__(self) -> tuple:  # the prepared stacks hold interned nodes: rebuild them
+        return ExpressionStacks, (self.exprs, self.dtype)

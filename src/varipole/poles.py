@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._errors import ScenarioError
-from ._series import polyval, stack_expressions
+from ._series import ExpressionStacks, check_order, polyval
 
 __all__ = ["PoleSchedule", "ConstantPoles", "PolynomialPoles", "ExpressionPoles", "PoleScale", "LimitAwarePoles",
            "paper_poles"]
@@ -110,9 +110,14 @@ class ExpressionPoles(PoleSchedule):
         self.texts = tuple(texts)
         self.exprs = tuple(Expression(s, field=f"{field}[{i}]") for i, s in enumerate(self.texts))
         self.n = len(self.exprs)
+        self._stacks = ExpressionStacks(self.exprs, complex)
 
     def __call__(self, t: ArrayLike, order: int = 0) -> NDArray[np.complex128]:
-        return stack_expressions(self.exprs, t, order, complex)
+        return self._stacks(t, (check_order(order),))[..., 0, :]
+
+    def derivatives(self, t: ArrayLike, count: int) -> NDArray[np.complex128]:
+        """Derivatives ``0 … count-1``, shape ``(..., n, count)``, in one evaluation."""
+        return self._stacks(t, tuple(range(count)), by_expression=True)
 
     def __repr__(self) -> str:
         return f"ExpressionPoles({list(self.texts)!r})"

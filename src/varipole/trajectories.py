@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._errors import ScenarioError
-from ._series import polyval, stack_expressions
+from ._series import ExpressionStacks, check_order, polyval
 
 __all__ = ["Trajectory", "PolynomialTrajectory", "ExpressionTrajectory", "WaypointTrajectory", "paper_trajectory"]
 
@@ -91,9 +91,14 @@ class ExpressionTrajectory(Trajectory):
         for e in self.exprs:
             if e.is_complex:
                 raise ScenarioError(e.field, f"a trajectory must be real; got {e.text!r} (uses I).")
+        self._stacks = ExpressionStacks(self.exprs, float)
 
     def __call__(self, t: ArrayLike, order: int = 0) -> NDArray[np.float64]:
-        return stack_expressions(self.exprs, t, order, float)
+        return self._stacks(t, (check_order(order),))[..., 0, :]
+
+    def flag(self, t: ArrayLike, count: int) -> NDArray[np.float64]:
+        """Derivatives ``0 … count-1`` stacked: shape ``(..., count, 2)``, in one evaluation."""
+        return self._stacks(t, tuple(range(count)))
 
     def __repr__(self) -> str:
         return f"ExpressionTrajectory({self.texts[0]!r}, {self.texts[1]!r})"
