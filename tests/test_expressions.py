@@ -8,6 +8,7 @@ derivatives numerically.
 from __future__ import annotations
 
 import copy
+import math
 import pickle
 import re
 import subprocess
@@ -340,8 +341,8 @@ def _check_tape_against_numpy(expr, tape, monkeypatch):
 
 
 def _everything_taped(tape):
-    """Whether this machine's numpy uses only kernels the tape reproduces (see varipole._tape)."""
-    return tape.COMPLEX and tape.REAL_FUNCTIONS == {"sin", "cos", "tan", "exp", "log", "pow"}
+    """Whether the VM reproduces every numpy kernel on this machine (see varipole._tape.reproduced)."""
+    return tape.COMPLEX and all(tape.reproduced(kind) == set(tape._CHECKED) for kind in (np.float64, np.complex128))
 
 
 @pytest.mark.parametrize("text", TAPE_CORPUS)
@@ -427,7 +428,7 @@ def test_tape_runs_every_order_and_shape_with_the_same_contract(tape):
 
 
 def test_tape_threshold(tape, monkeypatch):
-    expr = Expression("t**2 + sin(t)")
+    expr = Expression("t**2 + 3*t")  # products and sums: reproduced everywhere
     expr(np.ones(0), 1)  # an empty array stays with numpy
     assert 1 not in expr._tapes
     monkeypatch.setattr(expressions, "TAPE_FROM", 10)
@@ -441,8 +442,8 @@ def test_tape_threshold(tape, monkeypatch):
 
 
 def test_tape_leaves_to_numpy_what_it_cannot_reproduce(tape, monkeypatch):
-    """Without libm-rounded real functions (numpy's SVML on AVX-512), trees using them stay on numpy."""
-    monkeypatch.setattr(tape, "REAL_FUNCTIONS", frozenset({"exp"}))
+    """Where numpy has its own kernels (SVML on AVX-512), trees using them stay with numpy."""
+    monkeypatch.setattr(tape, "reproduced", lambda dtype: frozenset({"mul", "div", "exp", "sqrt"}))
     t = np.linspace(0.1, 3.0, 300)
     for text, taped in [("sin(t) + t", False), ("t**1.5", False), ("exp(t)*t**2 + sqrt(t) + 1/t", True)]:
         expr = Expression(text)
@@ -450,6 +451,23 @@ def test_tape_leaves_to_numpy_what_it_cannot_reproduce(tape, monkeypatch):
         assert (expr._tapes[0] is not None) == taped
         stack = Stack([(expr, 0), (Expression("t + 1"), 1)], float)
         _assert_same_bits(stack(t), _numpy_path(lambda: stack(t), monkeypatch))
+
+
+def test_the_probe_accepts_the_kernels_numpy_shares_with_libm(tape):
+    """Where numpy's float64 function is the C library's (as Python's math is), the VM's passes too."""
+    import numba
+
+    if numba.config.USING_SVML:
+        pytest.skip("numba vectorises with SVML, not libm")
+    x = tape._probe_values(np.float64)
+    x = x[np.isfinite(x) & (x > 0) & (x < 700)]
+    for name in ("sin", "cos", "tan", "exp", "log", "pow"):
+        ours = np.power(x, 1.37) if name == "pow" else getattr(np, name)(x)
+        libm = [math.pow(v, 1.37) if name == "pow" else getattr(math, name)(v) for v in x.tolist()]
+        assert name in tape.reproduced(np.float64) or ours.tolist() != libm
+    assert {"mul", "div", "sqrt"} <= tape.reproduced(np.float64)
+    if tape.COMPLEX and tape._complex_products() is not None:
+        assert {"mul", "div"} <= tape.reproduced(np.complex128)
 
 
 def test_numpy_multiplies_complex_numbers_as_the_tape_assumes(tape):

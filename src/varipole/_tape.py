@@ -11,14 +11,15 @@ interpreter per kind (float64, complex128) runs any tape over blocks of
 :data:`BLOCK` times that stay in cache, one tight loop per instruction.
 
 The VM reproduces numpy's kernels, so results are bitwise identical to the
-numpy path: IEEE arithmetic; the C library's real functions and ``pow``
-(used by numpy unless it has its own SIMD kernels, e.g. SVML on AVX-512:
-probed at import, see :data:`REAL_FUNCTIONS`); its C99 complex functions,
-called directly as numpy does; numpy's complex division and small integer
-complex powers; complex products fused (FMA) exactly when numpy's are
-(:data:`FUSED`, probed at import); ``x ** 0.5`` as ``sqrt``, as numpy does.
-A tree that needs an operation the VM cannot reproduce here is not taped
-(:meth:`Tape.record` gives None) and stays with numpy.
+numpy path: IEEE arithmetic; the C library's real functions and ``pow``;
+its C99 complex functions, called directly as numpy does; numpy's complex
+division and small integer complex powers; complex products fused (FMA)
+exactly when numpy's are (:data:`FUSED`); ``x ** 0.5`` as ``sqrt``, as
+numpy does. Each kernel is checked against numpy on probe values when a VM
+is first used (:func:`reproduced`): one that differs here (numpy's own SIMD
+float64 functions, e.g. SVML on AVX-512; numba vectorising with SVML; other
+complex kernels) is not taped, and a tree that needs it stays with numpy
+(:meth:`Tape.record` gives None).
 
 Importing this module imports numba; :mod:`varipole.expressions` imports it
 only once the simulator has imported :mod:`varipole._jit`.
@@ -47,7 +48,7 @@ from numpy.typing import NDArray
 from . import _jit
 from .expressions import Node, _plan, _walk
 
-__all__ = ["BLOCK", "COMPLEX", "FUSED", "REAL_FUNCTIONS", "Tape"]
+__all__ = ["BLOCK", "COMPLEX", "FUSED", "Tape", "reproduced"]
 
 #: Times per block: the VM's registers (slots x BLOCK) stay in the L1/L2 cache.
 BLOCK = 256
@@ -55,7 +56,8 @@ BLOCK = 256
 # opcodes; an instruction is (opcode, destination slot, operand slot, operand slot)
 _ADD, _MUL, _DIV, _POW, _SIN, _COS, _TAN, _EXP, _LOG, _SQRT = range(10)
 _UNARY = {"sin": _SIN, "cos": _COS, "tan": _TAN, "exp": _EXP, "log": _LOG, "sqrt": _SQRT}
-_NAMES = {_POW: "pow", **{code: name for name, code in _UNARY.items()}}
+_CHECKED = {"mul": _MUL, "div": _DIV, "pow": _POW, **_UNARY}  # kernels checked against numpy (sums are exact)
+_NAMES = {code: name for name, code in _CHECKED.items()}
 
 
 # ------------------------------------------------------------------ recording
@@ -89,8 +91,7 @@ class _Recorder:
         return self._add((None, c.tobytes()), (None, c)).index  # bytes: keeps -0.0 apart
 
     def op(self, code: int, a: Any, b: Any = None) -> _Value:
-        if self.dtype is np.float64 and code in (_POW, _SIN, _COS, _TAN, _EXP, _LOG) \
-                and _NAMES[code] not in REAL_FUNCTIONS:
+        if code != _ADD and _NAMES[code] not in reproduced(self.dtype):
             raise _Unreproducible(_NAMES[code])
         a = self.operand(a)
         b = a if b is None else self.operand(b)
@@ -100,8 +101,10 @@ class _Recorder:
 class _Value:
     """Stand-in for an array in ``Node._eval``: its operations record instructions.
 
-    Operands keep numpy's order (``2.0 * x`` records ``MUL(2.0, x)``): complex
-    products are not commutative bit for bit when numpy fuses them.
+    Only the operations ``_eval`` performs are defined, so a new one fails
+    loudly instead of being recorded wrongly. Operands keep numpy's order
+    (``2.0 * x`` records ``MUL(2.0, x)``): complex products are not
+    commutative bit for bit when numpy fuses them.
     """
 
     __slots__ = ("rec", "index")
@@ -109,11 +112,8 @@ class _Value:
     def __init__(self, rec: _Recorder, index: int) -> None:
         self.rec, self.index = rec, index
 
-    def __add__(self, other: Any) -> _Value:
+    def __add__(self, other: Any) -> _Value:  # a sum's constant comes last: no __radd__
         return self.rec.op(_ADD, self, other)
-
-    def __radd__(self, other: Any) -> _Value:
-        return self.rec.op(_ADD, other, self)
 
     def __mul__(self, other: Any) -> _Value:
         return self.rec.op(_MUL, self, other)
@@ -121,10 +121,7 @@ class _Value:
     def __rmul__(self, other: Any) -> _Value:
         return self.rec.op(_MUL, other, self)
 
-    def __truediv__(self, other: Any) -> _Value:
-        return self.rec.op(_DIV, self, other)
-
-    def __rtruediv__(self, other: Any) -> _Value:
+    def __rtruediv__(self, other: Any) -> _Value:  # the only quotient is 1.0 / x
         return self.rec.op(_DIV, other, self)
 
     def __pow__(self, other: Any) -> _Value:
@@ -180,7 +177,7 @@ class Tape:
         Returns
         -------
         Tape or None
-            None when a tree needs a real function not in :data:`REAL_FUNCTIONS`.
+            None when a tree needs an operation not :func:`reproduced` here.
 
         Linear in the plans' size: a node records at most one instruction
         per child, or ``2 log2 |n| + 1`` for ``x**n``.
@@ -466,26 +463,63 @@ def _libm_has_complex() -> bool:
     return True
 
 
-def _numpy_rounds_like_libm(name: str) -> bool:
-    """Whether numpy's float64 ``name`` equals the C library's (Python's :mod:`math`) on probe values."""
-    x = np.concatenate([np.linspace(-40.0, 40.0, 801), np.geomspace(1e-8, 700.0, 200)])
-    x = np.abs(x) + 1e-3 if name in ("log", "pow") else x
-    with np.errstate(all="ignore"):
-        got = np.power(x, 1.37) if name == "pow" else getattr(np, name)(x)
-    want = [math.pow(v, 1.37) if name == "pow" else getattr(math, name)(v) for v in x.tolist()]
-    return got.tolist() == want
-
-
-_PRODUCTS = _complex_products()
 #: numpy fuses complex products (its SIMD kernel on FMA hardware); the VM follows.
-FUSED: bool = _PRODUCTS == "fused"
-#: Complex tapes can run here: the VM can call the C library's complex functions
-#: and numpy's complex products round in a way it reproduces.
-COMPLEX: bool = _PRODUCTS is not None and _libm_has_complex()
-#: Real functions (of sin, cos, tan, exp, log, pow) that numpy computes with the
-#: C library here, as the VM does; ``sqrt`` is exact in both.
-REAL_FUNCTIONS: frozenset[str] = frozenset(n for n in ("sin", "cos", "tan", "exp", "log", "pow")
-                                           if _numpy_rounds_like_libm(n))
+FUSED: bool = _complex_products() == "fused"
+#: Complex tapes can run here: the VM can call the C library's complex functions.
+COMPLEX: bool = _libm_has_complex()
+
+
+def _probe_values(dtype: type) -> NDArray:
+    """Arguments on which :func:`reproduced` compares the VM's kernels with numpy's, shape (n,)."""
+    rng = np.random.default_rng(20261213)
+    scales = 10.0 ** rng.integers(-6, 3, size=(2, 600))
+    special = [0.0, -0.0, np.inf, -np.inf, np.nan, 1.0, -1.0, 1e-310]
+    x = np.concatenate([np.linspace(-40.0, 40.0, 801), rng.standard_normal(600) * scales[0], special])
+    if dtype is np.float64:
+        return x
+    z = x.astype(np.complex128)
+    z.imag = np.concatenate([rng.standard_normal(1401) * np.resize(scales[1], 1401), special[::-1]])
+    return z
+
+
+@functools.cache
+def reproduced(dtype: type) -> frozenset[str]:
+    """The kernels (of :data:`_CHECKED`) whose VM results equal numpy's bit for bit here.
+
+    Checked once per kind, on first use: the VM runs each operation on probe
+    values (``c * x``, ``x * x``, ``1 / x``, ``x ** c``, ``c ** x``,
+    ``sin(x)`` …), with the operand forms tapes use, and its results are
+    compared with numpy's; NaN payloads are free.
+
+    Parameters
+    ----------
+    dtype : {numpy.float64, numpy.complex128}
+    """
+    x = _probe_values(dtype)
+    c = dtype(1.37 if dtype is np.float64 else 0.3 - 0.7j)
+    with np.errstate(all="ignore"):
+        cases = {  # name: [(instruction on slots x=0, c=1, 1.0=2; numpy's result)]
+            "mul": [((_MUL, 1, 0), c.item() * x), ((_MUL, 0, 0), x * x)],
+            "div": [((_DIV, 2, 0), 1.0 / x)],
+            "pow": [((_POW, 0, 1), x ** c.item()), ((_POW, 1, 0), c.item() ** x)],
+            **{name: [((code, 0, 0), getattr(np, name)(x))] for name, code in _UNARY.items()},
+        }
+    flat = [(name, op, want) for name, pairs in cases.items() for op, want in pairs]
+    code = np.array([(op, 3 + j, a, b) for j, (_, (op, a, b), _) in enumerate(flat)], dtype=np.int64)
+    columns = np.arange(len(flat), dtype=np.int64)
+    tape = Tape(code, np.array([c, 1.0], dtype=dtype), 3 + len(flat), 3 + columns, _compiled(dtype))
+    out = np.empty((x.size, len(flat)), dtype=dtype)
+    tape.run(x, out, columns)
+    wrong = {name for j, (name, _, want) in enumerate(flat) if not _same_bits(out[:, j].copy(), want)}
+    return frozenset(cases) - wrong
+
+
+def _same_bits(a: NDArray, b: NDArray) -> bool:
+    """Equal bit for bit, any NaN matching any NaN; shape (n,) each, C-contiguous."""
+    a, b = a.view(np.float64), b.view(np.float64)
+    nan = np.isnan(a)
+    return bool(np.array_equal(nan, np.isnan(b)) and np.array_equal(a[~nan].view(np.int64), b[~nan].view(np.int64)))
+
 
 _KERNELS: dict[type, dict[str, Any]] = {
     np.float64: dict(width=1, load=_load_real, store=_store_real, mul=_mul, div=_div, power=_pow,
