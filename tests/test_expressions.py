@@ -286,7 +286,7 @@ TAPE_CORPUS = [case[0] for case in SYMPY_CASES] + FD_TEXTS + [
     "t**3 - t", "2*pi", "I*t + 1", "3*I", "t", "log(t) + sqrt(t)", "sqrt(t) + 2*I", "t**0.5 - t**-0.5",
     "2**t + t**t", "(t + I)**-3 - 1/(t - 3)", "t**(2 + 0*I) + t**I", "tan(t)**2 - cos(t/3 + I)",
     "exp(-t)*(t - 1)**-4", "(1 - 2*I)**t + sqrt(t - I)", "-(1 + 0.25*t) - (1 + 0.25*t)*I", "-2 - 0.25*t",
-    "3.75e-4*t**3 - 1.125e-2*t**2 + 0.15*t", "0*t + 1", "-0.0*t",
+    "3.75e-4*t**3 - 1.125e-2*t**2 + 0.15*t", "0*t + 1", "-0.0*t", "sin(3*t) + 3*t", "exp(2*I*t) + 2*I*t - 1",
 ]
 TAPE_ORDERS = range(5)
 
@@ -485,8 +485,9 @@ def test_stack_equals_its_columns_evaluated_one_by_one(tape, monkeypatch):
     x, y = Expression("3.75e-4*t**3 - 1.125e-2*t**2 + 0.15*t"), Expression("-3e-4*t**3 + 9e-3*t**2")
     rho, sigma = Expression("-(1 + 0.25*t) + (1 + 0.25*t)*I"), Expression("-2 - 0.25*t")
     t = np.linspace(0.0, 20.0, 1001).reshape(7, 143)
+    shared = [(Expression("2*t"), 0), (Expression("2*t + 1"), 0)]  # a product both a result and a term
     for pairs, dtype in [([(x, 0), (y, 0), (x, 2), (y, 1), (x, 7)], float),
-                         ([(rho, 0), (sigma, 0), (rho, 1), (sigma, 1), (x, 3)], complex)]:
+                         ([(rho, 0), (sigma, 0), (rho, 1), (sigma, 1), (x, 3)], complex), (shared, float)]:
         stack = Stack(pairs, dtype)
         got = stack(t)
         assert got.shape == t.shape + (len(pairs),) and got.dtype == np.dtype(dtype)

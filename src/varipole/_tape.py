@@ -27,6 +27,7 @@ only once the simulator has imported :mod:`varipole._jit`.
 
 from __future__ import annotations
 
+import collections
 import ctypes
 import ctypes.util
 import functools
@@ -53,8 +54,8 @@ __all__ = ["BLOCK", "COMPLEX", "FUSED", "Tape", "reproduced"]
 #: Times per block: the VM's registers (slots x BLOCK) stay in the L1/L2 cache.
 BLOCK = 256
 
-# opcodes; an instruction is (opcode, destination slot, operand slot, operand slot)
-_ADD, _MUL, _DIV, _POW, _SIN, _COS, _TAN, _EXP, _LOG, _SQRT = range(10)
+# opcodes; an instruction is (opcode, destination slot, operand slots x, y, w)
+_ADD, _MUL, _DIV, _POW, _SIN, _COS, _TAN, _EXP, _LOG, _SQRT, _MULADD, _MULADDC = range(12)
 _UNARY = {"sin": _SIN, "cos": _COS, "tan": _TAN, "exp": _EXP, "log": _LOG, "sqrt": _SQRT}
 _CHECKED = {"mul": _MUL, "div": _DIV, "pow": _POW, **_UNARY}  # kernels checked against numpy (sums are exact)
 _NAMES = {code: name for name, code in _CHECKED.items()}
@@ -147,8 +148,9 @@ class Tape:
 
     Attributes
     ----------
-    code : ndarray of int64, shape (n, 4)
-        Instructions ``(opcode, destination, a, b)``, by slot.
+    code : ndarray of int64, shape (n, 5)
+        Instructions ``(opcode, destination, x, y, w)``, by slot; ``x + y``,
+        ``x * y`` …, ``f(x)``, and ``w + x*y``, ``x*y + w`` for a sum's term.
     constants : ndarray, shape (k,)
         Held in slots ``1 … k`` (slot 0 holds ``t``); float64 or complex128.
     n_slots : int
@@ -204,32 +206,60 @@ class Tape:
         self.vm(self.code, self.constants, self.n_slots, self.roots, columns, times, out)
 
 
+def _fuse(values: list[tuple], roots: list[int]) -> list[tuple | None]:
+    """Each sum's term ``w + c*y`` or ``c*y + d`` (``c``, ``d`` constants) as one instruction.
+
+    Still two roundings, in numpy's order, so no result changes; the product,
+    read by the sum alone, is no longer stored and loaded. Returns ``values``
+    with the sums fused and their products replaced by None.
+    """
+    uses = collections.Counter(a for code, *args in values if code is not None for a in set(args))
+    uses.update(roots)
+
+    def product(v: int) -> bool:  # a constant times a value, read once
+        code, *args = values[v]
+        return code == _MUL and args[0] > 0 and values[args[0]][0] is None and uses[v] == 1
+
+    fused = list(values)
+    for i, (code, *args) in enumerate(values):
+        if code != _ADD:
+            continue
+        w, p = args
+        if product(p):
+            fused[i], fused[p] = (_MULADD, *values[p][1:], w), None
+        elif product(w) and p > 0 and values[p][0] is None:
+            fused[i], fused[w] = (_MULADDC, *values[w][1:], p), None
+    return fused
+
+
 def _assemble(rec: _Recorder, roots: list[int]) -> Tape:
     """Give every value a slot; a slot is reused once its value's last reader has run.
 
     A destination is never one of its own operands, so the VM's loops do not alias.
     """
-    end = len(rec.values)
+    values = _fuse(rec.values, roots)
     last = {}
-    for i, (code, *args) in enumerate(rec.values):
-        if code is not None:
-            last.update(dict.fromkeys(args, i))
-    last.update(dict.fromkeys(roots, end))
-    constants = [i for i, value in enumerate(rec.values) if value[0] is None and i > 0]
+    for i, value in enumerate(values):
+        if value is not None and value[0] is not None:
+            last.update(dict.fromkeys(value[1:], i))
+    last.update(dict.fromkeys(roots, len(values)))
+    constants = [i for i, value in enumerate(values) if i > 0 and value is not None and value[0] is None]
     slot = {0: 0, **{i: k + 1 for k, i in enumerate(constants)}}
     n_slots, free, code_rows = len(slot), [], []
-    for i, (code, *args) in enumerate(rec.values):
-        if code is None:
+    for i, value in enumerate(values):
+        if value is None or value[0] is None:
             continue
+        code, *args = value
         if free:
             slot[i] = free.pop()
         else:
             slot[i], n_slots = n_slots, n_slots + 1
-        code_rows.append((code, slot[i], slot[args[0]], slot[args[1]]))
-        free.extend(slot[a] for a in set(args) if last[a] == i and rec.values[a][0] is not None)
+        operands = [slot[a] for a in args]
+        code_rows.append((code, slot[i], *operands, *operands[-1:] * (3 - len(operands))))
+        free.extend(slot[a] for a in set(args) if last[a] == i and values[a][0] is not None)
     return Tape(
-        code=np.array(code_rows, dtype=np.int64).reshape(-1, 4),
-        constants=np.array([rec.values[i][1] for i in constants], dtype=rec.dtype),
+        code=np.array(code_rows, dtype=np.int64).reshape(-1, 5),
+        constants=np.array([values[i][1] for i in constants], dtype=rec.dtype),
         n_slots=n_slots,
         roots=np.array([slot[r] for r in roots], dtype=np.int64),
         vm=_compiled(rec.dtype),
@@ -393,8 +423,16 @@ def _vm(code, constants, n_slots, roots, columns, t, out):
         for i in range(m):
             store(r, 0, i, t[start + i])  # noqa: F821
         for k in range(code.shape[0]):
-            op, z, x, y = code[k, 0], code[k, 1], code[k, 2], code[k, 3]
-            if op == _ADD and 0 < y <= nc:  # x + constant (a sum's constant comes last)
+            op, z, x, y, w = code[k, 0], code[k, 1], code[k, 2], code[k, 3], code[k, 4]
+            if op == _MULADD:  # w + c*y
+                a = load(r, x, 0)  # noqa: F821
+                for i in range(m):
+                    store(r, z, i, load(r, w, i) + mul(a, load(r, y, i)))  # noqa: F821
+            elif op == _MULADDC:  # c*y + d
+                a, b = load(r, x, 0), load(r, w, 0)  # noqa: F821
+                for i in range(m):
+                    store(r, z, i, mul(a, load(r, y, i)) + b)  # noqa: F821
+            elif op == _ADD and 0 < y <= nc:  # x + constant (a sum's constant comes last)
                 b = load(r, y, 0)  # noqa: F821
                 for i in range(m):
                     store(r, z, i, load(r, x, i) + b)  # noqa: F821
@@ -432,7 +470,16 @@ def _vm(code, constants, n_slots, roots, columns, t, out):
             else:
                 for i in range(m):
                     store(r, z, i, sqrt(load(r, x, i)))  # noqa: F821
-        for j in range(roots.shape[0]):
+        quads = roots.shape[0] - roots.shape[0] % 4
+        for j in range(0, quads, 4):  # strided stores cost most: four columns per pass
+            s0, s1, s2, s3 = roots[j], roots[j + 1], roots[j + 2], roots[j + 3]
+            c0, c1, c2, c3 = columns[j], columns[j + 1], columns[j + 2], columns[j + 3]
+            for i in range(m):
+                out[start + i, c0] = load(r, s0, i)  # noqa: F821
+                out[start + i, c1] = load(r, s1, i)  # noqa: F821
+                out[start + i, c2] = load(r, s2, i)  # noqa: F821
+                out[start + i, c3] = load(r, s3, i)  # noqa: F821
+        for j in range(quads, roots.shape[0]):
             s, c = roots[j], columns[j]
             for i in range(m):
                 out[start + i, c] = load(r, s, i)  # noqa: F821
@@ -505,7 +552,7 @@ def reproduced(dtype: type) -> frozenset[str]:
             **{name: [((code, 0, 0), getattr(np, name)(x))] for name, code in _UNARY.items()},
         }
     flat = [(name, op, want) for name, pairs in cases.items() for op, want in pairs]
-    code = np.array([(op, 3 + j, a, b) for j, (_, (op, a, b), _) in enumerate(flat)], dtype=np.int64)
+    code = np.array([(op, 3 + j, a, b, b) for j, (_, (op, a, b), _) in enumerate(flat)], dtype=np.int64)
     columns = np.arange(len(flat), dtype=np.int64)
     tape = Tape(code, np.array([c, 1.0], dtype=dtype), 3 + len(flat), 3 + columns, _compiled(dtype))
     out = np.empty((x.size, len(flat)), dtype=dtype)
