@@ -308,10 +308,11 @@ def _tape_times(tape):
     return [np.array(0.7), np.linspace(-1.5, 2.0, 7), np.linspace(-3.0, 3.0, 15).reshape(3, 5), long]
 
 
-def _numpy_path(call, monkeypatch):
+def _numpy_path(monkeypatch, f, *args):
+    """``f(*args)`` with the tape off."""
     with monkeypatch.context() as m:
         m.setattr(expressions, "TAPE_FROM", sys.maxsize)
-        return call()
+        return f(*args)
 
 
 def _assert_same_bits(got, want):
@@ -332,7 +333,7 @@ def _check_tape_against_numpy(expr, tape, monkeypatch):
             continue
         for t in _tape_times(tape):
             got = expr(t, k)
-            want = _numpy_path(lambda: expr(t, k), monkeypatch)
+            want = _numpy_path(monkeypatch, expr, t, k)
             _assert_same_bits(got, want)
         checked.add(k)
         if expr._tapes[k] is not None:
@@ -400,7 +401,7 @@ def test_tape_equals_numpy_at_special_complex_points(text, tape, monkeypatch):
                   complex(3, inf), complex(inf, -0.0), complex(nan, 1), 0.5 - 0j, -1.5 - 2j] * 3)
     expr = Expression(text)
     for k in range(3):
-        _assert_same_bits(expr(t, k), _numpy_path(lambda: expr(t, k), monkeypatch))
+        _assert_same_bits(expr(t, k), _numpy_path(monkeypatch, expr, t, k))
     assert expr._tapes[2] is not None or not tape.COMPLEX
 
 
@@ -447,10 +448,10 @@ def test_tape_leaves_to_numpy_what_it_cannot_reproduce(tape, monkeypatch):
     t = np.linspace(0.1, 3.0, 300)
     for text, taped in [("sin(t) + t", False), ("t**1.5", False), ("exp(t)*t**2 + sqrt(t) + 1/t", True)]:
         expr = Expression(text)
-        _assert_same_bits(expr(t), _numpy_path(lambda: expr(t), monkeypatch))
+        _assert_same_bits(expr(t), _numpy_path(monkeypatch, expr, t))
         assert (expr._tapes[0] is not None) == taped
         stack = Stack([(expr, 0), (Expression("t + 1"), 1)], float)
-        _assert_same_bits(stack(t), _numpy_path(lambda: stack(t), monkeypatch))
+        _assert_same_bits(stack(t), _numpy_path(monkeypatch, stack, t))
 
 
 def test_the_probe_accepts_the_kernels_numpy_shares_with_libm(tape):
@@ -492,8 +493,8 @@ def test_stack_equals_its_columns_evaluated_one_by_one(tape, monkeypatch):
         got = stack(t)
         assert got.shape == t.shape + (len(pairs),) and got.dtype == np.dtype(dtype)
         for j, (e, k) in enumerate(pairs):
-            _assert_same_bits(got[..., j], _numpy_path(lambda: e(t, k), monkeypatch).astype(dtype))
-        _assert_same_bits(got, _numpy_path(lambda: stack(t), monkeypatch))
+            _assert_same_bits(got[..., j], _numpy_path(monkeypatch, e, t, k).astype(dtype))
+        _assert_same_bits(got, _numpy_path(monkeypatch, stack, t))
     with pytest.raises(ExpressionError, match="order"):
         Stack([(x, 0), (y, -1)], float)
 
@@ -505,9 +506,9 @@ def test_trajectory_flag_and_pole_derivatives_equal_the_generic_stacking(tape, m
     traj = ExpressionTrajectory("0.5*sin(2*pi*t/20) + t", "exp(-t)*sqrt(1 + t**2)")
     poles = ExpressionPoles(["-(1 + 0.25*t) + (1 + 0.25*t)*I", "-(1 + 0.25*t) - (1 + 0.25*t)*I", "-2 - t/4"])
     for t in [np.array(1.3), np.linspace(0.0, 20.0, 4097)]:
-        _assert_same_bits(traj.flag(t, 4), _numpy_path(lambda: Trajectory.flag(traj, t, 4), monkeypatch))
+        _assert_same_bits(traj.flag(t, 4), _numpy_path(monkeypatch, Trajectory.flag, traj, t, 4))
         _assert_same_bits(poles.derivatives(t, 3),
-                          _numpy_path(lambda: PoleSchedule.derivatives(poles, t, 3), monkeypatch))
+                          _numpy_path(monkeypatch, PoleSchedule.derivatives, poles, t, 3))
         assert traj(t, 2).shape == t.shape + (2,) and poles(t, 1).shape == t.shape + (3,)
     clone = pickle.loads(pickle.dumps(traj))  # the prepared stacks (interned nodes) are rebuilt
     _assert_same_bits(clone.flag(t, 3), traj.flag(t, 3))
@@ -527,7 +528,7 @@ def test_tape_recording_is_linear_in_the_plan(tape, monkeypatch):
     assert len(program.code) <= operands + 13 * len(plan)
     assert elapsed < 3e-5 * operands + 0.5  # about 5 us per operand here
     t = np.linspace(0.0, 1.0, 300)
-    _assert_same_bits(expr(t, 4), _numpy_path(lambda: expr(t, 4), monkeypatch))
+    _assert_same_bits(expr(t, 4), _numpy_path(monkeypatch, expr, t, 4))
 
 
 def test_evaluating_does_not_import_numba():

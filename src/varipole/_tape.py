@@ -35,8 +35,9 @@ import math
 import platform
 import sys
 import types
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import llvmlite.binding
 import numba
@@ -108,7 +109,7 @@ class _Value:
     commutative bit for bit when numpy fuses them.
     """
 
-    __slots__ = ("rec", "index")
+    __slots__ = ("index", "rec")
 
     def __init__(self, rec: _Recorder, index: int) -> None:
         self.rec, self.index = rec, index
@@ -569,11 +570,12 @@ def _same_bits(a: NDArray, b: NDArray) -> bool:
 
 
 _KERNELS: dict[type, dict[str, Any]] = {
-    np.float64: dict(width=1, load=_load_real, store=_store_real, mul=_mul, div=_div, power=_pow,
-                     sin=math.sin, cos=math.cos, tan=math.tan, exp=math.exp, log=math.log, sqrt=math.sqrt),
-    np.complex128: dict(width=2, load=_load_complex, store=_store_complex,
-                        mul=_cmul_fused if FUSED else _cmul_plain, div=_cdiv, power=_cpow,
-                        sin=_csin, cos=_ccos, tan=_ctan, exp=_cexp, log=_clog, sqrt=_csqrt),
+    np.float64: {"width": 1, "load": _load_real, "store": _store_real, "mul": _mul, "div": _div, "power": _pow,
+                 "sin": math.sin, "cos": math.cos, "tan": math.tan, "exp": math.exp, "log": math.log,
+                 "sqrt": math.sqrt},
+    np.complex128: {"width": 2, "load": _load_complex, "store": _store_complex,
+                    "mul": _cmul_fused if FUSED else _cmul_plain, "div": _cdiv, "power": _cpow,
+                    "sin": _csin, "cos": _ccos, "tan": _ctan, "exp": _cexp, "log": _clog, "sqrt": _csqrt},
 }  # fmt: skip
 
 
