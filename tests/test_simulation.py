@@ -159,6 +159,53 @@ def test_numba_stages_turning_beyond_the_small_angle_agree_with_numpy(tmp_path, 
     np.testing.assert_allclose(runs[0].y, runs[1].y, rtol=0, atol=BACKEND_TOL)
 
 
+def test_overlapped_integrates_on_the_worker_while_the_next_reference_is_prepared():
+    import threading
+
+    from varipole.simulation import _overlapped
+
+    where = {}
+
+    def integrate():
+        where["integrate"] = threading.current_thread().name
+        return "state", -1
+
+    def prepare():
+        where["prepare"] = threading.current_thread().name
+        return "next"
+
+    assert _overlapped(integrate, prepare) == ("state", -1, "next")
+    assert where["integrate"].startswith("varipole-rk4") and where["prepare"] == threading.current_thread().name
+
+
+def test_overlapped_reports_an_earlier_blow_up_before_a_later_reference_error():
+    from varipole.simulation import _overlapped
+
+    def later_fails():
+        raise ArithmeticError("a later time's reference")
+
+    with pytest.raises(ArithmeticError, match="later time"):
+        _overlapped(lambda: ("state", -1), later_fails)  # the chunk was finite: the later error stands
+    assert _overlapped(lambda: ("state", 7), later_fails) == ("state", 7, None)  # the blow-up came first
+
+
+def test_compiled_runs_overlap_their_chunks_and_agree_with_one_chunk(oracle, monkeypatch):
+    """Several chunks (the reference of each next one computed during the loop) against a single chunk."""
+    import varipole.simulation as simulation
+
+    sc = _short_scenario(oracle, "kinematic", duration=3.0)
+    plant, ctrl = sc.plant(), sc.controller()
+    y0, c0 = sc.initial_state()
+    one = simulate(plant, ctrl, y0, c0, duration=3.0, sample_dt=0.05, backend="numba")
+    monkeypatch.setattr(simulation, "CHUNK_STEPS", 250)  # 12 chunks
+    calls = []
+    real = simulation._overlapped
+    monkeypatch.setattr(simulation, "_overlapped", lambda *a: calls.append(1) or real(*a))
+    many = simulate(plant, ctrl, y0, c0, duration=3.0, sample_dt=0.05, backend="numba")
+    assert len(calls) == 11
+    np.testing.assert_array_equal(many.y, one.y)
+
+
 def test_stage_rotation_is_libm_to_an_ulp():
     """The Taylor rotation of the compiled stages against numpy's cos and sin over |d| <= SMALL_ANGLE."""
     from varipole._jit import SMALL_ANGLE, _rotation

@@ -238,7 +238,8 @@ def _loop(law: Callable, rhs: Callable, parallel: bool) -> Callable:
         digest = _tag(*mods, sys.modules[__name__], extra=f"{parallel}|{BLOCK}|{SMALL_ANGLE}")
         names = "__".join(k.replace(".", "_") for k in key[:2])
         fn.__qualname__ = f"rk4__{names}__{'parallel' if parallel else 'serial'}__{digest}"
-        _LOOPS[key] = numba.njit(parallel=parallel, **_OPTIONS)(fn)
+        # serial loops release the GIL: the simulator computes the next chunk's reference meanwhile
+        _LOOPS[key] = numba.njit(parallel=parallel, nogil=not parallel, **_OPTIONS)(fn)
     return _LOOPS[key]
 
 
@@ -247,7 +248,11 @@ PARALLEL_FROM = 64
 
 
 def rk4_runner(plant, controller, shape: tuple[int, ...]):
-    """A runner with the contract of ``simulation._kernel_runner``, compiled."""
+    """A runner with the contract of ``simulation._kernel_runner``, compiled.
+
+    A serial runner (fewer than :data:`PARALLEL_FROM` robots) releases the
+    GIL while it integrates and says so in its ``releases_gil`` attribute.
+    """
     pc, pp = controller.kernel_params, plant.kernel_params
     ny = plant.n_state
     ns = shape[-1]
@@ -264,6 +269,7 @@ def rk4_runner(plant, controller, shape: tuple[int, ...]):
         failed = bad[bad >= 0]
         return s.reshape(shape), int(failed.min()) if failed.size else -1
 
+    run.releases_gil = batch < PARALLEL_FROM  # type: ignore[attr-defined]
     return run
 
 

@@ -18,6 +18,7 @@ shape ``(..., T, n)``, time the last axis before the components.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -160,19 +161,56 @@ def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto"):
     out[0] = s0
     s = s0
     chunk = max(1, CHUNK_STEPS // stride) * stride
-    step = 0
-    while step < steps:
+    starts = range(0, steps, chunk)
+
+    def reference(step: int) -> Array:
         n = min(chunk, steps - step)
-        ref = controller.reference(t0 + (step + 0.5 * np.arange(2 * n + 1)) * dt)
-        s, bad = runner(ref, s, dt, n, stride, out[step // stride + 1 : (step + n) // stride + 1])
+        return controller.reference(t0 + (step + 0.5 * np.arange(2 * n + 1)) * dt)
+
+    ref = reference(0)
+    for i, step in enumerate(starts):
+        n = min(chunk, steps - step)
+        rows = out[step // stride + 1 : (step + n) // stride + 1]
+        later = starts[i + 1] if i + 1 < len(starts) else None
+        if later is not None and getattr(runner, "releases_gil", False):
+            # the compiled loop integrates this chunk while this thread computes the next reference
+            s, bad, ref = _overlapped(functools.partial(runner, ref, s, dt, n, stride, rows),
+                                      functools.partial(reference, later))  # fmt: skip
+        else:
+            s, bad = runner(ref, s, dt, n, stride, rows)
+            ref = None if later is None else reference(later)
         if bad >= 0:
             k = step + bad
             raise SimulationError(
                 f"the closed loop became non-finite between t = {t0 + (k - stride) * dt:.6g} s "
                 f"and t = {t0 + k * dt:.6g} s (a singular law, e.g. zero speed?)"
             )
-        step += n
     return out, 4 * steps
+
+
+_WORKER: list[Any] = []  # one thread for the compiled loops, created on first use
+
+
+def _overlapped(integrate: Callable[[], tuple], prepare: Callable[[], Array]) -> tuple:
+    """``integrate()`` on the worker thread while ``prepare()`` runs here: ``(*integrate(), prepare())``.
+
+    An error of ``prepare`` (a later time's reference) is raised only after
+    the integration ended and was found finite, so errors keep their order
+    in time.
+    """
+    if not _WORKER:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _WORKER.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="varipole-rk4"))
+    future = _WORKER[0].submit(integrate)
+    try:
+        nxt = prepare()
+    except BaseException:
+        s, bad = future.result()
+        if bad >= 0:
+            return s, bad, None
+        raise
+    return (*future.result(), nxt)
 
 
 def _select_backend(plant, controller, s0, steps, backend):
