@@ -26,9 +26,9 @@ Uniform signatures, so simulation code can compose any pair:
 
 Every built-in plant has its heading at ``y[HEADING]``, and ``cs`` is
 :func:`heading` of ``y``: ``(cos θ, sin θ)``, computed once by the caller
-for the law and the plant of one evaluation. The compiled RK4 loop gets
-them at the inner stages from the step's own by the angle-addition
-formulas (:mod:`varipole._jit`), instead of four sines and cosines per stage.
+for the law and the plant of one evaluation. The compiled RK4 loop calls
+cos and sin once per step and gets the inner stages' values from the step's
+by the angle-addition formulas (:mod:`varipole._jit`).
 """
 
 from __future__ import annotations
