@@ -1,0 +1,90 @@
+"""The number rules, written once: what a real, a positive or a whole number is.
+
+Every check of a user-supplied number (a scenario key, a keyword of the
+Python API, a command-line option) goes through these functions, so the rule
+and the message are the same everywhere: the message names the field, the
+rule and what was received, e.g. "`robot.mass`: must be positive and finite;
+got -1.0."
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Any
+
+import numpy as np
+
+from ._errors import ScenarioError
+
+__all__ = ["real", "whole", "describe"]
+
+
+def describe(value: Any) -> str:
+    """What was received, for a message: the type and a short repr."""
+    if isinstance(value, dict):
+        return "a table"
+    text = repr(value)
+    if len(text) > 60:
+        text = text[:57] + "..."
+    return f"{type(value).__name__} {text}"
+
+
+def _is_real(value: Any) -> bool:
+    return not isinstance(value, (bool, np.bool_)) and isinstance(value, numbers.Real)
+
+
+def real(
+    value: Any,
+    field: str,
+    *,
+    positive: bool = False,
+    nonnegative: bool = False,
+    finite: bool = True,
+    low: float | None = None,
+    high: float | None = None,
+    unit: str = "",
+) -> float:
+    """``value`` as a float if it is a real number obeying the rules, else a :class:`ScenarioError`.
+
+    Parameters
+    ----------
+    value : Any
+        What was received; ``bool`` is refused (it is an ``int`` in Python).
+    field : str
+        Dotted name of the key or argument, used in the message.
+    positive, nonnegative : bool
+        Require ``value > 0`` or ``value >= 0``.
+    finite : bool
+        Require a finite value (default).
+    low, high : float, optional
+        Inclusive bounds.
+    unit : str
+        Appended to the bounds in the message (e.g. ``" s"``).
+    """
+    if not _is_real(value):
+        raise ScenarioError(field, f"must be a number; got {describe(value)}.")
+    x = float(value)
+    if math.isnan(x) or (finite and not math.isfinite(x)):
+        raise ScenarioError(field, f"must be finite; got {value!r}.")
+    if positive and not x > 0:
+        raise ScenarioError(field, f"must be positive{' and finite' if finite else ''}; got {value!r}.")
+    if nonnegative and not x >= 0:
+        raise ScenarioError(field, f"must be >= 0; got {value!r}.")
+    if low is not None and x < low:
+        raise ScenarioError(field, f"must be >= {low:g}{unit}; got {value!r}.")
+    if high is not None and x > high:
+        raise ScenarioError(field, f"must be <= {high:g}{unit}; got {value!r}.")
+    return x
+
+
+def whole(value: Any, field: str, *, minimum: int | None = 0, maximum: int | None = None) -> int:
+    """``value`` as an int if it is a whole number (not a bool, not a float) within the bounds."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise ScenarioError(field, f"must be a whole number; got {describe(value)}.")
+    n = int(value)
+    if minimum is not None and n < minimum:
+        raise ScenarioError(field, f"must be a whole number >= {minimum}; got {value!r}.")
+    if maximum is not None and n > maximum:
+        raise ScenarioError(field, f"must be a whole number <= {maximum}; got {value!r}.")
+    return n
