@@ -24,6 +24,7 @@ import statistics
 import time
 
 import numpy as np
+from _machine import describe
 
 from varipole.scenarios import builtin
 
@@ -72,6 +73,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
     args = ap.parse_args()
+    print(describe())
     print(f"{'scenario':<16} {'method':<28} {'median s':>10} {'ratio':>8} {'max |e - e_ode| (m)':>20}")
     for name in ("paper-kinematic", "paper-dynamic"):
         sc = builtin(name)

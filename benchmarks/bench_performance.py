@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -39,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _machine import describe  # noqa: E402
 from bench_paper import analytic_error  # noqa: E402
 
 from varipole.scenarios import builtin  # noqa: E402
@@ -330,8 +330,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="skip the 10^5-robot batch")
     args = ap.parse_args()
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-          f"numpy {np.__version__}")  # fmt: skip
+    print(describe())
     one = section1(args.repeats)
     batch = section2(args.repeats, args.quick)
     call = section3()

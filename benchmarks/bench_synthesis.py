@@ -21,6 +21,7 @@ import sys
 import time
 
 import numpy as np
+from _machine import describe
 
 from varipole import _jit, spectral  # noqa: F401  (_jit loaded: the compiled path may run)
 from varipole.poles import paper_poles
@@ -51,6 +52,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=21)
     args = parser.parse_args()
+    print(describe())
     threshold = spectral.COMPILED_FROM
     print(f"{'order':>5} {'points':>7} {'call':<20} {'numpy ms':>9} {'compiled ms':>11} {'ratio':>6}  bitwise")
     for order in (2, 3):

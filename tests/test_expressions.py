@@ -338,19 +338,42 @@ def _check_tape_against_numpy(expr, tape, monkeypatch):
         checked.add(k)
         if expr._tapes[k] is not None:
             taped.add(k)
+        assert (expr._tapes[k] is not None) == _taped_here(tape, monkeypatch, expr, k), f"order {k}"
     return checked, taped
 
 
-def _everything_taped(tape):
-    """Whether the VM reproduces every numpy kernel on this machine (see varipole._tape.reproduced)."""
-    return tape.COMPLEX and all(tape.reproduced(kind) == set(tape._CHECKED) for kind in (np.float64, np.complex128))
+def _kernels_of(tape, monkeypatch, roots, dtype):
+    """The checked kernels (names of ``tape._CHECKED``) a tape of ``roots`` runs, every kernel allowed."""
+    names = set()
+    record_op = tape._Recorder.op
+
+    def op(rec, code, a, b=None):
+        names.add(tape._NAMES.get(code))
+        return record_op(rec, code, a, b)
+
+    with monkeypatch.context() as m:
+        m.setattr(tape, "reproduced", lambda kind: frozenset(tape._CHECKED))
+        m.setattr(tape._Recorder, "op", op)
+        assert tape.Tape.record(roots, dtype) is not None
+    return names - {None}
+
+
+def _taped_here(tape, monkeypatch, expr, order):
+    """The contract on this CPU: a tree runs on the tape exactly when every kernel it needs is reproduced here.
+
+    ``tape.reproduced`` is whatever this machine (or a test's monkeypatch) says: on AMD EPYC every
+    real kernel is, on Intel with AVX-512 numpy's own SIMD ``exp``, ``log``, ``tan`` and ``pow`` are not.
+    """
+    dtype = np.complex128 if expr.is_complex else np.float64
+    if expr.is_complex and not tape.COMPLEX:
+        return False
+    return _kernels_of(tape, monkeypatch, (expr._plan(order)[-1][0],), dtype) <= tape.reproduced(dtype)
 
 
 @pytest.mark.parametrize("text", TAPE_CORPUS)
 def test_tape_equals_numpy_bit_for_bit_on_the_corpus(text, tape, monkeypatch):
     checked, taped = _check_tape_against_numpy(Expression(text), tape, monkeypatch)
     assert checked == set(TAPE_ORDERS)
-    assert taped == checked or not _everything_taped(tape)
 
 
 def _random_text(rng, depth, with_i):
@@ -386,8 +409,7 @@ def test_tape_equals_numpy_bit_for_bit_on_random_expressions(seed, with_i, tape,
         except ExpressionError:  # e.g. log(-2) folded, (-x)**t
             continue
         assert expr.is_complex == with_i
-        orders, taped = _check_tape_against_numpy(expr, tape, monkeypatch)
-        assert taped == orders or not _everything_taped(tape)
+        _check_tape_against_numpy(expr, tape, monkeypatch)
         checked += 1
 
 
@@ -402,17 +424,25 @@ def test_tape_equals_numpy_at_special_complex_points(text, tape, monkeypatch):
     expr = Expression(text)
     for k in range(3):
         _assert_same_bits(expr(t, k), _numpy_path(monkeypatch, expr, t, k))
-    assert expr._tapes[2] is not None or not tape.COMPLEX
+        assert (expr._tapes[k] is not None) == _taped_here(tape, monkeypatch, expr, k)
 
 
-def test_tape_real_log_and_sqrt_of_negatives_are_nan_without_warnings(tape):
+@pytest.mark.parametrize("claim", ["this CPU's kernels", "every kernel"])
+def test_tape_real_log_and_sqrt_of_negatives_are_nan_without_warnings(tape, monkeypatch, claim):
+    """On the tape where this CPU's kernels allow it, and on the VM's own log and sqrt whatever the CPU."""
+    if claim == "every kernel":  # results not compared bit for bit here: only nan, -inf and no warning
+        monkeypatch.setattr(tape, "reproduced", lambda kind: frozenset(tape._CHECKED))
     expr = Expression("log(t) + sqrt(t)")
     t = np.linspace(-2.0, 4.0, 1000)
     with np.errstate(all="raise"):
         out = expr(t)
-    assert expr._tapes[0] is not None
+        zero = expr(np.array([0.0] * 3))
+    assert (expr._tapes[0] is not None) == ({"log", "sqrt"} <= tape.reproduced(np.float64))
+    if claim == "every kernel":
+        assert expr._tapes[0] is not None
     np.testing.assert_array_equal(np.isnan(out), t < 0)
-    assert np.isneginf(expr(np.array([0.0] * 3))).all()
+    np.testing.assert_allclose(out[t > 0], np.log(t[t > 0]) + np.sqrt(t[t > 0]), rtol=1e-14, atol=1e-14)
+    assert np.isneginf(zero).all()
 
 
 def test_tape_runs_every_order_and_shape_with_the_same_contract(tape):
@@ -442,16 +472,35 @@ def test_tape_threshold(tape, monkeypatch):
     assert expr._tapes[0] is not None and stack._tapes[False] is not None
 
 
-def test_tape_leaves_to_numpy_what_it_cannot_reproduce(tape, monkeypatch):
-    """Where numpy has its own kernels (SVML on AVX-512), trees using them stay with numpy."""
-    monkeypatch.setattr(tape, "reproduced", lambda dtype: frozenset({"mul", "div", "exp", "sqrt"}))
+@pytest.mark.parametrize(
+    "text, needs",
+    [("sin(t) + t", {"sin"}), ("t**1.5", {"pow"}), ("exp(t)*t**2 + sqrt(t) + 1/t", {"exp", "mul", "sqrt", "div"}),
+     ("t**2*sqrt(t) + 1/t", {"mul", "sqrt", "div"})],
+)  # fmt: skip
+def test_tape_leaves_to_numpy_what_it_cannot_reproduce(tape, monkeypatch, text, needs):
+    """Trees needing a kernel not reproduced (numpy's own SIMD exp, log … on AVX-512) stay with numpy.
+
+    The claim is narrowed, never widened: only kernels this CPU really reproduces are claimed,
+    so wherever the tape runs its bits must equal numpy's.
+    """
+    claim = tape.reproduced(np.float64) & {"mul", "div", "exp", "sqrt"}
+    monkeypatch.setattr(tape, "reproduced", lambda dtype: claim)
     t = np.linspace(0.1, 3.0, 300)
-    for text, taped in [("sin(t) + t", False), ("t**1.5", False), ("exp(t)*t**2 + sqrt(t) + 1/t", True)]:
-        expr = Expression(text)
-        _assert_same_bits(expr(t), _numpy_path(monkeypatch, expr, t))
-        assert (expr._tapes[0] is not None) == taped
-        stack = Stack([(expr, 0), (Expression("t + 1"), 1)], float)
-        _assert_same_bits(stack(t), _numpy_path(monkeypatch, stack, t))
+    expr = Expression(text)
+    assert _kernels_of(tape, monkeypatch, (expr._plan(0)[-1][0],), np.float64) == needs
+    _assert_same_bits(expr(t), _numpy_path(monkeypatch, expr, t))
+    assert (expr._tapes[0] is not None) == (needs <= claim)
+    stack = Stack([(expr, 0), (Expression("t + 1"), 1)], float)
+    _assert_same_bits(stack(t), _numpy_path(monkeypatch, stack, t))
+    assert (stack._tapes[False] is not None) == (needs <= claim)
+
+
+def test_kernels_rounded_by_ieee_are_reproduced_on_every_cpu(tape):
+    """Products, quotients and square roots are correctly rounded: the tape must take them everywhere."""
+    assert {"mul", "div", "sqrt"} <= tape.reproduced(np.float64)
+    expr = Expression("t**2*sqrt(t) + 1/t")
+    expr(np.linspace(0.1, 3.0, 300))
+    assert expr._tapes[0] is not None
 
 
 def test_the_probe_accepts_the_kernels_numpy_shares_with_libm(tape):
