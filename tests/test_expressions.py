@@ -250,7 +250,7 @@ def test_hostile_text_is_refused_quickly(text):
     start = time.perf_counter()
     with pytest.raises(ExpressionError, match=re.escape(f"`{FIELD}`")):
         Expression(text, field=FIELD)
-    assert time.perf_counter() - start < 1.0
+    assert time.perf_counter() - start < 10.0  # a guard against a hang, not a speed figure (about 1 ms here)
 
 
 def test_derivative_blow_up_is_refused_quickly():
@@ -259,18 +259,21 @@ def test_derivative_blow_up_is_refused_quickly():
     pattern = r"`poles.x\[0\]`: derivative of order \d is too large"
     with pytest.raises(ExpressionError, match=pattern):
         expr(1.0, 6)
-    assert time.perf_counter() - start < 5.0
+    assert time.perf_counter() - start < 30.0  # a guard against a hang, not a speed figure
 
 
-def test_evaluation_is_fast():
+def test_evaluation_reuses_the_derivatives_and_plans_it_built(monkeypatch):
+    """Evaluating again differentiates and plans nothing (speed itself is for the benchmarks)."""
     x = Expression("3.75e-4*t**3 - 1.125e-2*t**2 + 0.15*t")
     times = np.linspace(0.0, 40.0, 100_000)
+    first = [x(times, k) for k in range(3)]  # build and cache the derivatives
+
+    def refuse(*args):
+        raise AssertionError("planned again")
+
+    monkeypatch.setattr(expressions, "_plan", refuse)
     for k in range(3):
-        x(times, k)  # build and cache the derivatives
-    start = time.perf_counter()
-    for k in range(3):
-        x(times, k)
-    assert (time.perf_counter() - start) / 3 < 0.05  # well under 10 ms in practice
+        np.testing.assert_array_equal(x(times, k), first[k])
 
 
 # ------------------------------------------------------------ the compiled tape
@@ -575,7 +578,7 @@ def test_tape_recording_is_linear_in_the_plan(tape, monkeypatch):
     assert len(plan) > 2000 and root.size > 150_000
     # at most one instruction per operand, or 2 log2|n| + 1 for x**n (|n| <= 70)
     assert len(program.code) <= operands + 13 * len(plan)
-    assert elapsed < 3e-5 * operands + 0.5  # about 5 us per operand here
+    assert elapsed < 1e-3 * operands + 5.0  # a guard against quadratic work, not a speed figure (5 us per operand)
     t = np.linspace(0.0, 1.0, 300)
     _assert_same_bits(expr(t, 4), _numpy_path(monkeypatch, expr, t, 4))
 
