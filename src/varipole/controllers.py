@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _kernels as _k
 from ._errors import ScenarioError
+from .hardware import V_MIN
 from .models import RobotParams, components, stack
 from .poles import PoleSchedule
 from .spectral import gains
@@ -168,7 +169,7 @@ class _FlatnessController(Controller):
         poles_x: PoleSchedule,
         poles_y: PoleSchedule | None = None,
         *,
-        v_min: float = 0.0,
+        v_min: float = V_MIN,
     ) -> None:
         poles_y = poles_x if poles_y is None else poles_y
         if not (np.isfinite(v_min) and v_min >= 0):
@@ -248,7 +249,9 @@ class KinematicFlatnessController(_FlatnessController):
         Two PD-eigenvalues per axis; ``poles_y`` defaults to ``poles_x``.
     v_min : float
         Low-speed guard: the division of eq. (7) uses
-        ``sign(v) max(|v|, v_min)``; 0 (default) is the paper's law.
+        ``sign(v) max(|v|, v_min)``, exact wherever ``|v| >= v_min``;
+        default :data:`varipole.hardware.V_MIN` (0.02 m/s), as in scenario files;
+        0 is the paper's law as is (singular at zero speed).
     """
 
     order = 2
@@ -286,7 +289,9 @@ class DynamicFlatnessController(_FlatnessController):
         The robot the controller believes it drives.
     v_min : float
         Low-speed guard: the division of eq. (15) uses
-        ``sign(v) max(|v|, v_min)``; 0 (default) is the paper's law.
+        ``sign(v) max(|v|, v_min)``, exact wherever ``|v| >= v_min``;
+        default :data:`varipole.hardware.V_MIN` (0.02 m/s), as in scenario files;
+        0 is the paper's law as is (singular at zero speed).
     """
 
     order = 3
@@ -302,7 +307,7 @@ class DynamicFlatnessController(_FlatnessController):
         poles_y: PoleSchedule | None = None,
         *,
         params: RobotParams = RobotParams(),
-        v_min: float = 0.0,
+        v_min: float = V_MIN,
     ) -> None:
         super().__init__(trajectory, poles_x, poles_y, v_min=v_min)
         self.params = params

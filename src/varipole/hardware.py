@@ -33,6 +33,11 @@ __all__ = ["ControlSettings", "SensorNoise", "Limits", "LOW_SPEED_POLICIES", "ap
 #: paper's law as is.
 LOW_SPEED_POLICIES = ("guard", "error", "none")
 
+#: Default threshold (m/s) of the low-speed guard, shared by scenario files
+#: (``[control] v_min``) and the controllers of the Python API: the law is
+#: the paper's wherever ``|v| >= V_MIN``.
+V_MIN = 0.02
+
 
 def _positive(owner: str, name: str, value: float | None, *, optional: bool = True) -> float | None:
     key = f"{owner}.{name}"
@@ -65,7 +70,7 @@ class ControlSettings:
     rate: float | None = None
     delay: int = 0
     low_speed: str = "guard"
-    v_min: float = 0.02
+    v_min: float = V_MIN
 
     def __post_init__(self) -> None:
         if self.rate is not None:
