@@ -18,34 +18,34 @@ from ._errors import ScenarioError, SimulationError
 from .controllers import Controller
 from .hardware import ControlSettings, Limits, SensorNoise, apply_limits
 from ._kernels import heading
+from ._rk4 import rk4_step
 from .models import Plant, RobotParams, stack
 
 Array = NDArray[np.float64]
 
 
 def _plant_step(plant: Plant, scalar: bool):
-    """One RK4 step of the plant alone with the input held: ``(y, u, h) -> y``."""
+    """One RK4 step of the plant alone with the input held: ``(y, u, h) -> y``.
+
+    ``scalar``: ``y`` and ``u`` are tuples of Python floats (one robot, the
+    plant's component kernel); otherwise arrays ``(..., n)`` and ``(..., m)``.
+    """
     if plant.kernel is not None and scalar:
         rhs, p = plant.kernel, plant.kernel_params
 
-        def f(y: tuple, u: tuple) -> tuple:
+        def f(u: tuple, y: tuple) -> tuple:
             return rhs(p, y, u, heading(y))
 
         def step(y: tuple, u: tuple, h: float) -> tuple:
-            k1 = f(y, u)
-            k2 = f(tuple(a + 0.5 * h * b for a, b in zip(y, k1)), u)
-            k3 = f(tuple(a + 0.5 * h * b for a, b in zip(y, k2)), u)
-            k4 = f(tuple(a + h * b for a, b in zip(y, k3)), u)
-            return tuple(a + h / 6.0 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(y, k1, k2, k3, k4))
+            return rk4_step(f, y, h, (u, u, u))
 
         return step
 
+    def f_array(u: Array, y: tuple[Array]) -> tuple[Array]:  # the stacked state as one component
+        return (plant.rhs(y[0], u),)
+
     def step_array(y: Array, u: Array, h: float) -> Array:
-        k1 = plant.rhs(y, u)
-        k2 = plant.rhs(y + 0.5 * h * k1, u)
-        k3 = plant.rhs(y + 0.5 * h * k2, u)
-        k4 = plant.rhs(y + h * k3, u)
-        return y + h / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
+        return rk4_step(f_array, (y,), h, (u, u, u))[0]
 
     return step_array
 

@@ -55,6 +55,7 @@ from numpy.typing import ArrayLike, NDArray
 from . import _baseline_kernels as _bk
 from . import _kernels as _k
 from ._errors import ScenarioError, SimulationError
+from ._rk4 import rk4_step
 from .controllers import Controller, DynamicFlatnessController, KinematicFlatnessController
 from .flatness import dynamic_from_flat
 from .models import RobotParams, components, stack
@@ -905,19 +906,15 @@ class NMPCController(Controller):
         ur = ca.reshape(par[n + n * (N + 1) : n + n * (N + 1) + 2 * N], 2, N)
         Pn = ca.reshape(par[n + n * (N + 1) + 2 * N :], n, n)
 
-        def f(x: Any, u: Any) -> Any:
-            xs = [x[i] for i in range(n)]
-            return ca.vertcat(*rhs(p, xs, [u[0], u[1]], _k.heading(xs)))
+        def f(u: Any, xs: tuple) -> tuple:  # on the components, symbolic
+            return tuple(rhs(p, xs, u, _k.heading(xs)))
 
         def step(x: Any, u: Any) -> Any:
             dt = h / s.substeps
+            xs, us = tuple(x[i] for i in range(n)), (u[0], u[1])
             for _ in range(s.substeps):
-                k1 = f(x, u)
-                k2 = f(x + 0.5 * dt * k1, u)
-                k3 = f(x + 0.5 * dt * k2, u)
-                k4 = f(x + dt * k3, u)
-                x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-            return x
+                xs = rk4_step(f, xs, dt, (us, us, us))
+            return ca.vertcat(*xs)
 
         def error(x: Any, r: Any) -> Any:
             e = _bk.tracking_errors(r[0], r[1], r[2], x[0], x[1], x[2], _k.heading(x))

@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._errors import ScenarioError, SimulationError
 from ._kernels import heading
+from ._rk4 import rk4_step
 from .controllers import Controller
 from .hardware import ControlSettings, Limits, SensorNoise
 from .models import Plant, RobotParams
@@ -249,17 +250,11 @@ def _kernel_runner(plant, controller, scalar):
         return rhs(pp, y, u, cs) + c_dot
 
     def run(ref, s0, h, n, stride, out):
-        h2, h6 = 0.5 * h, h / 6.0
         rows = ref.tolist() if scalar else list(ref)
         s = tuple(s0.tolist()) if scalar else tuple(np.moveaxis(s0, -1, 0))
         with np.errstate(all="ignore"):
             for i in range(n):
-                r0, rh, r1 = rows[2 * i], rows[2 * i + 1], rows[2 * i + 2]
-                k1 = f(r0, s)
-                k2 = f(rh, tuple(a + h2 * b for a, b in zip(s, k1)))
-                k3 = f(rh, tuple(a + h2 * b for a, b in zip(s, k2)))
-                k4 = f(r1, tuple(a + h * b for a, b in zip(s, k3)))
-                s = tuple(a + h6 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(s, k1, k2, k3, k4))
+                s = rk4_step(f, s, h, (rows[2 * i], rows[2 * i + 1], rows[2 * i + 2]))
                 if (i + 1) % stride == 0:
                     row = out[(i + 1) // stride - 1]
                     row[...] = s if scalar else np.stack(np.broadcast_arrays(*s), axis=-1)
@@ -272,17 +267,14 @@ def _kernel_runner(plant, controller, scalar):
 
 def _array_runner(plant, controller):
     """RK4 on stacked arrays, for controllers without a kernel."""
-    f = _closed_loop(plant, controller, plant.n_state)
+    closed = _closed_loop(plant, controller, plant.n_state)
+
+    def f(r: Array, s: tuple[Array]) -> tuple[Array]:  # the stacked state as one component
+        return (closed(r, s[0]),)
 
     def run(ref, s, h, n, stride, out):
-        h2, h6 = 0.5 * h, h / 6.0
         for i in range(n):
-            r0, rh, r1 = ref[2 * i], ref[2 * i + 1], ref[2 * i + 2]
-            k1 = f(r0, s)
-            k2 = f(rh, s + h2 * k1)
-            k3 = f(rh, s + h2 * k2)
-            k4 = f(r1, s + h * k3)
-            s = s + h6 * (k1 + 2.0 * (k2 + k3) + k4)
+            (s,) = rk4_step(f, (s,), h, (ref[2 * i], ref[2 * i + 1], ref[2 * i + 2]))
             if (i + 1) % stride == 0:
                 out[(i + 1) // stride - 1] = s
                 if not np.all(np.isfinite(s)):
