@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pytest
 
-from varipole import ScenarioError, SimulationError
+from varipole import MissingDependency, ScenarioError, SimulationError
 from varipole._kernels import heading
 from varipole.models import Plant, RobotParams, components, stack
 from varipole.scenarios import builtin, from_dict
@@ -127,10 +127,10 @@ def test_without_mujoco_one_line_says_how_to_install(monkeypatch):
     from varipole.mujoco_plant import simulate_mujoco
 
     monkeypatch.setitem(sys.modules, "mujoco", None)  # `import mujoco` now raises ImportError
-    with pytest.raises(ScenarioError, match=r"pip install 'varipole\[mujoco\]'") as info:
+    with pytest.raises(ImportError, match=r"pip install 'varipole\[mujoco\]'") as info:
         simulate_mujoco(builtin("paper-dynamic-mujoco"))
     assert "\n" not in str(info.value)
-    assert info.value.field == "plant"
+    assert isinstance(info.value, MissingDependency) and info.value.extra == "mujoco" and info.value.name == "mujoco"
 
 
 def test_importing_the_module_does_not_import_mujoco():

@@ -13,6 +13,7 @@ __all__ = [
     "ExpressionError",
     "SingularityError",
     "SimulationError",
+    "MissingDependency",
 ]
 
 
@@ -60,3 +61,23 @@ class SingularityError(VaripoleError, ArithmeticError):
 
 class SimulationError(VaripoleError, RuntimeError):
     """A simulation failed while running (non-finite state, solver failure)."""
+
+
+class MissingDependency(VaripoleError, ImportError):
+    """An optional package a feature needs is not installed.
+
+    Parameters
+    ----------
+    feature : str
+        What needs it, e.g. ``"the NMPC"``.
+    package : str
+        The import name, e.g. ``"casadi"``.
+    extra : str
+        The extra of varipole that installs it, e.g. ``"mpc"``.
+    """
+
+    def __init__(self, feature: str, package: str, extra: str) -> None:
+        self.feature, self.package, self.extra = feature, package, extra
+        super().__init__(f"{feature} needs the {package} package, which is not installed: "
+                         f"pip install 'varipole[{extra}]'.")  # fmt: skip
+        self.name = package  # ImportError's attribute: the missing module

@@ -54,7 +54,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _baseline_kernels as _bk
 from . import _kernels as _k
-from ._errors import ScenarioError, SimulationError
+from ._errors import MissingDependency, ScenarioError, SimulationError
 from ._rk4 import rk4_step
 from .controllers import Controller, DynamicFlatnessController, KinematicFlatnessController
 from .flatness import dynamic_from_flat
@@ -892,7 +892,7 @@ class NMPCController(Controller):
         try:
             import casadi as ca
         except ImportError:
-            raise ScenarioError("controller", "NMPCController needs CasADi: pip install 'varipole[mpc]'.") from None
+            raise MissingDependency("NMPCController", "casadi", "mpc") from None
         s, n = self.settings, self.nx
         N, h = s.steps, s.period
         p = self.params.as_array()

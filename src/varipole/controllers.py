@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _kernels as _k
-from ._errors import ScenarioError
+from ._errors import MissingDependency, ScenarioError
 from .hardware import V_MIN
 from .models import RobotParams, components, stack
 from .poles import PoleSchedule
@@ -119,7 +119,7 @@ class Controller(ABC):
         try:
             from . import _jit
         except ImportError:
-            raise ScenarioError("backend", "a compiled law needs the numba package: pip install 'varipole[fast]'.") from None
+            raise MissingDependency("a compiled law", "numba", "fast") from None
         sizes = (int(np.shape(self.reference(0.0))[-1]), int(n_plant_state), self.n_state)
         return _jit.one_robot_law(self.kernel, self.kernel_params, sizes, checked=checked)
 

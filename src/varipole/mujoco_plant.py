@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._errors import ScenarioError, SimulationError
+from ._errors import MissingDependency, ScenarioError, SimulationError
 from .hardware import Limits
 from .models import RobotParams
 
@@ -50,7 +50,6 @@ if TYPE_CHECKING:  # pragma: no cover
     from .simulation import SimulationResult
 
 __all__ = [
-    "INSTALL_HINT",
     "GRAVITY",
     "SETTLE_TIME",
     "BodyDetails",
@@ -64,8 +63,6 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-#: What a user without the extra is told, as one line.
-INSTALL_HINT = "'mujoco' needs the mujoco package, which is not installed: pip install 'varipole[mujoco]'."
 #: Standard gravity in the MJCF, m/s^2.
 GRAVITY = 9.81
 #: Time the body rests on the floor before a run, s (see :meth:`MujocoRobot.reset`).
@@ -84,7 +81,7 @@ def _mujoco() -> Any:
     try:
         import mujoco
     except ImportError:
-        raise ScenarioError("plant", INSTALL_HINT) from None
+        raise MissingDependency("plant 'mujoco'", "mujoco", "mujoco") from None
     return mujoco
 
 

@@ -27,7 +27,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._errors import ScenarioError, SimulationError
+from ._errors import MissingDependency, ScenarioError, SimulationError
 from ._kernels import heading
 from ._rk4 import rk4_step
 from .controllers import Controller
@@ -223,7 +223,7 @@ def _select_backend(plant, controller, s0, steps, backend):
             from . import _jit
         except ImportError:
             if backend == "numba":
-                raise ScenarioError("backend", "'numba' needs the numba package: pip install 'varipole[fast]'.")
+                raise MissingDependency("backend 'numba'", "numba", "fast") from None
         else:
             return _jit.rk4_runner(plant, controller, s0.shape)
     elif backend == "numba":
