@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._kernels import torques
+from .._kernels import torques
 
 # --- the error posture of Kanayama et al. (1990) ------------------------------------
 
