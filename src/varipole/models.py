@@ -38,8 +38,6 @@ __all__ = [
     "third_derivative_terms",
     "prolonged_kinematic_rhs",
     "prolonged_dynamic_rhs",
-    "components",
-    "stack",
 ]
 
 Array = NDArray[np.float64]

@@ -44,7 +44,6 @@ __all__ = [
     "gains",
     "StabilityReport",
     "check_stability",
-    "solve_small",
 ]
 
 #: Time points from which :func:`gains_from_spectrum` runs compiled, when
