@@ -41,3 +41,28 @@ def test_missing_dependency_is_an_import_error_naming_the_extra():
     assert isinstance(err, ImportError) and isinstance(err, varipole.VaripoleError)
     assert err.name == "casadi" and str(err) == (
         "the NMPC needs the casadi package, which is not installed: pip install 'varipole[mpc]'.")
+
+
+def test_a_disabled_backend_is_absent_within_the_block_only():
+    from varipole import _backends
+
+    marker = object()
+    _backends.register("test-backend", marker)
+    try:
+        assert _backends.get("test-backend") is marker
+        with _backends.disabled("test-backend"):
+            assert _backends.get("test-backend") is None
+            with _backends.disabled("test-backend"):
+                pass
+            assert _backends.get("test-backend") is None  # the outer block still holds it off
+        assert _backends.get("test-backend") is marker
+        assert _backends.get("no-such-backend") is None
+    finally:
+        _backends._REGISTRY.pop("test-backend")
+
+
+def test_the_compiled_simulator_registers_itself():
+    pytest.importorskip("numba")
+    from varipole import _backends, _jit
+
+    assert _backends.get("numba") is _jit

@@ -577,10 +577,14 @@ def test_compiled_synthesis_waits_for_the_threshold(monkeypatch, jit):
     assert jit == [2]
 
 
-def test_compiled_synthesis_only_once_the_simulator_loaded_numba(monkeypatch, jit):
-    monkeypatch.delitem(sys.modules, "varipole._jit")
-    gains(paper_poles(3), np.linspace(0.0, 20.0, 40001))
+def test_compiled_synthesis_only_once_the_simulator_loaded_numba(jit):
+    from varipole import _backends
+
+    with _backends.disabled("numba"):  # as before the simulator imported varipole._jit
+        gains(paper_poles(3), np.linspace(0.0, 20.0, 40001))
     assert jit == []
+    gains(paper_poles(3), np.linspace(0.0, 20.0, 40001))
+    assert jit == [3]
 
 
 def test_gains_do_not_import_numba():

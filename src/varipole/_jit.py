@@ -27,7 +27,7 @@ import numba
 import numpy as np
 from numba.cpython.unsafe.tuple import tuple_setitem  # builds the stage tuples without heap memory
 
-from . import _synthesis
+from . import _backends, _synthesis
 from ._kernels import HEADING, heading
 
 
@@ -365,3 +365,6 @@ def synthesis_runner(n: int) -> Callable:
         fn.__qualname__ = f"synthesis__n{n}__{digest}"
         _SYNTHESIS_LOOPS[n] = numba.njit(**_OPTIONS)(fn)
     return _SYNTHESIS_LOOPS[n]
+
+
+_backends.register("numba", sys.modules[__name__])  # the synthesis and the expression tape may now run compiled

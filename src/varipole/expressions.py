@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from . import _backends
 from ._errors import ExpressionError
 
 __all__ = ["MAX_LENGTH", "MAX_NODES", "MAX_DEPTH", "MAX_EXPONENT", "MAX_DERIVATIVE_NODES", "TAPE_FROM",
@@ -740,7 +741,7 @@ def _tape_module(size: int, is_complex: bool) -> Any:
     Never imports numba itself: the tape is used only once ``varipole._jit``
     has been imported (see :data:`TAPE_FROM`).
     """
-    if size < TAPE_FROM or "varipole._jit" not in sys.modules:
+    if size < TAPE_FROM or _backends.get("numba") is None:
         return None
     tapes = _import_tape()
     return tapes if tapes.COMPLEX or not is_complex else None

@@ -23,13 +23,13 @@ numba is already loaded (see :func:`gains_from_spectrum`).
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import _backends
 from . import _synthesis as _s
 from ._errors import ScenarioError, SingularityError
 from ._synthesis import IMAG_RTOL, SINGULAR_RTOL  # noqa: F401 (public here before _synthesis held them)
@@ -147,7 +147,7 @@ def gains_from_spectrum(
 
 def _compiles(count: int) -> bool:
     """Whether a batch of ``count`` points runs compiled: big enough, and numba already loaded."""
-    return count >= COMPILED_FROM and "varipole._jit" in sys.modules
+    return count >= COMPILED_FROM and _backends.get("numba") is not None
 
 
 def _compiled(rho: NDArray[np.complex128]) -> tuple[NDArray, NDArray, NDArray]:
@@ -155,7 +155,7 @@ def _compiled(rho: NDArray[np.complex128]) -> tuple[NDArray, NDArray, NDArray]:
     count, n = rho.shape[:2]
     alpha_r, alpha_i = np.empty((count, n)), np.empty((count, n))
     flags = np.empty(count, dtype=np.uint8)
-    sys.modules["varipole._jit"].synthesis_runner(n)(np.ascontiguousarray(rho), alpha_r, alpha_i, flags)
+    _backends.get("numba").synthesis_runner(n)(np.ascontiguousarray(rho), alpha_r, alpha_i, flags)
     return alpha_r, alpha_i, flags
 
 
