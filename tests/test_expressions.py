@@ -237,6 +237,41 @@ def test_non_string_text():
         Expression(3.0, field=FIELD)  # type: ignore[arg-type]
 
 
+# Text Python's tokenizer would silently change (drop, join, normalise) or read in a non-decimal base
+TEXT_RULES = [
+    ("t # + 1", r"'#' at column 3: comments are not allowed in expressions$"),
+    ("ｓｉｎ(ｔ)", r"non-ASCII character 'ｓ' \(U\+FF53 FULLWIDTH LATIN SMALL LETTER S\) at column 1 is not allowed"),
+    ("sin(t)*tа", r"non-ASCII character 'а' \(U\+0430 CYRILLIC SMALL LETTER A\) at column 9"),
+    ("t\u00a0+ 1", r"non-ASCII character '\\xa0' \(U\+00A0 NO-BREAK SPACE\) at column 2"),
+    ("t²", r"non-ASCII character '²' \(U\+00B2 SUPERSCRIPT TWO\) at column 2"),
+    ("t +\\\n1", r"'\\' at column 4 is not allowed in expressions$"),
+    ("(t\n+ 1)", r"control character U\+000A at column 3 is not allowed in expressions$"),
+    ("t\t+ 1", r"control character U\+0009 at column 2"),
+    ("t\0", r"control character U\+0000 at column 2"),
+    ("t\x7f", r"control character U\+007F at column 2"),
+    ("\x0ct", r"control character U\+000C at column 1"),
+    ("1_000*t", r"number '1_000' must be written in decimal"),
+    ("0x10*t", r"number '0x10' must be written in decimal"),
+    ("0o7 + t", r"number '0o7' must be written in decimal"),
+    ("0b1 + t", r"number '0b1' must be written in decimal"),
+    ("1e999*t", r"number '1e999' is too large \(beyond 1\.798e\+308\)$"),
+    ("1" * 999, r"number '1{57}\.\.\.' is too large"),
+    ("t + 1e-999", r"number '1e-999' is too small: it would be 0$"),
+]
+
+
+@pytest.mark.parametrize(("text", "pattern"), TEXT_RULES)
+def test_text_the_tokenizer_would_change_is_refused(text, pattern):
+    with pytest.raises(ExpressionError, match=rf"^`{re.escape(FIELD)}`: {pattern}"):
+        Expression(text, field=FIELD)
+
+
+@pytest.mark.parametrize(("text", "value"), [(".5", 0.5), ("5.", 5.0), ("1E5", 1e5), ("2.5e-3", 2.5e-3),
+                                             ("0e5", 0.0), ("0.000", 0.0), ("1" * 300, float("1" * 300))])
+def test_decimal_numbers_are_read(text, value):
+    assert Expression(f"{text} + 0*t")(0.0) == value
+
+
 @pytest.mark.parametrize("text", [
     "(" * 499 + "t" + ")" * 499,
     "(" * 999 + "t",

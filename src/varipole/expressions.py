@@ -12,7 +12,9 @@ operations run instead as a flat tape in a numba interpreter
 
 Whitelist: int/float literals, the name ``t``, the constants ``pi`` and ``I``
 (imaginary unit), binary ``+ - * / **``, unary ``+ -``, parentheses and calls
-of ``sin cos tan exp log sqrt`` with one positional argument.
+of ``sin cos tan exp log sqrt`` with one positional argument. The text is
+printable ASCII without ``#`` (a comment) or ``\\`` (a line continuation),
+and numbers are written in decimal, finite and, unless zero, not rounding to 0.
 
 Limits, so that a hostile file can neither hang nor harm the process:
 
@@ -33,7 +35,9 @@ import functools
 import itertools
 import math
 import operator
+import re
 import sys
+import unicodedata
 import weakref
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -66,6 +70,8 @@ wins from one point on (8 vs 47 µs for a cubic at one point, 84 vs 450 µs
 for a trajectory's flag at 4097); empty arrays stay with numpy.
 """
 
+#: How a number is written: decimal digits, an optional point and exponent.
+_DECIMAL = re.compile(r"(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
 _FUNCTIONS = ("sin", "cos", "tan", "exp", "log", "sqrt")
 _ALLOWED = "use t, pi, I and the functions " + ", ".join(_FUNCTIONS)
 _NUMPY: dict[str, Callable[[Any], Any]] = {name: getattr(np, name) for name in _FUNCTIONS}
@@ -421,11 +427,32 @@ def _snippet(text: str, node: ast.AST | None = None) -> str:
     return repr(segment if len(segment) <= 60 else segment[:57] + "...")
 
 
+def _check_characters(text: str) -> None:
+    """Printable ASCII without ``#`` and ``\\``, before Python's tokenizer sees the text.
+
+    The tokenizer would drop a comment, join lines at a backslash and
+    NFKC-normalise identifiers (fullwidth ``ｓｉｎ`` would become ``sin``).
+    """
+    for column, char in enumerate(text, 1):
+        if " " <= char <= "~" and char not in "#\\":
+            continue
+        if char == "#":
+            raise _Invalid(f"'#' at column {column}: comments are not allowed in expressions")
+        if char == "\\":
+            raise _Invalid(f"'\\' at column {column} is not allowed in expressions")
+        if char.isascii():
+            raise _Invalid(f"control character U+{ord(char):04X} at column {column} is not allowed in expressions")
+        name = unicodedata.name(char, "")
+        raise _Invalid(f"non-ASCII character {char!r} (U+{ord(char):04X}{' ' + name if name else ''}) at column "
+                       f"{column} is not allowed; expressions are ASCII text")
+
+
 def _check_text(text: str) -> ast.Expression:
     if not isinstance(text, str):
         raise _Invalid(f"expected a string expression, got {type(text).__name__}")
     if len(text) > MAX_LENGTH:
         raise _Invalid(f"expression is too long ({len(text)} > {MAX_LENGTH} characters)")
+    _check_characters(text)
     stripped = text.strip()
     if not stripped:
         raise _Invalid("expression is empty")
@@ -460,10 +487,19 @@ def _convert(node: ast.AST, text: str) -> Node:
                            f"write {_format_real(value.imag)}*I")
         if type(value) not in (int, float):
             raise _Invalid(f"literal {_snippet(text, node)} is not allowed; only numbers are")
+        written = ast.get_source_segment(text, node) or ""
+        if not _DECIMAL.fullmatch(written):
+            raise _Invalid(f"number {_snippet(text, node)} must be written in decimal (digits, an optional "
+                           "'.' and exponent such as e-3; no '_', 0x, 0o or 0b)")
         try:
-            return _const(float(value))
+            number = float(value)
         except OverflowError:
-            raise _Invalid(f"number {_snippet(text, node)} is too large") from None
+            number = math.inf
+        if not math.isfinite(number):
+            raise _Invalid(f"number {_snippet(text, node)} is too large (beyond {sys.float_info.max:.4g})")
+        if number == 0 and any(c in "123456789" for c in written.lower().partition("e")[0]):
+            raise _Invalid(f"number {_snippet(text, node)} is too small: it would be 0")
+        return _const(number)
     if isinstance(node, ast.Name):
         named = {"t": _TIME, "pi": _const(math.pi), "I": _const(1j)}.get(node.id)
         if named is not None:
