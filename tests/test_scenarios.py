@@ -225,7 +225,7 @@ INVALID = [
      r"^`trajectory\.x`: must be an expression in t \(a string\) or a number; got bool True"),
     ("kinematic", _set("trajectory", "t"), ScenarioError, r"^`trajectory`: must be a table"),
     ("kinematic", _set("name", 3), ScenarioError, r"^`name`: must be a string; got int 3"),
-    ("kinematic", _set("name", "a/b"), ScenarioError, r"^`name`: must be a non-empty name without path separators"),
+    ("kinematic", _set("name", "a/b"), ScenarioError, r"^`name`: must be 1-100 characters of ASCII letters, digits, '-', '_' and '\.'"),
     ("kinematic", _set("model", "wheeled"), ScenarioError, r"^`model`: must be one of 'kinematic', 'dynamic'"),
     ("kinematic", _set("initial.x", "0"), ScenarioError, r"^`initial\.x`: must be a number"),
     ("kinematic", _set("metrics.times", 5.0), ScenarioError, r"^`metrics\.times`: must be a list of times"),
@@ -374,7 +374,7 @@ def test_unknown_key_in_toml_file_names_it():
 
 def test_invalid_toml_names_the_file(tmp_path):
     path = _write(tmp_path, 'name = "t"\nmodel = \n')
-    with pytest.raises(ScenarioError, match=rf"^`scenario`: {re.escape(str(path))} is not valid TOML"):
+    with pytest.raises(ScenarioError, match=rf"^`scenario`: {re.escape(repr(str(path)))} is not valid TOML"):
         load(path)
 
 

@@ -23,13 +23,14 @@ class _BadInput(Exception):
     pass
 
 
-def _load(spec: str):
+def _load(spec: str, option: str = ""):
+    """The scenario ``spec`` (a built-in name or a path); errors as bad input, prefixed with ``option``."""
     from .scenarios import load
 
     try:
         return load(spec)
     except VaripoleError as exc:
-        raise _BadInput(str(exc)) from None
+        raise _BadInput(f"{option} {spec!r}: {exc}" if option else str(exc)) from None
 
 
 def _print_rows(rows: list[tuple[str, str]]) -> None:
@@ -171,11 +172,11 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     seed = _whole(args.seed, "--seed", 0) if args.seed is not None else compare.NOISE_SEED
     extra = []
     for path in args.trajectory or []:
-        scenario = _load(path)
+        scenario = _load(path, "`--trajectory`")
         try:
-            extra.append(compare.SuiteTrajectory.from_scenario(scenario, path))
+            extra.append(compare.SuiteTrajectory.from_scenario(scenario, path, models[args.model]))
         except VaripoleError as exc:
-            raise _BadInput(f"`--trajectory`: {exc}") from None
+            raise _BadInput(f"`--trajectory` {path!r}: {exc}") from None
     available = {t.name: t for t in compare.SUITE_TRAJECTORIES}
     for t in extra:
         if t.name in available:

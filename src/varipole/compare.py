@@ -339,16 +339,21 @@ class SuiteTrajectory:
     source: str = "suite"
 
     @classmethod
-    def from_scenario(cls, scenario: Scenario, source: str) -> SuiteTrajectory:
+    def from_scenario(cls, scenario: Scenario, source: str, models: Sequence[str] = MODELS) -> SuiteTrajectory:
         """Take a scenario's trajectory, duration, time grid, initial state and robot.
 
         Its poles, ``[control]``, ``[sensors]``, ``[limits]`` and ``[plant]``
-        are not used: the suite's controllers and conditions are.
+        are not used: the suite's controllers and conditions are. The path is
+        checked here, by tuning every baseline to it on each of ``models`` by
+        every rule and building every condition, so that a path the suite
+        cannot run is refused before any run starts.
 
         Raises
         ------
         ScenarioError
-            The control periods ``1/50`` and ``1/20`` s are not whole multiples of its ``dt``.
+            ``dt``: the control periods ``1/50`` and ``1/20`` s are not whole
+            multiples of it; ``trajectory``: the suite's controllers or
+            conditions cannot be built for it (the reason in the message).
         """
         for rate in (CONTROL_RATE, MPC_RATE):
             steps = 1.0 / (rate * scenario.dt)
@@ -357,7 +362,7 @@ class SuiteTrajectory:
                     "dt", f"of {source!r} must divide the control periods 1/{CONTROL_RATE:g} and 1/{MPC_RATE:g} s; "
                     f"got {scenario.dt:g} s."
                 )  # fmt: skip
-        return cls(
+        traj = cls(
             name=scenario.name,
             description=scenario.description or f"from {source}",
             trajectory=dict(scenario.source["trajectory"]),
@@ -368,6 +373,22 @@ class SuiteTrajectory:
             sample_dt=scenario.sample_dt,
             source=source,
         )
+        for model in models:
+            for rule in POLE_RULES:
+                try:
+                    with np.errstate(all="ignore"):  # overflows end in a check's error, named below
+                        base = from_dict(traj.table(model))
+                        tuning(base, rule)
+                        for cond in CONDITIONS:
+                            cond.tables(traj, base)
+                except (VaripoleError, ArithmeticError) as exc:
+                    if isinstance(exc, ScenarioError):
+                        reason = f"its {exc}" if exc.field else str(exc)
+                    else:
+                        reason = f"a gain is out of the float range ({type(exc).__name__})"
+                    raise ScenarioError("trajectory", f"the suite cannot build its controllers for this path on the "
+                                        f"{model} model (rule {rule!r}): {reason.rstrip('.')}.") from None  # fmt: skip
+        return traj
 
     def initial_state(self, model: str, offset: Mapping[str, float] | None = None) -> dict[str, float]:
         """The ``[initial]`` table for ``model``: given, or ``offset`` from the desired start."""

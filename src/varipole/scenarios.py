@@ -28,6 +28,9 @@ Every rule is checked when the scenario is built, and a broken one raises
 from __future__ import annotations
 
 import math
+import os
+import re
+import stat
 import sys
 from dataclasses import dataclass, field, replace
 from importlib import resources
@@ -39,7 +42,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._errors import ScenarioError
+from ._numbers import describe
 from .hardware import ControlSettings, Limits, SensorNoise
+from .expressions import MAX_LENGTH
 from .controllers import Controller, DynamicFlatnessController, KinematicFlatnessController
 from .models import DynamicPlant, KinematicPlant, Plant, RobotParams
 from .poles import ExpressionPoles, LimitAwarePoles, PoleScale, PoleSchedule
@@ -67,6 +72,20 @@ _INITIAL_DEFAULTS = {"a": 0.0, "omega": 0.0}
 #: checked for finiteness, conjugate symmetry and distinctness when loaded.
 CHECK_RATE = 20.0
 _REQUIRED = object()
+#: Largest scenario file read, bytes (a scenario is a few kilobytes).
+MAX_FILE_SIZE = 1_000_000
+#: Deepest nesting of tables and arrays read from a file (the format needs 4).
+MAX_NESTING = 16
+#: Longest ``description``, characters; other strings (but ``name``) are bounded by
+#: :data:`~varipole.expressions.MAX_LENGTH`.
+MAX_DESCRIPTION = 10_000
+#: The rule of ``name`` (it becomes a folder name): 1-100 ASCII letters, digits,
+#: ``-``, ``_`` and ``.``, not starting with ``.``.
+NAME_RULE = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,99}")
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]{1,60}")
+_NOT_FILES = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a named pipe (FIFO)"),
+              (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+              (stat.S_ISSOCK, "a socket"))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -188,30 +207,105 @@ def builtin(name: str) -> Scenario:
     """A built-in scenario by name (see :func:`builtin_names`)."""
     names = builtin_names()
     if name not in names:
-        raise ScenarioError("scenario", f"no built-in scenario {name!r}; the built-ins are {', '.join(names)}.")
-    text = (resources.files("varipole") / "builtin_scenarios" / f"{name}.toml").read_text(encoding="utf-8")
-    return from_dict(_parse_toml(text, name))
+        raise ScenarioError("scenario", f"no built-in scenario {_shown(name)}; the built-ins are {', '.join(names)}; "
+                            "or give a file as a path ending in .toml (or containing a /).")  # fmt: skip
+    data = (resources.files("varipole") / "builtin_scenarios" / f"{name}.toml").read_bytes()
+    return from_dict(_parse_toml(_decode(data, name), name))
 
 
 def load(spec: str | Path) -> Scenario:
-    """A scenario from a built-in name or a path to a ``.toml`` file."""
-    path = Path(spec)
-    if path.suffix != ".toml" and not path.exists():
-        return builtin(str(spec))
+    """A scenario from a built-in name or a path to a ``.toml`` file.
+
+    ``spec`` is read as a path when it is a :class:`~pathlib.Path`, contains
+    a path separator or ends in ``.toml``; otherwise it names a built-in (so
+    a file or folder of that name in the current folder does not hide it).
+    The file must be a regular file of at most :data:`MAX_FILE_SIZE` bytes of
+    UTF-8 text (a leading byte-order mark is allowed).
+    """
+    text = str(spec)
+    separators = {os.sep, "/"} | ({os.altsep} if os.altsep else set())
+    if not isinstance(spec, Path) and not text.endswith(".toml") and not separators & set(text):
+        return builtin(text)
+    return from_dict(_parse_toml(_decode(_read(text), repr(text)), repr(text)))
+
+
+def _read(path: str) -> bytes:
+    """The bytes of a regular file of at most :data:`MAX_FILE_SIZE` bytes.
+
+    Opened without blocking (a FIFO with no writer would wait forever) and
+    checked on the open descriptor, so the file checked is the file read.
+    """
     try:
-        text = path.read_text(encoding="utf-8")
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
     except OSError as exc:
-        raise ScenarioError("scenario", f"cannot read {str(path)!r}: {exc.strerror or exc}.") from None
-    except UnicodeDecodeError:
-        raise ScenarioError("scenario", f"{str(path)!r} is not UTF-8 text.") from None
-    return from_dict(_parse_toml(text, str(path)))
+        raise ScenarioError("scenario", f"cannot read {path!r}: {exc.strerror or exc}.") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            kind = next((k for test, k in _NOT_FILES if test(info.st_mode)), "not a regular file")
+            raise ScenarioError("scenario", f"{path!r} is {kind}; a scenario must be a regular .toml file.")
+        if info.st_size > MAX_FILE_SIZE:
+            raise ScenarioError("scenario", f"{path!r} is {info.st_size} bytes; a scenario file may be at "
+                                f"most {MAX_FILE_SIZE} bytes (1 MB).")  # fmt: skip
+        chunks: list[bytes] = []
+        size = 0
+        while size <= MAX_FILE_SIZE and (chunk := os.read(fd, MAX_FILE_SIZE + 1 - size)):
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as exc:
+        raise ScenarioError("scenario", f"cannot read {path!r}: {exc.strerror or exc}.") from None
+    finally:
+        os.close(fd)
+    data = b"".join(chunks)
+    if len(data) > MAX_FILE_SIZE:  # it grew while being read
+        raise ScenarioError("scenario", f"{path!r} is more than {MAX_FILE_SIZE} bytes (1 MB); "
+                            "a scenario file may be at most that.")  # fmt: skip
+    return data
+
+
+def _decode(data: bytes, origin: str) -> str:
+    try:
+        return data.decode("utf-8-sig")  # a byte-order mark is not part of the text
+    except UnicodeDecodeError as exc:
+        raise ScenarioError("scenario", f"{origin} is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
+                            f"{exc.start}).") from None  # fmt: skip
 
 
 def _parse_toml(text: str, origin: str) -> dict[str, Any]:
     try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+        data = tomllib.loads(text)
+    except ValueError as exc:  # TOMLDecodeError, or an integer of more than 4300 digits
         raise ScenarioError("scenario", f"{origin} is not valid TOML: {exc}.") from None
+    except RecursionError:  # tomllib recurses once per level of nested arrays and inline tables
+        raise ScenarioError("scenario", f"{origin} nests arrays or tables too deeply (more than {MAX_NESTING} "
+                            "levels are refused).") from None  # fmt: skip
+    _check_nesting(data, origin)
+    return data
+
+
+def _check_nesting(data: dict[str, Any], origin: str) -> None:
+    """At most :data:`MAX_NESTING` levels of tables and arrays; integers within TOML's 64 bits."""
+    stack: list[tuple[Any, str, int]] = [(data, "", 0)]
+    while stack:  # iterative: this is the check that keeps later code from recursing deeply
+        value, key, depth = stack.pop()
+        if depth > MAX_NESTING:
+            raise ScenarioError(key, f"nests arrays or tables more than {MAX_NESTING} levels deep (in {origin}).")
+        if isinstance(value, dict):
+            stack.extend((v, f"{key}.{_key(k)}" if key else _key(k), depth + 1) for k, v in value.items())
+        elif isinstance(value, list):
+            stack.extend((v, f"{key}[{i}]", depth + 1) for i, v in enumerate(value))
+        elif isinstance(value, int) and not isinstance(value, bool) and not -(2**63) <= value < 2**63:
+            raise ScenarioError(key, f"must be a 64-bit integer (TOML's range); got one of {value.bit_length()} bits.")
+
+
+def _shown(text: str) -> str:
+    """A received string as shown in a message: quoted, escaped, at most about 60 characters."""
+    return repr(text if len(text) <= 60 else text[:57] + "...")
+
+
+def _key(key: str) -> str:
+    """A key as written in a dotted name: bare if it is a plain key, else quoted and shortened."""
+    return key if _BARE_KEY.fullmatch(key) else _shown(key)
 
 
 # --- validation -----------------------------------------------------------------
@@ -220,7 +314,7 @@ def _parse_toml(text: str, origin: str) -> dict[str, Any]:
 def _check_keys(table: Mapping[str, Any], allowed: set[str] | tuple[str, ...], where: str) -> None:
     unknown = sorted(set(table) - set(allowed))
     if unknown:
-        key = f"{where}.{unknown[0]}" if where else unknown[0]
+        key = f"{where}.{_key(unknown[0])}" if where else _key(unknown[0])
         raise ScenarioError(key, f"unknown key; allowed here: {', '.join(sorted(allowed))}.")
 
 
@@ -236,7 +330,7 @@ def _table(data: Mapping[str, Any], key: str, *, required: bool = True) -> Mappi
 
 
 def _kind(value: Any) -> str:
-    return f"{type(value).__name__} {value!r}" if not isinstance(value, dict) else "a table"
+    return describe(value)
 
 
 def _number(data: Mapping[str, Any], key: str, where: str, default: Any = _REQUIRED, *, positive: bool = False) -> float:
@@ -255,7 +349,8 @@ def _number(data: Mapping[str, Any], key: str, where: str, default: Any = _REQUI
     return float(value)
 
 
-def _string(data: Mapping[str, Any], key: str, where: str = "", default: Any = _REQUIRED) -> str:
+def _string(data: Mapping[str, Any], key: str, where: str = "", default: Any = _REQUIRED, *,
+            max_length: int = MAX_LENGTH) -> str:
     name = f"{where}.{key}" if where else key
     if key not in data:
         if default is _REQUIRED:
@@ -264,6 +359,8 @@ def _string(data: Mapping[str, Any], key: str, where: str = "", default: Any = _
     value = data[key]
     if not isinstance(value, str):
         raise ScenarioError(name, f"must be a string; got {_kind(value)}.")
+    if len(value) > max_length:
+        raise ScenarioError(name, f"must be at most {max_length} characters; got {len(value)}.")
     return value
 
 
@@ -329,11 +426,13 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         raise ScenarioError("scenario", f"must be a table; got {_kind(data)}.")
     _check_keys(data, _TOP_KEYS, "")
     name = _string(data, "name")
-    if not name.strip() or any(c in name for c in "/\\\0") or name in (".", ".."):
-        raise ScenarioError("name", f"must be a non-empty name without path separators; got {name!r}.")
+    if not NAME_RULE.fullmatch(name):
+        raise ScenarioError("name", "must be 1-100 characters of ASCII letters, digits, '-', '_' and '.', not "
+                            f"starting with '.' (it names the output folder); got {_shown(name)}.")  # fmt: skip
+    description = _string(data, "description", default="", max_length=MAX_DESCRIPTION)
     model = _string(data, "model")
     if model not in MODELS:
-        raise ScenarioError("model", f"must be one of {', '.join(repr(m) for m in MODELS)}; got {model!r}.")
+        raise ScenarioError("model", f"must be one of {', '.join(repr(m) for m in MODELS)}; got {_shown(model)}.")
     order = MODELS[model]
     duration = _number(data, "duration", "", positive=True)
     dt = _number(data, "dt", "", 1e-3, positive=True)
@@ -391,7 +490,7 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         plant_kind = _string(data, "plant", default="model")
     if plant_kind not in PLANT_KINDS:
         key = "plant.kind" if as_table else "plant"
-        raise ScenarioError(key, f"must be one of {', '.join(map(repr, PLANT_KINDS))}; got {plant_kind!r}.")
+        raise ScenarioError(key, f"must be one of {', '.join(map(repr, PLANT_KINDS))}; got {_shown(plant_kind)}.")
     try:
         plant_robot = RobotParams(**{k: _number(plant_t, k, "plant", getattr(robot, k)) for k in
                                      RobotParams.__dataclass_fields__})  # fmt: skip
@@ -447,7 +546,7 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         control=control,
         sensors=sensors,
         limits=limits,
-        description=_string(data, "description", default=""),
+        description=description,
         report_times=report,
         settle_time=settle,
         source=MappingProxyType(dict(data)),
@@ -466,7 +565,7 @@ def trajectory_from_table(table: Mapping[str, Any]) -> Trajectory:
             texts.append(_expression_text(table[axis], f"trajectory.{axis}"))
         return ExpressionTrajectory(*texts)
     if kind != "waypoints":
-        raise ScenarioError("trajectory.type", f"must be 'expression' or 'waypoints'; got {kind!r}.")
+        raise ScenarioError("trajectory.type", f"must be 'expression' or 'waypoints'; got {_shown(kind)}.")
     _check_keys(table, ("type", "points", "stops", "max_speed", "max_acceleration"), "trajectory")
     points = table.get("points")
     if not isinstance(points, list) or not points:
@@ -504,6 +603,8 @@ def _settings(data: Mapping[str, Any], key: str, cls: type, kinds: Mapping[str, 
         if not ok:
             want = {"number": "a number", "int": "a whole number", "str": "a string"}[kind]
             raise ScenarioError(f"{key}.{k}", f"must be {want}; got {_kind(v)}.")
+        if kind == "str":
+            _string(table, k, key)  # bounded length
         if kind == "number" and not math.isfinite(v):
             raise ScenarioError(f"{key}.{k}", f"must be finite; got {v!r}.")
         values[k] = float(v) if kind == "number" else v
