@@ -45,7 +45,7 @@ def tape_kernels() -> str:
     """The float64 kernels the compiled tape reproduces here (imports numba)."""
     try:
         import varipole._jit  # noqa: F401
-        from varipole import _tape
+        from varipole.expressions import _tape
     except ImportError:
         return "no numba"
     real = sorted(_tape.reproduced(np.float64))

@@ -312,7 +312,7 @@ def test_evaluation_reuses_the_derivatives_and_plans_it_built(monkeypatch):
 
 
 # ------------------------------------------------------------ the compiled tape
-# varipole._tape records the numpy path's own operations, in its order, and runs
+# varipole.expressions._tape records the numpy path's own operations, in its order, and runs
 # them with the kernels numpy uses (IEEE arithmetic, the C library's functions),
 # refusing what it cannot reproduce. So its oracle is the numpy path and the
 # agreement is exact, bit for bit (signed zeros included); only NaN payloads are
@@ -331,10 +331,10 @@ TAPE_ORDERS = range(5)
 
 @pytest.fixture(scope="module")
 def tape():
-    """varipole._tape, with the compiled path on (the simulator's backend, varipole._jit, loaded)."""
+    """varipole.expressions._tape, with the compiled path on (the simulator's backend, varipole._jit, loaded)."""
     pytest.importorskip("numba")
     import varipole._jit  # noqa: F401
-    from varipole import _tape
+    from varipole.expressions import _tape
 
     return _tape
 
@@ -623,7 +623,7 @@ def test_evaluating_does_not_import_numba():
     code = ("import sys, numpy as np, varipole, varipole.expressions as ex; "
             "e = ex.Expression('sin(t)**2 + 3*I*t'); e(np.linspace(0, 1, 5000), 2); "
             "ex.Stack([(e, 0)], complex)(np.ones(5000)); "
-            "assert 'numba' not in sys.modules and 'varipole._tape' not in sys.modules")
+            "assert 'numba' not in sys.modules and 'varipole.expressions._tape' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
@@ -631,5 +631,5 @@ def test_the_tape_runs_once_the_simulators_backend_is_loaded():
     pytest.importorskip("numba")
     code = ("import sys, numpy as np, varipole._jit, varipole.expressions as ex; "
             "e = ex.Expression('sin(t)**2'); e(np.linspace(0, 1, 5000)); "
-            "assert 'varipole._tape' in sys.modules and e._tapes[0] is not None")
+            "assert 'varipole.expressions._tape' in sys.modules and e._tapes[0] is not None")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=600)

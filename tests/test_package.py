@@ -66,3 +66,52 @@ def test_the_compiled_simulator_registers_itself():
     from varipole import _backends, _jit
 
     assert _backends.get("numba") is _jit
+
+
+def _imports(path, package: str, modules: set[str]) -> set[str]:
+    """The varipole modules a file imports anywhere (functions included), TYPE_CHECKING blocks excepted."""
+    import ast
+
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    hidden = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If)
+              and getattr(node.test, "id", "") == "TYPE_CHECKING" for n in ast.walk(node)}  # fmt: skip
+    found = set()
+    for node in ast.walk(tree):
+        if id(node) in hidden:
+            continue
+        if isinstance(node, ast.ImportFrom) and node.level:
+            base = package.split(".")[: len(package.split(".")) - node.level + 1]
+            target = ".".join(base + ([node.module] if node.module else []))
+            found |= {m for m in [target, *(f"{target}.{a.name}" for a in node.names)] if m in modules}
+        elif isinstance(node, ast.Import):
+            found |= {a.name for a in node.names if a.name in modules}
+    return found
+
+
+def test_the_module_picture_has_no_import_circle():
+    """No module imports, even lazily, one that imports it back (a package's own __init__ aside)."""
+    from pathlib import Path
+
+    root = Path(varipole.__file__).parent
+    names = {}
+    for path in root.rglob("*.py"):
+        parts = path.relative_to(root.parent).with_suffix("").parts
+        names[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph = {}
+    for name, path in names.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        graph[name] = {m for m in _imports(path, package, set(names)) if m != name and not name.startswith(m + ".")}
+    seen: dict[str, int] = {}  # 1: on the current path, 2: done
+
+    def visit(name: str, path: list[str]) -> None:
+        seen[name] = 1
+        for dep in sorted(graph[name]):
+            assert seen.get(dep) != 1, "import circle: " + " -> ".join(path[path.index(dep):] + [dep])
+            if dep not in seen:
+                visit(dep, path + [dep])
+        seen[name] = 2
+
+    for name in sorted(graph):
+        if name not in seen:
+            visit(name, [name])
+    assert len(graph) > 20

@@ -47,8 +47,8 @@ from numba.core import cgutils
 from numba.core.extending import intrinsic, register_jitable
 from numpy.typing import NDArray
 
-from . import _jit
-from .expressions import Node, _plan, _walk
+from .. import _jit
+from ._tree import Node, _plan, _walk
 
 __all__ = ["BLOCK", "COMPLEX", "FUSED", "Tape", "reproduced"]
 
