@@ -39,12 +39,12 @@ from varipole.compare import (
     effort,
     error_after,
     markdown,
-    paper_poles,
     peak_effort,
     run_suite,
     select,
     settle_time,
 )
+from varipole.compare.suite import paper_poles
 from varipole.scenarios import load
 
 DATA = Path(__file__).parent / "scenarios"
@@ -314,7 +314,7 @@ def paper_bases():
 
 
 def test_limits_of_the_paper_s_curve_are_the_documented_ones(paper_bases):
-    from varipole.compare import suite_limits
+    from varipole.compare.suite import suite_limits
 
     _, bases = paper_bases
     assert suite_limits(bases["dynamic"]) == {"wheel_torque": TORQUE_LIMIT, "wheel_speed": WHEEL_SPEED_LIMIT,
@@ -332,7 +332,7 @@ def test_dynamic_mismatch_makes_the_plant_20_percent_heavier(paper_bases):
 
 
 def test_kinematic_mismatch_moves_the_robot_at_1_2_times_the_command(paper_bases):
-    from varipole.compare import _plant
+    from varipole.compare.suite import _plant
 
     paper, bases = paper_bases
     plant = _plant(next(c for c in CONDITIONS if c.name == "mismatch").apply(paper, bases["kinematic"]))

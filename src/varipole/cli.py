@@ -161,6 +161,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     # many tiny linear-algebra problems in `jobs` processes: BLAS threads would only contend (before numpy loads)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from . import compare
+    from .baselines import POLE_RULES
 
     out = Path(args.out) if args.out else Path("varipole-out") / "compare"
     if out.exists() and not out.is_dir():
@@ -189,7 +190,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         trajs = compare.select(_names(args.trajectories, "--trajectories"), list(available), "--trajectories")
         conds = compare.select(_names(args.conditions, "--conditions"), list(conditions), "--conditions")
         keys = compare.select(_names(args.controllers, "--controllers"), all_controllers, "--controllers")
-        rules = compare.select(_names(args.rules, "--rules"), compare.POLE_RULES, "--rules")
+        rules = compare.select(_names(args.rules, "--rules"), POLE_RULES, "--rules")
     except VaripoleError as exc:
         raise _BadInput(str(exc)) from None
     if args.controllers is None:
