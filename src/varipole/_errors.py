@@ -13,6 +13,7 @@ __all__ = [
     "ExpressionError",
     "SingularityError",
     "SimulationError",
+    "VaripoleWarning",
 ]
 
 
@@ -60,3 +61,10 @@ class SingularityError(VaripoleError, ArithmeticError):
 
 class SimulationError(VaripoleError, RuntimeError):
     """A simulation failed while running (non-finite state, solver failure)."""
+
+
+class VaripoleWarning(UserWarning):
+    """Something the user should know that does not stop the work (e.g. no disk cache for compiled code).
+
+    The command line prints each as one line, ``varipole: warning: ...``.
+    """

@@ -20,6 +20,7 @@ import hashlib
 import math
 import sys
 import types
+import warnings
 from pathlib import Path
 from typing import Callable
 
@@ -28,12 +29,22 @@ import numpy as np
 from numba.cpython.unsafe.tuple import tuple_setitem  # builds the stage tuples without heap memory
 
 from . import _synthesis
+from ._errors import ScenarioError, VaripoleWarning
 from ._kernels import HEADING, heading
 
 
 __all__ = ["jitted", "rk4_runner", "one_robot_law", "synthesis_runner"]
 
 _NAMESPACES: dict[str, dict[str, object]] = {}
+
+#: Holds ``True`` once numba found no writable cache folder: later functions compile without the disk cache.
+_UNCACHED: list[bool] = []
+
+NO_CACHE_WARNING = (
+    "numba finds no writable cache folder (NUMBA_CACHE_DIR, the package's __pycache__, the user cache "
+    "folder), so compiled code is not kept on disk: every process compiles again (about 20 s); "
+    "set NUMBA_CACHE_DIR to a writable folder."
+)
 
 #: Options of every compiled function; part of the cache tag.
 _OPTIONS = {"cache": True, "error_model": "numpy"}
@@ -54,6 +65,25 @@ def _tag(*modules: types.ModuleType, extra: str = "") -> str:
     return h.hexdigest()[:12]
 
 
+def _njit(fn: Callable, *signatures: object, **options: object) -> Callable:
+    """``numba.njit(*signatures, **options)(fn)``; without the disk cache if numba has nowhere to write one.
+
+    With ``cache=True`` numba looks for a writable cache folder when it
+    decorates, and raises ``RuntimeError("cannot cache function ...: no
+    locator available ...")`` if there is none. The code then compiles in
+    memory only, with one :class:`~varipole.VaripoleWarning` per process.
+    """
+    if options.get("cache") and not _UNCACHED:
+        try:
+            return numba.njit(*signatures, **options)(fn)
+        except RuntimeError as exc:
+            if "no locator available" not in str(exc):
+                raise
+            _UNCACHED.append(True)
+            warnings.warn(NO_CACHE_WARNING, VaripoleWarning, stacklevel=2)
+    return numba.njit(*signatures, **{**options, "cache": False})(fn)
+
+
 def _namespace(module: types.ModuleType) -> dict[str, object]:
     """``module``'s globals with each of its plain functions replaced by a jitted twin."""
     if module.__name__ not in _NAMESPACES:
@@ -66,7 +96,7 @@ def _namespace(module: types.ModuleType) -> dict[str, object]:
             if fn.__module__ == module.__name__:
                 twin = types.FunctionType(fn.__code__, ns, name)
                 twin.__qualname__ = f"{name}__{_tag(*_kernel_modules(module))}"
-                ns[name] = numba.njit(**options)(twin)
+                ns[name] = _njit(twin, **options)
             elif fn.__module__.startswith("varipole."):  # a kernel imported from another kernel module
                 ns[name] = jitted(fn)
     return _NAMESPACES[module.__name__]
@@ -213,7 +243,7 @@ def _loop_helpers() -> dict[str, Callable]:
         for fn in (_rotation, _stage_state, _row):
             twin = types.FunctionType(fn.__code__, ns, fn.__name__)
             twin.__qualname__ = f"{fn.__name__}__{_tag(sys.modules[__name__])}"
-            ns[fn.__name__] = _HELPERS[fn.__name__] = numba.njit(**_OPTIONS)(twin)
+            ns[fn.__name__] = _HELPERS[fn.__name__] = _njit(twin, **_OPTIONS)
     return _HELPERS
 
 
@@ -239,7 +269,7 @@ def _loop(law: Callable, rhs: Callable, parallel: bool) -> Callable:
         names = "__".join(k.replace(".", "_") for k in key[:2])
         fn.__qualname__ = f"rk4__{names}__{'parallel' if parallel else 'serial'}__{digest}"
         # serial loops release the GIL: the simulator computes the next chunk's reference meanwhile
-        _LOOPS[key] = numba.njit(parallel=parallel, nogil=not parallel, **_OPTIONS)(fn)
+        _LOOPS[key] = _njit(fn, parallel=parallel, nogil=not parallel, **_OPTIONS)
     return _LOOPS[key]
 
 
@@ -278,14 +308,14 @@ def rk4_runner(plant, controller, shape: tuple[int, ...]):
 
 def _law_with_state(p, r, y, c):
     if r.shape[0] != N_REF or y.shape[0] != N_Y or c.shape[0] != N_C:  # noqa: F821 (bound per law)
-        raise ValueError(SIZE_ERROR)  # noqa: F821
+        raise ScenarioError("", SIZE_ERROR)  # noqa: F821
     u, c_dot, aux = law(p, r, y, c, heading(y))  # noqa: F821
     return u + c_dot
 
 
 def _static_law(p, r, y, c):
     if r.shape[0] != N_REF or y.shape[0] != N_Y or c.shape[0] != N_C:  # noqa: F821
-        raise ValueError(SIZE_ERROR)  # noqa: F821
+        raise ScenarioError("", SIZE_ERROR)  # noqa: F821
     return law(p, r, y, c, heading(y))[0]  # noqa: F821
 
 
@@ -297,23 +327,25 @@ def one_robot_law(law: Callable, params: np.ndarray, sizes: tuple[int, int, int]
     """``f(r, y, c) -> u + c'`` (a flat tuple of floats): ``law`` for one robot, compiled.
 
     ``sizes`` are those of the reference row, the plant state and the
-    internal state; a call with other sizes raises ``ValueError``. With
-    ``checked`` the call goes through numba's dispatcher, which refuses
-    anything but 1-D contiguous float64 arrays (``TypeError``); without, it
-    enters the compiled code directly (about 0.3 µs less) and the caller
-    guarantees those types.
+    internal state; a call with other sizes raises
+    :class:`~varipole.ScenarioError` (a ``ValueError``). With ``checked``
+    the call goes through numba's dispatcher, which refuses anything but 1-D
+    contiguous float64 arrays (``TypeError``); without, it enters the
+    compiled code directly (about 0.3 µs less) and the caller guarantees
+    those types.
     """
     n_ref, n_y, n_c = sizes
     key = (f"{law.__module__}.{law.__name__}", sizes)
     if key not in _ONE_ROBOT:
         source = _law_with_state if n_c else _static_law
         ns = {"__name__": __name__, "law": jitted(law), "heading": jitted(heading), "N_REF": n_ref, "N_Y": n_y,
+              "ScenarioError": ScenarioError,
               "N_C": n_c, "SIZE_ERROR": f"the compiled {law.__name__} takes a reference row, a plant state "
               f"and an internal state of sizes {n_ref}, {n_y} and {n_c}"}  # fmt: skip
         fn = types.FunctionType(source.__code__, ns, source.__name__)
         mods = _kernel_modules(sys.modules[law.__module__])
         fn.__qualname__ = f"one__{key[0].replace('.', '_')}__{n_ref}_{n_y}_{n_c}__{_tag(*mods, sys.modules[__name__])}"
-        _ONE_ROBOT[key] = numba.njit([(_VECTOR,) * 4], **_OPTIONS)(fn)
+        _ONE_ROBOT[key] = _njit(fn, [(_VECTOR,) * 4], **_OPTIONS)
     dispatcher = _ONE_ROBOT[key]
     p = np.ascontiguousarray(params, dtype=float)
     entry = dispatcher if checked else dispatcher.overloads[(_VECTOR,) * 4].entry_point
@@ -363,5 +395,5 @@ def synthesis_runner(n: int) -> Callable:
         fn = types.FunctionType(_synthesis_loop.__code__, ns, "_synthesis_loop")
         digest = _tag(*_kernel_modules(_synthesis), sys.modules[__name__], extra=str(n))
         fn.__qualname__ = f"synthesis__n{n}__{digest}"
-        _SYNTHESIS_LOOPS[n] = numba.njit(**_OPTIONS)(fn)
+        _SYNTHESIS_LOOPS[n] = _njit(fn, **_OPTIONS)
     return _SYNTHESIS_LOOPS[n]
