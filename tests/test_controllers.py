@@ -400,7 +400,7 @@ def test_control_loop_step_shapes(batch):
 def test_control_loop_rejects_time_going_backwards():
     loop = ControlLoop(KinematicFlatnessController(paper_trajectory(), paper_poles(2)), [0.05])
     loop.step(1.0, [0.0, 0.0, 0.0])
-    with pytest.raises(ValueError, match=r"`t` must not go backwards; got 0\.5 after 1\.0"):
+    with pytest.raises(ValueError, match=r"^`t`: must not go backwards; got 0\.5 after 1\."):
         loop.step(0.5, [0.0, 0.0, 0.0])
 
 

@@ -253,13 +253,13 @@ def test_to_flat_shapes(batch):
 
 @pytest.mark.parametrize("shape", [(3,), (2, 2), (3, 3), (5, 3, 1)])
 def test_kinematic_from_flat_bad_flag(shape):
-    with pytest.raises(ValueError, match=r"`flag` must have shape \(\.\.\., K >= 3, 2\)"):
+    with pytest.raises(ValueError, match=r"`flag`: must have shape \(\.\.\., K >= 3, 2\)"):
         kinematic_from_flat(np.ones(shape))
 
 
 @pytest.mark.parametrize("shape", [(3, 2), (4,), (4, 3), (5, 3, 2)])
 def test_dynamic_from_flat_bad_flag(shape):
-    with pytest.raises(ValueError, match=r"`flag` must have shape \(\.\.\., K >= 4, 2\)"):
+    with pytest.raises(ValueError, match=r"`flag`: must have shape \(\.\.\., K >= 4, 2\)"):
         dynamic_from_flat(np.ones(shape))
 
 

@@ -234,7 +234,7 @@ def test_call_accepts_python_scalar():
 @pytest.mark.parametrize("order", [-1, 1.5, True])
 @pytest.mark.parametrize("name", ["polynomial", "constant"])
 def test_bad_order_rejected(name, order):
-    with pytest.raises(ValueError, match=r"`order` must be a non-negative integer"):
+    with pytest.raises(ValueError, match=r"^`order`: must be a whole number"):
         SCHEDULES[name]()(TIMES, order=order)
 
 

@@ -307,9 +307,9 @@ def test_unknown_method_or_backend_names_the_key(oracle, kwargs, key):
 @pytest.mark.parametrize(
     ("y0", "c0", "key", "fragment"),
     [
-        ([0.0, 0.0], [0.05], "y0", "must have shape (..., 3); got (2,)"),
-        ([0.0, 0.0, 0.0], [0.05, 0.0], "c0", "must have shape (..., 1); got (2,)"),
-        (0.0, [0.05], "y0", "must have shape (..., 3); got ()"),
+        ([0.0, 0.0], [0.05], "y0", "must have shape (..., 3) for the kinematic model; got (2,)"),
+        ([0.0, 0.0, 0.0], [0.05, 0.0], "c0", "must have shape (..., 1) for KinematicFlatnessController; got (2,)"),
+        (0.0, [0.05], "y0", "must have shape (..., 3) for the kinematic model; got ()"),
         ([0.0, np.nan, 0.0], [0.05], "y0", "must be finite"),
         ([0.0, 0.0, 0.0], [np.inf], "c0", "must be finite"),
     ],

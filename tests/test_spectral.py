@@ -392,7 +392,7 @@ def test_non_conjugate_spectrum_error_names_time():
 
 @pytest.mark.parametrize("shape", [(), (3,), (2, 3), (4, 2, 3), (3, 2)])
 def test_bad_spectrum_shape_raises_value_error(shape):
-    with pytest.raises(ValueError, match=r"`rho` must have shape \(\.\.\., n, n\)"):
+    with pytest.raises(ValueError, match=r"`rho`: must have shape \(\.\.\., n, n\)"):
         gains_from_spectrum(np.ones(shape))
 
 

@@ -201,5 +201,5 @@ def test_scalar_time_matches_batched():
 
 @pytest.mark.parametrize("name", ["paper_polynomial", "paper_expression"])
 def test_bad_order_rejected(name):
-    with pytest.raises(ValueError, match=r"`order` must be a non-negative integer"):
+    with pytest.raises(ValueError, match=r"^`order`: must be a whole number"):
         TRAJECTORIES[name]()(TIMES, order=-1)

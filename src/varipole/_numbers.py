@@ -17,7 +17,7 @@ import numpy as np
 
 from ._errors import ScenarioError
 
-__all__ = ["real", "whole", "describe"]
+__all__ = ["real", "whole", "describe", "finite_array"]
 
 
 def describe(value: Any) -> str:
@@ -88,3 +88,29 @@ def whole(value: Any, field: str, *, minimum: int | None = 0, maximum: int | Non
     if maximum is not None and n > maximum:
         raise ScenarioError(field, f"must be a whole number <= {maximum}; got {value!r}.")
     return n
+
+
+def finite_array(value: Any, field: str, size: int | None = None, owner: str = "") -> np.ndarray:
+    """``value`` as a float array of finite numbers of shape ``(..., size)``, else a :class:`ScenarioError`.
+
+    Parameters
+    ----------
+    value : Any
+        What was received (a state vector or a batch of them).
+    field : str
+        Name of the argument, used in the message.
+    size : int, optional
+        Required length of the last axis; any when ``None`` (but at least 1-D).
+    owner : str
+        What the size belongs to, for the message: "must have shape (..., 5) for the dynamic model".
+    """
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ScenarioError(field, f"must be an array of numbers; got {describe(value)}.") from None
+    if arr.ndim < 1 or (size is not None and arr.shape[-1] != size):
+        wanted = f"(..., {size if size is not None else 'n'})" + (f" for {owner}" if owner else "")
+        raise ScenarioError(field, f"must have shape {wanted}; got {arr.shape}.")
+    if not np.all(np.isfinite(arr)):
+        raise ScenarioError(field, f"all components must be finite; got {arr[~np.isfinite(arr)][0]}.")
+    return arr

@@ -177,7 +177,7 @@ class DigitalController:
         meas = self.history[max(0, len(self.history) - 1 - self.control.delay)]
         if self.noise is not None:
             meas = meas + self.noise[k]
-        c = self.c
+        c = c_law = self.c
         if self.check_speed:
             v = ctrl.speed(meas, c)
             low = np.abs(v) < self.control.v_min
@@ -199,7 +199,10 @@ class DigitalController:
             self.adaptation.observe(ratio, self.period)
         self.meas[k], self.c_ctrl[k], self.u[k], self.ratio[k] = meas, c, u, ratio
         if not np.all(np.isfinite(u)):
-            raise SimulationError(f"the command became non-finite at t = {t:.6g} s (a singular law, e.g. zero speed?)")
+            from .simulation import nonfinite_cause
+
+            cause = nonfinite_cause(ctrl, meas, c_law, self.state_names, ~np.isfinite(u).all(axis=-1))
+            raise SimulationError(f"the command became non-finite at t = {t:.6g} s: {cause}")
         self.u_prev = u
         return u
 
@@ -264,9 +267,13 @@ def run_sampled(
             if i % stride == 0:
                 out_y[i // stride] = np.array(yc) if scalar else stack(yc)
                 out_c[i // stride] = digital.c
-        y = np.array(yc) if scalar else stack(yc)
+        y, y_before = (np.array(yc) if scalar else stack(yc)), y
         if not np.all(np.isfinite(y)):
-            raise SimulationError(f"the plant state became non-finite by t = {t0 + i * dt:.6g} s")
+            from .simulation import nonfinite_cause
+
+            cause = nonfinite_cause(controller, y_before, digital.c_ctrl[k], plant.state_names,
+                                    ~np.isfinite(y).all(axis=-1))  # fmt: skip
+            raise SimulationError(f"the plant state became non-finite by t = {t0 + i * dt:.6g} s: {cause}")
     return {"y": out_y, "c": out_c, "n_rhs": 4 * steps, **digital.records()}
 
 

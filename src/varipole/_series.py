@@ -8,15 +8,15 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._numbers import whole
+
 if TYPE_CHECKING:  # pragma: no cover
     from .expressions import Expression, Stack
 
 
 def check_order(order: int) -> int:
-    """Validate a derivative order: a non-negative integer."""
-    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 0:
-        raise ValueError(f"`order` must be a non-negative integer; got {order!r}.")
-    return int(order)
+    """Validate a derivative order: a whole number >= 0 (else a :class:`~varipole.ScenarioError`)."""
+    return whole(order, "order", minimum=0)
 
 
 def polyval(coeffs: NDArray, t: ArrayLike, order: int) -> NDArray:

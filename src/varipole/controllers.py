@@ -24,7 +24,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _kernels as _k
-from ._errors import ScenarioError
+from ._errors import ScenarioError, SingularityError
+from ._numbers import describe, finite_array, real
 from .models import RobotParams, components, stack
 from .poles import PoleSchedule
 from .spectral import gains
@@ -44,6 +45,9 @@ class Controller(ABC):
         Names of the internal state ``c`` (may be empty).
     input_names : tuple of str
         Names of the plant inputs it commands.
+    plant_state_size : int or None
+        Length of the plant state ``y`` the law reads (3 for the unicycle,
+        5 for the dynamic model), or ``None`` when not declared.
     kernel : callable or None
         The component-form law ``(p, r, y, c, cs) -> (u, c', aux)`` of the
         built-ins (see :mod:`varipole._kernels`), which lets the simulator
@@ -53,6 +57,8 @@ class Controller(ABC):
     state_names: tuple[str, ...] = ()
     input_names: tuple[str, ...] = ()
     kernel: Callable[..., tuple[Any, Any, Any]] | None = None
+    #: Length of the plant state the law reads, when it is fixed (``None``: not declared, not checked).
+    plant_state_size: int | None = None
 
     @property
     def n_state(self) -> int:
@@ -106,7 +112,7 @@ class Controller(ABC):
             ``f(ref_row, y, c)`` with ``ref_row`` a row of :meth:`reference`
             (shape ``(n_ref,)``), ``y`` shape ``(n_plant_state,)``, ``c`` shape
             ``(n_state,)``; returns ``u`` followed by ``c'`` as one tuple of
-            floats. Other sizes raise ``ValueError``.
+            floats. Other sizes raise :class:`~varipole.ScenarioError`.
 
         Raises
         ------
@@ -255,6 +261,7 @@ class KinematicFlatnessController(_FlatnessController):
     model = "kinematic"
     state_names = ("v",)
     input_names = ("v", "omega")
+    plant_state_size = 3
     kernel = staticmethod(_k.kinematic_flatness_law)
 
     @property
@@ -293,6 +300,7 @@ class DynamicFlatnessController(_FlatnessController):
     model = "dynamic"
     state_names = ("a",)
     input_names = ("tau_r", "tau_l")
+    plant_state_size = 5
     kernel = staticmethod(_k.dynamic_flatness_law)
 
     def __init__(
@@ -347,9 +355,11 @@ class ControlLoop:
     """
 
     def __init__(self, controller: Controller, c0: ArrayLike, *, t0: float = 0.0) -> None:
+        if not isinstance(controller, Controller):
+            raise ScenarioError("controller", f"must be a varipole.controllers.Controller; got {describe(controller)}.")
         self.controller = controller
-        self.state = np.array(c0, dtype=float)
-        self.time = float(t0)
+        self.state = finite_array(c0, "c0", controller.n_state, f"the internal state of {type(controller).__name__}")
+        self.time = real(t0, "t0")
         self._rate = np.zeros_like(self.state)
 
     def step(self, t: float, y: ArrayLike) -> Array:
@@ -360,14 +370,31 @@ class ControlLoop:
         t : float
             Must not be earlier than the previous call.
         y : array_like, shape (..., n_plant_state)
+            Finite.
 
         Returns
         -------
         ndarray, shape (..., n_input)
+
+        Raises
+        ------
+        ScenarioError
+            ``t`` not a finite number or earlier than the previous call;
+            ``y`` not finite numbers of the controller's plant state size.
+            Nothing is changed.
+        SingularityError
+            The command is not finite (e.g. zero speed without a low-speed
+            guard); nothing is changed.
         """
+        t = real(t, "t")
         if t < self.time:
-            raise ValueError(f"`t` must not go backwards; got {t} after {self.time}.")
-        self.state = self.state + self._rate * (t - self.time)
-        self.time = float(t)
-        u, self._rate = self.controller(t, y, self.state)
+            raise ScenarioError("t", f"must not go backwards; got {t:g} after {self.time:g}.")
+        y = finite_array(y, "y", self.controller.plant_state_size, "the plant state")
+        state = self.state + self._rate * (t - self.time)
+        u, rate = self.controller(t, y, state)
+        if not np.all(np.isfinite(u)):
+            raise SingularityError(f"the command is not finite (u = {np.asarray(u).ravel()[:4]}): the law is singular "
+                                   "here, e.g. at zero speed without a low-speed guard (`v_min`)", time=t)  # fmt: skip
+        self.state, self.time, self._rate = state, t, rate
         return u
+

@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._errors import ScenarioError
 from .models import dynamic_decoupling, kinematic_decoupling
 
 __all__ = ["kinematic_from_flat", "kinematic_to_flat", "dynamic_from_flat", "dynamic_to_flat"]
@@ -32,7 +33,7 @@ Array = NDArray[np.float64]
 def _flag(flag: ArrayLike, need: int) -> Array:
     flag = np.asarray(flag, dtype=float)
     if flag.ndim < 2 or flag.shape[-1] != 2 or flag.shape[-2] < need:
-        raise ValueError(f"`flag` must have shape (..., K >= {need}, 2); got {flag.shape}.")
+        raise ScenarioError("flag", f"must have shape (..., K >= {need}, 2); got {flag.shape}.")
     return flag
 
 

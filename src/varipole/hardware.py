@@ -273,7 +273,7 @@ def apply_limits(
                 w = np.where(broke, anchor_w + lam * (w - anchor_w), cw)
             return np.stack([v, w], axis=-1), ratio
         if model != "dynamic":
-            raise ValueError(f"`model` must be 'kinematic' or 'dynamic'; got {model!r}.")
+            raise ScenarioError("model", f"must be 'kinematic' or 'dynamic'; got {model!r}.")
         vel, omega = y[..., 3], y[..., 4]
         ubar = geometry.accelerations(vel, omega, u)
         a1, a2 = ubar[..., 0], ubar[..., 1]

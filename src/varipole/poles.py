@@ -134,7 +134,7 @@ def paper_poles(order: int) -> PolynomialPoles:
         return PolynomialPoles(pair)
     if order == 3:
         return PolynomialPoles(pair + [[-2.0, -0.25]])
-    raise ValueError(f"the paper has poles of order 2 and 3; got {order}.")
+    raise ScenarioError("order", f"the paper has poles of order 2 and 3; got {order!r}.")
 
 
 class PoleScale:

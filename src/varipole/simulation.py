@@ -29,11 +29,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._errors import ScenarioError, SimulationError
 from ._kernels import heading
+from ._numbers import describe, finite_array
 from .controllers import Controller
 from .hardware import ControlSettings, Limits, SensorNoise
 from .models import Plant, RobotParams
 
-__all__ = ["SimulationResult", "simulate", "METHODS", "sample_grid"]
+__all__ = ["SimulationResult", "simulate", "METHODS", "sample_grid", "nonfinite_cause"]
 
 Array = NDArray[np.float64]
 
@@ -181,11 +182,69 @@ def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto"):
             ref = None if later is None else reference(later)
         if bad >= 0:
             k = step + bad
+            last, ny = out[k // stride - 1], plant.n_state
+            cause = nonfinite_cause(controller, last[..., :ny], last[..., ny:], plant.state_names,
+                                    ~np.isfinite(out[k // stride]).all(axis=-1))  # fmt: skip
             raise SimulationError(
                 f"the closed loop became non-finite between t = {t0 + (k - stride) * dt:.6g} s "
-                f"and t = {t0 + k * dt:.6g} s (a singular law, e.g. zero speed?)"
+                f"and t = {t0 + k * dt:.6g} s: {cause}"
             )
     return out, 4 * steps
+
+
+#: A state component beyond this size at the last finite sample: the state overflowed, whatever the law.
+HUGE_STATE = 1e100
+#: A speed below this at the last finite sample of a law without low-speed guard: the division by ``v`` did it.
+LOW_SPEED = 0.05
+
+
+def nonfinite_cause(
+    controller: Controller, y: ArrayLike, c: ArrayLike, state_names: tuple[str, ...], failed: ArrayLike = True
+) -> str:
+    """Why a loop became non-finite right after the finite sample ``(y, c)``, for an error message.
+
+    Parameters
+    ----------
+    controller : Controller
+    y, c : array_like, shape (..., n_plant_state) and (..., n_state)
+        The plant and controller state at the last finite sample.
+    state_names : tuple of str
+        Names of the plant state.
+    failed : array_like of bool, shape (...)
+        The robots of the batch that became non-finite.
+
+    Returns
+    -------
+    str
+        A state that grew too large for floating point (a component beyond
+        :data:`HUGE_STATE`: an unstable loop, or an initial state too
+        large); else a law dividing by a speed gone below :data:`LOW_SPEED`
+        with no low-speed guard (singular at zero speed); else the last
+        finite state.
+    """
+    y, c = np.asarray(y, dtype=float), np.asarray(c, dtype=float)
+    batch = np.broadcast_shapes(y.shape[:-1], c.shape[:-1], np.shape(failed))
+    s = np.concatenate([np.broadcast_to(y, batch + y.shape[-1:]), np.broadcast_to(c, batch + c.shape[-1:])], axis=-1)
+    s = s.reshape(-1, s.shape[-1])
+    rows = np.flatnonzero(np.broadcast_to(failed, batch)) if batch else np.zeros(1, dtype=int)
+    rows = rows if rows.size else np.arange(s.shape[0])
+    names = tuple(state_names) + tuple(f"c.{n}" for n in controller.state_names)
+    robot, j = np.unravel_index(np.argmax(np.nan_to_num(np.abs(s[rows]), nan=0.0)), (rows.size, s.shape[-1]))
+    robot = int(rows[robot])
+    where = f" (robot {tuple(int(i) for i in np.unravel_index(robot, batch))})" if batch else ""
+    if abs(s[robot, j]) > HUGE_STATE:
+        return (f"the state grew too large for floating point ({names[j]} = {s[robot, j]:.3g}{where} at the last "
+                "finite sample): an unstable loop (see `varipole gains`) or an initial state too large")  # fmt: skip
+    speed = getattr(controller, "speed", None)
+    if speed is not None and getattr(controller, "v_min", None) == 0.0:
+        v = np.abs(np.broadcast_to(speed(y, c), batch)).reshape(-1)
+        robot = int(rows[np.argmin(v[rows])])
+        if v[robot] < LOW_SPEED:
+            where = f" (robot {tuple(int(i) for i in np.unravel_index(robot, batch))})" if batch else ""
+            return (f"the law divides by the speed, down to |v| = {v[robot]:.3g} m/s{where} at the last finite "
+                    'sample: it is singular at zero speed (control.low_speed = "guard" bounds the division)')  # fmt: skip
+    named = ", ".join(f"{n} = {x:.4g}" for n, x in zip(names, s[robot]))
+    return f"the last finite sample was {named}{where}"
 
 
 _WORKER: list[Any] = []  # one thread for the compiled loops, created on first use
@@ -386,11 +445,14 @@ def simulate(
     Raises
     ------
     ScenarioError
-        Bad grid, method or initial-state shape.
+        Bad grid or method; a plant and a controller that do not fit
+        together; initial states that are not finite numbers of the plant's
+        and the controller's sizes, do not broadcast or are empty.
     SimulationError
         The loop became non-finite, the speed fell below ``control.v_min``
         under the ``error`` policy, or the solver failed.
     """
+    y0, c0, batch = _entry_checks(plant, controller, y0, c0)
     if method not in METHODS:
         raise ScenarioError("method", f"must be one of {sorted(METHODS)}; got {method!r}.")
     control = control or ControlSettings()
@@ -402,14 +464,6 @@ def simulate(
         raise ScenarioError("method", f"{method!r} integrates continuous control only; sampled control uses 'rk4'.")
     sample_dt = dt if sample_dt is None else sample_dt
     steps, stride = sample_grid(duration, dt, sample_dt)
-    y0 = np.asarray(y0, dtype=float)
-    c0 = np.asarray(c0, dtype=float)
-    for key, arr, n in (("y0", y0, plant.n_state), ("c0", c0, controller.n_state)):
-        if arr.ndim < 1 or arr.shape[-1] != n:
-            raise ScenarioError(key, f"must have shape (..., {n}); got {arr.shape}.")
-        if not np.all(np.isfinite(arr)):
-            raise ScenarioError(key, "all components of the initial state must be finite.")
-    batch = np.broadcast_shapes(y0.shape[:-1], c0.shape[:-1])
     start = time.perf_counter()
     if sampled:
         from ._sampled import run_sampled
@@ -462,6 +516,48 @@ def simulate(
         wall_time=wall,
         info=info,
     )
+
+
+def _entry_checks(plant: Plant, controller: Controller, y0: ArrayLike, c0: ArrayLike) -> tuple[Array, Array, tuple]:
+    """``(y0, c0, batch)``: the initial states as float arrays and their batch shape, once the pair fits.
+
+    :func:`simulate`'s checks of its arguments, before any work.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the argument: a plant or controller of another type, a
+        controller commanding other inputs than the plant takes, initial
+        states that are not numbers, of the wrong size or not finite,
+        batches that do not broadcast together, an empty batch.
+    """
+    for key, obj, kind in (("plant", plant, Plant), ("controller", controller, Controller)):
+        if not isinstance(obj, kind):
+            raise ScenarioError(key, f"must be a {kind.__module__}.{kind.__name__}; got {describe(obj)}.")
+    if controller.input_names and tuple(controller.input_names) != tuple(plant.input_names):
+        raise ScenarioError(
+            "controller", f"{type(controller).__name__} commands ({', '.join(controller.input_names)}) but "
+            f"{type(plant).__name__} takes ({', '.join(plant.input_names)}): pair each model's plant with its "
+            "own controller.",
+        )  # fmt: skip
+    model = _model_of(plant)
+    arrays = []
+    for key, value, n, owner in (
+        ("y0", y0, plant.n_state, f"the {model} model" if model else type(plant).__name__),
+        ("c0", c0, controller.n_state, type(controller).__name__),
+    ):
+        arrays.append(finite_array(value, key, n, owner))
+    y0, c0 = arrays
+    try:
+        batch = np.broadcast_shapes(y0.shape[:-1], c0.shape[:-1])
+    except ValueError:
+        raise ScenarioError(
+            "c0", f"its batch shape {c0.shape[:-1]} does not broadcast against `y0`'s {y0.shape[:-1]}."
+        ) from None
+    if 0 in batch:
+        key, arr = ("y0", y0) if 0 in y0.shape[:-1] else ("c0", c0)
+        raise ScenarioError(key, f"must hold at least one initial state; got shape {arr.shape}.")
+    return y0, c0, batch
 
 
 def _model_of(plant: Plant) -> str | None:

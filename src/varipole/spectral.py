@@ -80,7 +80,7 @@ def riccati_polynomials(rho: ArrayLike, n: int | None = None) -> NDArray[np.comp
     m = rho.shape[-1]
     n = m if n is None else n
     if n > m:
-        raise ValueError(f"`rho` must hold derivatives up to order {n - 1}; got {m - 1}.")
+        raise ScenarioError("rho", f"must hold derivatives up to order {n - 1}; got {m - 1}.")
     tr, ti = _riccati(rho, n)
     return np.moveaxis(tr + 1j * ti, (0, 1), (-1, -2))
 
@@ -137,7 +137,7 @@ def gains_from_spectrum(
     """
     rho = np.asarray(rho, dtype=complex)
     if rho.ndim < 2 or rho.shape[-1] != rho.shape[-2]:
-        raise ValueError(f"`rho` must have shape (..., n, n); got {rho.shape}.")
+        raise ScenarioError("rho", f"must have shape (..., n, n); got {rho.shape}.")
     batch, n = rho.shape[:-2], rho.shape[-1]
     flat = rho.reshape((-1, n, n))
     alpha_r, alpha_i, flags = (_compiled if _compiles(flat.shape[0]) else _vectorised)(flat)
