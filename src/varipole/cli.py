@@ -1,18 +1,24 @@
 """The ``varipole`` command: a thin layer over the library.
 
 Exit status: 0 on success, 2 on bad input (one line on stderr, no
-traceback), 1 on a failure while running.
+traceback), 1 on a failure while running or an internal error (one line;
+``varipole --debug COMMAND`` adds the traceback). Warnings are one line
+each, ``varipole: warning: ...``; numpy's floating-point warnings are not
+shown (a failure's one line says what happened).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+import traceback
+import warnings
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, Sequence
 
 from . import __version__
-from ._errors import VaripoleError
+from ._errors import SimulationError, VaripoleError, VaripoleWarning
 
 __all__ = ["main"]
 
@@ -75,12 +81,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 if gif is not None:
                     shutil.move(gif, folder / "run.gif")
 
-        if scenario.plant_kind == "mujoco":
-            result = scenario.simulate(video=gif)
-            ideal = scenario.on_model().simulate(method=args.method, backend=args.backend)
-        else:
-            result = scenario.simulate(method=args.method, backend=args.backend)
+        try:
+            if scenario.plant_kind == "mujoco":
+                with _mujoco_warnings() as mujoco_said:
+                    result = scenario.simulate(video=gif)
+                ideal = scenario.on_model().simulate(method=args.method, backend=args.backend)
+            else:
+                mujoco_said = []
+                result = scenario.simulate(method=args.method, backend=args.backend)
+        except SimulationError as exc:  # a diverged run: say if the poles were the cause
+            from .export import stability
+
+            unstable = " and ".join(keys for keys, _ in _unstable(stability(scenario)))
+            if unstable:
+                raise SimulationError(f"{exc}; the PD-eigenvalues of {unstable} are NOT shown stable on "
+                                      f"[0, {scenario.duration:g}] s (see `varipole gains`)") from exc  # fmt: skip
+            raise
         data = write_run(out, scenario, result, backend=args.backend, figures=figures)
+    for text in dict.fromkeys(mujoco_said):
+        _warn(f"MuJoCo: {text}")
+    stability = data["stability"]
+    for keys, verdict in _unstable(stability):
+        _warn(f"the PD-eigenvalues of {keys} are {verdict}")
     m = data["metrics"]
     rows = [
         ("scenario", f"{scenario.name} ({scenario.model}, {scenario.duration:g} s, {result.method})"),
@@ -99,11 +121,56 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"{float(ideal.max_error(after=scenario.settle_time)):.3e}")]
             if ideal is not None else []
         ),  # fmt: skip
+        ("stability", ", ".join(f"{axis} {'stable' if r['stable'] else 'NOT shown stable'}"
+                                for axis, r in stability.items()) + f" on [0, {scenario.duration:g}] s"),
         ("wall time (s)", f"{result.wall_time:.3f}"),
         ("written to", str(out)),
-    ]
+    ]  # fmt: skip
     _print_rows(rows)
     return EXIT_OK
+
+
+def _unstable(stability: dict) -> list[tuple[str, str]]:
+    """``(keys, verdict)`` of each axis of :func:`varipole.export.stability` not shown stable (one for shared poles)."""
+    shared = stability["x"] == stability["y"]
+    return [
+        ("poles.x and poles.y" if shared else f"poles.{axis}", r["verdict"])
+        for axis, r in ((("x", stability["x"]),) if shared else stability.items())
+        if not r["stable"]
+    ]
+
+
+def _warn(text: str) -> None:
+    print(f"varipole: warning: {text}", file=sys.stderr)
+
+
+@contextlib.contextmanager
+def _mujoco_warnings() -> Iterator[list[str]]:
+    """MuJoCo's warnings collected into the list yielded instead of printed.
+
+    MuJoCo prints a warning (e.g. "Nan, Inf or huge value in QPOS") as
+    several lines on stderr; the simulator reads the same warnings from
+    MuJoCo's counters and fails with one line, so the text is only shown
+    (one line each) if the run succeeds.
+    """
+    said: list[str] = []
+    try:
+        import mujoco
+    except ImportError:  # the simulator says how to install it
+        yield said
+        return
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(lambda text: said.append(" ".join(str(text).split())))
+    try:
+        yield said
+    finally:
+        mujoco.set_mju_user_warning(previous)
+
+
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+    """:func:`warnings.showwarning` for the command line: ``varipole: warning: ...``, one line."""
+    kind = "" if issubclass(category, VaripoleWarning) else f"{category.__name__}: "
+    _warn(kind + " ".join(str(message).split()))
 
 
 def _cmd_gains(args: argparse.Namespace) -> int:
@@ -237,6 +304,8 @@ def _parser() -> argparse.ArgumentParser:
         "and time-varying (PD-spectral) pole assignment.",
     )
     p.add_argument("--version", action="version", version=f"varipole {__version__}")
+    p.add_argument("--debug", action="store_true",
+                   help="on an error, print the full traceback too (for bug reports); show warnings as Python does")  # fmt: skip
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     run = sub.add_parser("run", help="simulate a scenario and write its outputs",
@@ -291,17 +360,36 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status."""
     args = _parser().parse_args(argv)
+    with warnings.catch_warnings():
+        if not args.debug:
+            warnings.simplefilter("ignore", RuntimeWarning)  # numpy's floating-point warnings
+            warnings.showwarning = _one_line_warning
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """``args.func(args)``; every error as one line on stderr (with the traceback before it under ``--debug``)."""
     try:
         return args.func(args)
     except _BadInput as exc:
-        print(f"varipole: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        error, line, status = exc, f"varipole: error: {exc}", EXIT_BAD_INPUT
     except VaripoleError as exc:
-        print(f"varipole: run failed: {exc}", file=sys.stderr)
-        return EXIT_FAILED
-    except KeyboardInterrupt:
-        print("varipole: interrupted", file=sys.stderr)
-        return 130
+        error, line, status = exc, f"varipole: run failed: {exc}", EXIT_FAILED
+    except KeyboardInterrupt as exc:
+        error, line, status = exc, "varipole: interrupted", 130
+    except Exception as exc:  # a bug: said in one line; --debug gives the traceback for the report
+        text = " ".join(str(exc).split())
+        text = text if len(text) <= INTERNAL_TEXT else text[: INTERNAL_TEXT - 3] + "..."
+        hint = "" if args.debug else " (run with --debug for the traceback)"
+        error, line, status = exc, f"varipole: internal error: {type(exc).__name__}: {text}{hint}", EXIT_FAILED
+    if args.debug:
+        traceback.print_exception(error, file=sys.stderr)
+    print(line, file=sys.stderr)
+    return status
+
+
+#: Longest message of an unexpected exception shown in its one line (the rest is in the traceback).
+INTERNAL_TEXT = 300
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -21,10 +21,11 @@ from typing import Any, Callable, Iterator, Mapping
 import numpy as np
 
 from . import __version__
+from ._errors import ScenarioError
 from .scenarios import Scenario
 from .simulation import SimulationResult
 
-__all__ = ["COLUMNS", "columns", "trajectory_table", "summary", "write_csv", "write_run", "atomic_folder", "json_ready"]
+__all__ = ["COLUMNS", "columns", "trajectory_table", "summary", "stability", "write_csv", "write_run", "atomic_folder", "json_ready"]
 
 #: Columns of ``trajectory.csv`` shared by both models, then per model.
 COLUMNS = {
@@ -44,7 +45,7 @@ def trajectory_table(result: SimulationResult, model: str) -> np.ndarray:
     cols = columns(model)
     data = [result.t] + [np.asarray(result.signals[c]) for c in cols[1:]]
     if any(np.ndim(d) != 1 for d in data):
-        raise ValueError("trajectory_table takes the result of one robot (no batch axis).")
+        raise ScenarioError("result", "trajectory_table takes the result of one robot (no batch axis).")
     return np.stack(data, axis=-1)
 
 
@@ -56,6 +57,45 @@ def write_csv(path: Path, header: tuple[str, ...], table: np.ndarray) -> None:
 def _number(x: Any) -> Any:
     x = float(x)
     return x if np.isfinite(x) else None
+
+
+def stability(scenario: Scenario) -> dict[str, dict[str, Any]]:
+    """The stability check of each axis's PD-eigenvalues over the run, ``[0, duration]``, as JSON-ready data.
+
+    :func:`varipole.spectral.check_stability` of ``poles.x`` and ``poles.y``
+    (of the nominal schedule for limit-aware poles), once when both axes
+    share their poles.
+
+    Returns
+    -------
+    dict
+        Per axis ``"x"``, ``"y"``: ``stable`` (bool), the conditions
+        ``polynomial_order``, ``negative_mean``, ``distinct`` (bools), the
+        numbers behind them and the one-line ``verdict``.
+    """
+    from .spectral import check_stability
+
+    reports: dict[int, Any] = {}
+    out = {}
+    for axis, poles in (("x", scenario.poles_x), ("y", scenario.poles_y)):
+        schedule = getattr(poles, "nominal", poles)  # limit-aware poles: the schedule they scale
+        if id(schedule) not in reports:
+            reports[id(schedule)] = check_stability(schedule, 0.0, scenario.duration)
+        r = reports[id(schedule)]
+        out[axis] = {
+            "stable": r.stable,
+            "horizon_s": [r.t0, r.t1],
+            "polynomial_order": r.polynomial_order,
+            "negative_mean": r.negative_mean,
+            "distinct": r.distinct,
+            "growth_exponent": [_number(v) for v in r.growth_exponent],
+            "extended_mean": [_number(v) for v in r.extended_mean],
+            "worst_window_mean": [_number(v) for v in r.worst_window_mean],
+            "window_s": r.window,
+            "min_separation": _number(r.min_separation),
+            "verdict": r.verdict(),
+        }
+    return out
 
 
 def summary(scenario: Scenario, result: SimulationResult, *, backend: str | None = None) -> dict[str, Any]:
@@ -90,6 +130,7 @@ def summary(scenario: Scenario, result: SimulationResult, *, backend: str | None
         "description": scenario.description,
         "model": scenario.model,
         "metrics": metrics,
+        "stability": stability(scenario),
         "parameters": {
             "duration": scenario.duration,
             "dt": scenario.dt,
