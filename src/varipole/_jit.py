@@ -42,7 +42,7 @@ _UNCACHED: list[bool] = []
 
 NO_CACHE_WARNING = (
     "numba finds no writable cache folder (NUMBA_CACHE_DIR, the package's __pycache__, the user cache "
-    "folder), so compiled code is not kept on disk: every process compiles again (about 20 s); "
+    "folder), so compiled code is not kept on disk: every process compiles again (tens of seconds); "
     "set NUMBA_CACHE_DIR to a writable folder."
 )
 

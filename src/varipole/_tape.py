@@ -586,4 +586,4 @@ def _compiled(dtype: type) -> Callable:
     ns = {**vars(sys.modules[__name__]), **_KERNELS[dtype]}
     fn = types.FunctionType(_vm.__code__, ns, "_vm")
     fn.__qualname__ = f"tape_vm__{kind}__{_jit._tag(sys.modules[__name__], extra=kind)}"
-    return numba.njit(**_jit._OPTIONS)(fn)
+    return _jit._njit(fn, **_jit._OPTIONS)  # without the disk cache if numba has nowhere to write it
