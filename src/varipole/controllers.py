@@ -392,7 +392,7 @@ class ControlLoop:
         y = finite_array(y, "y", self.controller.plant_state_size, "the plant state")
         state = self.state + self._rate * (t - self.time)
         u, rate = self.controller(t, y, state)
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             raise SingularityError(f"the command is not finite (u = {np.asarray(u).ravel()[:4]}): the law is singular "
                                    "here, e.g. at zero speed without a low-speed guard (`v_min`)", time=t)  # fmt: skip
         self.state, self.time, self._rate = state, t, rate
