@@ -541,13 +541,8 @@ def _entry_checks(plant: Plant, controller: Controller, y0: ArrayLike, c0: Array
             "own controller.",
         )  # fmt: skip
     model = _model_of(plant)
-    arrays = []
-    for key, value, n, owner in (
-        ("y0", y0, plant.n_state, f"the {model} model" if model else type(plant).__name__),
-        ("c0", c0, controller.n_state, type(controller).__name__),
-    ):
-        arrays.append(finite_array(value, key, n, owner))
-    y0, c0 = arrays
+    y0 = finite_array(y0, "y0", plant.n_state, f"the {model} model" if model else type(plant).__name__)
+    c0 = finite_array(c0, "c0", controller.n_state, type(controller).__name__)
     try:
         batch = np.broadcast_shapes(y0.shape[:-1], c0.shape[:-1])
     except ValueError:
