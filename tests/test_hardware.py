@@ -280,7 +280,7 @@ def test_apply_limits_broadcasts_a_batch_and_rejects_an_unknown_model():
     y = np.zeros((4, 3, 5))
     ta, ratio = apply_limits(Limits(wheel_torque=0.1), "dynamic", GEOM, y, np.array([0.3, 0.0]), np.zeros(2), PERIOD)
     assert ta.shape == (4, 3, 2) and ratio.shape == (4, 3)
-    with pytest.raises(ValueError, match="`model` must be 'kinematic' or 'dynamic'; got 'boat'"):
+    with pytest.raises(ValueError, match="^`model`: must be 'kinematic' or 'dynamic'; got 'boat'"):
         apply_limits(Limits(wheel_torque=0.1), "boat", GEOM, np.zeros(5), np.zeros(2), np.zeros(2), PERIOD)
 
 
