@@ -23,6 +23,7 @@ from ._errors import (
     SimulationError,
     SingularityError,
     VaripoleError,
+    VaripoleWarning,
 )
 
 __version__ = "0.1.0"
@@ -34,6 +35,7 @@ __all__ = [
     "SingularityError",
     "SimulationError",
     "MissingDependency",
+    "VaripoleWarning",
     "__version__",
 ]
 

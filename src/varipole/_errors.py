@@ -14,6 +14,7 @@ __all__ = [
     "SingularityError",
     "SimulationError",
     "MissingDependency",
+    "VaripoleWarning",
 ]
 
 
@@ -81,3 +82,10 @@ class MissingDependency(VaripoleError, ImportError):
         super().__init__(f"{feature} needs the {package} package, which is not installed: "
                          f"pip install 'varipole[{extra}]'.")  # fmt: skip
         self.name = package  # ImportError's attribute: the missing module
+
+
+class VaripoleWarning(UserWarning):
+    """Something the user should know that does not stop the work (e.g. no disk cache for compiled code).
+
+    The command line prints each as one line, ``varipole: warning: ...``.
+    """

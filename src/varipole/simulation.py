@@ -27,8 +27,10 @@ from typing import Any, Callable, Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._diagnosis import nonfinite_cause
 from ._errors import MissingDependency, ScenarioError, SimulationError
 from ._kernels import heading
+from ._numbers import describe, finite_array
 from ._rk4 import rk4_step
 from .controllers import Controller
 from .hardware import ControlSettings, Limits, SensorNoise
@@ -182,9 +184,12 @@ def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto"):
             ref = None if later is None else reference(later)
         if bad >= 0:
             k = step + bad
+            last, ny = out[k // stride - 1], plant.n_state
+            cause = nonfinite_cause(controller, last[..., :ny], last[..., ny:], plant.state_names,
+                                    ~np.isfinite(out[k // stride]).all(axis=-1))  # fmt: skip
             raise SimulationError(
                 f"the closed loop became non-finite between t = {t0 + (k - stride) * dt:.6g} s "
-                f"and t = {t0 + k * dt:.6g} s (a singular law, e.g. zero speed?)"
+                f"and t = {t0 + k * dt:.6g} s: {cause}"
             )
     return out, 4 * steps
 
@@ -378,11 +383,14 @@ def simulate(
     Raises
     ------
     ScenarioError
-        Bad grid, method or initial-state shape.
+        Bad grid or method; a plant and a controller that do not fit
+        together; initial states that are not finite numbers of the plant's
+        and the controller's sizes, do not broadcast or are empty.
     SimulationError
         The loop became non-finite, the speed fell below ``control.v_min``
         under the ``error`` policy, or the solver failed.
     """
+    y0, c0, batch = _entry_checks(plant, controller, y0, c0)
     if method not in METHODS:
         raise ScenarioError("method", f"must be one of {sorted(METHODS)}; got {method!r}.")
     control = control or ControlSettings()
@@ -394,14 +402,6 @@ def simulate(
         raise ScenarioError("method", f"{method!r} integrates continuous control only; sampled control uses 'rk4'.")
     sample_dt = dt if sample_dt is None else sample_dt
     steps, stride = sample_grid(duration, dt, sample_dt)
-    y0 = np.asarray(y0, dtype=float)
-    c0 = np.asarray(c0, dtype=float)
-    for key, arr, n in (("y0", y0, plant.n_state), ("c0", c0, controller.n_state)):
-        if arr.ndim < 1 or arr.shape[-1] != n:
-            raise ScenarioError(key, f"must have shape (..., {n}); got {arr.shape}.")
-        if not np.all(np.isfinite(arr)):
-            raise ScenarioError(key, "all components of the initial state must be finite.")
-    batch = np.broadcast_shapes(y0.shape[:-1], c0.shape[:-1])
     start = time.perf_counter()
     if sampled:
         from ._sampled import run_sampled
@@ -454,6 +454,43 @@ def simulate(
         wall_time=wall,
         info=info,
     )
+
+
+def _entry_checks(plant: Plant, controller: Controller, y0: ArrayLike, c0: ArrayLike) -> tuple[Array, Array, tuple]:
+    """``(y0, c0, batch)``: the initial states as float arrays and their batch shape, once the pair fits.
+
+    :func:`simulate`'s checks of its arguments, before any work.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the argument: a plant or controller of another type, a
+        controller commanding other inputs than the plant takes, initial
+        states that are not numbers, of the wrong size or not finite,
+        batches that do not broadcast together, an empty batch.
+    """
+    for key, obj, kind in (("plant", plant, Plant), ("controller", controller, Controller)):
+        if not isinstance(obj, kind):
+            raise ScenarioError(key, f"must be a {kind.__module__}.{kind.__name__}; got {describe(obj)}.")
+    if controller.input_names and tuple(controller.input_names) != tuple(plant.input_names):
+        raise ScenarioError(
+            "controller", f"{type(controller).__name__} commands ({', '.join(controller.input_names)}) but "
+            f"{type(plant).__name__} takes ({', '.join(plant.input_names)}): pair each model's plant with its "
+            "own controller.",
+        )  # fmt: skip
+    model = _model_of(plant)
+    y0 = finite_array(y0, "y0", plant.n_state, f"the {model} model" if model else type(plant).__name__)
+    c0 = finite_array(c0, "c0", controller.n_state, type(controller).__name__)
+    try:
+        batch = np.broadcast_shapes(y0.shape[:-1], c0.shape[:-1])
+    except ValueError:
+        raise ScenarioError(
+            "c0", f"its batch shape {c0.shape[:-1]} does not broadcast against `y0`'s {y0.shape[:-1]}."
+        ) from None
+    if 0 in batch:
+        key, arr = ("y0", y0) if 0 in y0.shape[:-1] else ("c0", c0)
+        raise ScenarioError(key, f"must hold at least one initial state; got shape {arr.shape}.")
+    return y0, c0, batch
 
 
 def _model_of(plant: Plant) -> str | None:
