@@ -13,6 +13,7 @@ __all__ = [
     "ExpressionError",
     "SingularityError",
     "SimulationError",
+    "ResourceError",
 ]
 
 
@@ -60,3 +61,20 @@ class SingularityError(VaripoleError, ArithmeticError):
 
 class SimulationError(VaripoleError, RuntimeError):
     """A simulation failed while running (non-finite state, solver failure)."""
+
+
+class ResourceError(VaripoleError, MemoryError):
+    """A run would need more memory (or steps) than allowed; refused before allocating.
+
+    Parameters
+    ----------
+    field : str
+        The key to change, e.g. ``"sample_dt"``.
+    message : str
+        The estimate, the limit and what to change.
+    """
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = field
+        self.message = message
+        super().__init__(f"`{field}`: {message}" if field else message)

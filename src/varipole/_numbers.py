@@ -17,7 +17,12 @@ import numpy as np
 
 from ._errors import ScenarioError
 
-__all__ = ["real", "whole", "describe"]
+__all__ = ["real", "whole", "describe", "byte_size", "bytes_text", "MAX_MAGNITUDE"]
+
+#: Largest magnitude accepted for trajectory values, waypoint coordinates and
+#: noise levels: the laws multiply up to three such numbers, and ``1e100`` cubed
+#: is still finite (a larger value could overflow to ``inf`` mid-run).
+MAX_MAGNITUDE = 1e100
 
 
 def describe(value: Any) -> str:
@@ -88,3 +93,35 @@ def whole(value: Any, field: str, *, minimum: int | None = 0, maximum: int | Non
     if maximum is not None and n > maximum:
         raise ScenarioError(field, f"must be a whole number <= {maximum}; got {value!r}.")
     return n
+
+
+_BYTE_UNITS = {"": 1, "b": 1, "kb": 10**3, "mb": 10**6, "gb": 10**9, "tb": 10**12,
+               "k": 2**10, "kib": 2**10, "m": 2**20, "mib": 2**20, "g": 2**30, "gib": 2**30, "t": 2**40, "tib": 2**40}  # fmt: skip
+
+
+def byte_size(value: Any, field: str) -> int:
+    """A memory size in bytes from a number of bytes or a text such as ``"2GiB"``, ``"500 MB"``, ``"1.5e9"``.
+
+    ``KiB``/``MiB``/``GiB``/``TiB`` (and ``K``, ``M``, ``G``, ``T``) are powers
+    of 1024, ``kB``/``MB``/``GB``/``TB`` powers of 1000; case is ignored.
+    """
+    amount = value
+    if isinstance(value, str):
+        text = value.strip().lower().replace(" ", "")
+        number = text.rstrip("kmgtib")
+        try:
+            amount = float(number) * _BYTE_UNITS[text[len(number) :]]
+        except (ValueError, KeyError):
+            amount = None
+    try:
+        return int(real(amount, field, low=1.0))
+    except ScenarioError:
+        raise ScenarioError(field, f"must be a size of at least 1 byte, such as 2GiB, 500MB or 1e9; got {value!r}.") from None
+
+
+def bytes_text(n: float) -> str:
+    """A byte count for a message: ``"3.2 GiB"``."""
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{int(n)} B"

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Sequence
 
 from . import __version__
-from ._errors import VaripoleError
+from ._errors import ResourceError, VaripoleError
 
 __all__ = ["main"]
 
@@ -63,6 +63,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.gif and (scenario.plant_kind != "mujoco" or args.no_plots):
         raise _BadInput('`--gif`: renders a run on MuJoCo (plant = "mujoco") into figures/run.gif; '
                         "not with `--no-plots`.")  # fmt: skip
+    max_memory = _max_memory(args.max_memory)
+    _note_long_run(scenario)
     ideal = None  # the ideal-model run of a scenario simulated on another plant
     with tempfile.TemporaryDirectory() as scratch:
         gif = Path(scratch) / "run.gif" if args.gif else None
@@ -76,27 +78,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
                     shutil.move(gif, folder / "run.gif")
 
         if scenario.plant_kind == "mujoco":
-            result = scenario.simulate(video=gif)
-            ideal = scenario.on_model().simulate(method=args.method, backend=args.backend)
+            result = scenario.simulate(video=gif, max_memory=max_memory)
+            ideal = scenario.on_model().simulate(method=args.method, backend=args.backend, max_memory=max_memory)
         else:
-            result = scenario.simulate(method=args.method, backend=args.backend)
+            result = scenario.simulate(method=args.method, backend=args.backend, max_memory=max_memory)
         data = write_run(out, scenario, result, backend=args.backend, figures=figures)
     m = data["metrics"]
     rows = [
         ("scenario", f"{scenario.name} ({scenario.model}, {scenario.duration:g} s, {result.method})"),
-        ("max |e| (m)", f"{m['max_error']:.3e}"),
-        ("rms |e| (m)", f"{m['rms_error']:.3e}"),
-        (f"max |e| t>={m['settle_time']:g} s (m)", f"{m['max_error_after_settle']:.3e}"),
-        ("final (e1, e2) (m)", f"({m['final_error']['e1']:.3e}, {m['final_error']['e2']:.3e})"),
-        ("peaks", ", ".join(f"{k} {v:.3g}" for k, v in m["peaks"].items())),
+        ("max |e| (m)", _num(m["max_error"], ".3e")),
+        ("rms |e| (m)", _num(m["rms_error"], ".3e")),
+        (f"max |e| t>={m['settle_time']:g} s (m)", _num(m["max_error_after_settle"], ".3e")),
+        ("final (e1, e2) (m)", f"({_num(m['final_error']['e1'], '.3e')}, {_num(m['final_error']['e2'], '.3e')})"),
+        ("peaks", ", ".join(f"{k} {_num(v, '.3g')}" for k, v in m["peaks"].items())),
         *(
             [("control", f"sampled, period {data['run']['control_period_s']:g} s, saturated "
-                         f"{100 * m['saturated_fraction']:.1f} % of samples, noise seed {data['run']['seed']}")]
+                         f"{_num(m['saturated_fraction'], '.1f', scale=100)} % of samples, noise seed {data['run']['seed']}")]
             if data["run"]["sampled"] else []
         ),  # fmt: skip
         *(
             [(f"ideal model: max |e| t>={m['settle_time']:g} s (m)",
-              f"{float(ideal.max_error(after=scenario.settle_time)):.3e}")]
+              _num(ideal.max_error(after=scenario.settle_time), ".3e"))]
             if ideal is not None else []
         ),  # fmt: skip
         ("wall time (s)", f"{result.wall_time:.3f}"),
@@ -106,25 +108,60 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _num(value: object, spec: str, *, scale: float = 1.0) -> str:
+    """A summary number (times ``scale``); ``nan`` for a metric the JSON holds as null (non-finite), never an error."""
+    import math
+
+    x = math.nan if value is None else scale * float(value)  # type: ignore[arg-type]
+    return format(x, spec) if math.isfinite(x) else str(x)
+
+
+def _max_memory(value: str | None) -> int | None:
+    """The ``--max-memory`` option in bytes, or ``None``."""
+    if value is None:
+        return None
+    from ._numbers import byte_size
+
+    try:
+        return byte_size(value, "--max-memory")
+    except VaripoleError as exc:
+        raise _BadInput(str(exc)) from None
+
+
+def _note_long_run(scenario) -> None:
+    """One line on stderr before a run of more than ``LONG_RUN_STEPS`` steps: its size, so a wait is expected."""
+    from .simulation import LONG_RUN_STEPS, scenario_size
+
+    size = scenario_size(scenario)
+    if size.steps > LONG_RUN_STEPS:
+        print(f"varipole: note: a long run, {size.describe()} (raise `dt` or `sample_dt`, or shorten `duration`, "
+              "for a quicker one)", file=sys.stderr, flush=True)  # fmt: skip
+
+
 def _cmd_gains(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .spectral import check_stability, gains
 
+    from ._numbers import real
+
     scenario = _load(args.scenario)
-    times = args.at if args.at else [scenario.duration * q for q in (0.0, 0.25, 0.5, 0.75, 1.0)]
-    for t in times:
-        if not np.isfinite(t):
-            raise _BadInput(f"`--at`: times must be finite; got {t}.")
-    t0, t1 = args.horizon if args.horizon else (0.0, scenario.duration)
+    try:
+        times = [real(t, "--at", nonnegative=True, unit=" s") for t in args.at] if args.at else \
+            [scenario.duration * q for q in (0.0, 0.25, 0.5, 0.75, 1.0)]  # fmt: skip
+        t0, t1 = (real(t, "--horizon", nonnegative=True) for t in args.horizon) if args.horizon else (0.0, scenario.duration)
+    except VaripoleError as exc:
+        raise _BadInput(str(exc)) from None
+    if not t0 < t1:
+        raise _BadInput(f"`--horizon`: must satisfy 0 <= T0 < T1, both finite; got {t0:g} {t1:g}.")
     n = scenario.order
     header = f"{'t (s)':>10}  " + "  ".join(f"{f'alpha{j}':>14}" for j in range(1, n + 1))
     for axis, poles in (("x", scenario.poles_x), ("y", scenario.poles_y)):
         try:
-            alpha = gains(poles, np.array(times), field=f"poles.{axis}")
+            alpha = gains(poles, np.array(times), field=f"poles.{axis}", finite=True)
             report = check_stability(poles, t0, t1)
         except VaripoleError as exc:
-            raise _BadInput(str(exc)) from None
+            raise _BadInput(str(exc).replace("`horizon`", "`--horizon`", 1)) from None
         print(f"axis {axis}: " + ", ".join(getattr(poles, "texts", [repr(poles)])))
         print(header)
         for t, row in zip(times, alpha):
@@ -250,6 +287,9 @@ def _parser() -> argparse.ArgumentParser:
                      help="fixed-step RK4 at the scenario's dt (default) or adaptive DOP853")  # fmt: skip
     run.add_argument("--backend", choices=("auto", "numba", "numpy"), default="auto",
                      help="RK4 engine: compiled (numba, if installed) or pure numpy (default auto)")  # fmt: skip
+    run.add_argument("--max-memory", metavar="SIZE",
+                     help="refuse a run estimated to need more memory, e.g. 2GiB or 500MB "
+                          "(default: the memory available now)")  # fmt: skip
     run.set_defaults(func=_cmd_run)
 
     sc = sub.add_parser("scenarios", help="list the built-in scenarios", description="List the built-in scenarios.")
@@ -288,12 +328,37 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+#: Options whose values are times: a negative one ("-1e300") is passed to argparse as a value, not an option.
+_TIME_OPTIONS = ("--at", "--horizon")
+
+
+def _protect_negative_times(argv: Sequence[str]) -> list[str]:
+    """``argv`` with a space before each negative number following ``--at``/``--horizon``.
+
+    argparse takes "-1e300" for an option (only "-1"-like texts count as
+    numbers) and would fail with a confusing message; with the space it is a
+    value, which ``float`` still reads, and the command refuses it in one line.
+    """
+    out, in_times = [], False
+    for arg in argv:
+        if arg.startswith("-") and in_times:
+            try:
+                float(arg)
+            except ValueError:
+                pass
+            else:
+                arg = " " + arg
+        in_times = arg in _TIME_OPTIONS or (in_times and not arg.startswith("-"))
+        out.append(arg)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status."""
-    args = _parser().parse_args(argv)
+    args = _parser().parse_args(_protect_negative_times(sys.argv[1:] if argv is None else argv))
     try:
         return args.func(args)
-    except _BadInput as exc:
+    except (_BadInput, ResourceError) as exc:  # a run too large for the memory is refused like bad input
         print(f"varipole: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except VaripoleError as exc:

@@ -24,6 +24,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from ._errors import ScenarioError
+from ._numbers import MAX_MAGNITUDE, real
 
 __all__ = ["ControlSettings", "SensorNoise", "Limits", "LOW_SPEED_POLICIES", "apply_limits"]
 
@@ -118,7 +119,7 @@ class SensorNoise:
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
                 raise ScenarioError(f"sensors.{f.name}", f"must be a finite standard deviation >= 0; got {value!r}.")
-            object.__setattr__(self, f.name, float(value))
+            object.__setattr__(self, f.name, real(value, f"sensors.{f.name}", high=MAX_MAGNITUDE))
         if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0):
             raise ScenarioError("sensors.seed", f"must be a whole number >= 0; got {self.seed!r}.")
 

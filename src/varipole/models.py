@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _kernels as _k
 from ._errors import ScenarioError
+from ._numbers import real
 
 __all__ = [
     "RobotParams",
@@ -45,6 +46,18 @@ __all__ = [
 Array = NDArray[np.float64]
 
 
+#: Accepted range (inclusive) and unit of each :class:`RobotParams` field: plausible
+#: SI values from a 1 g toy to a 10 t vehicle, which keep the model and the
+#: MuJoCo body well conditioned.
+PARAM_RANGES: dict[str, tuple[float, float, str]] = {
+    "mass": (1e-3, 1e4, " kg"),
+    "inertia": (1e-6, 1e4, " kg m^2"),
+    "com_offset": (0.0, 10.0, " m"),
+    "wheel_radius": (1e-3, 10.0, " m"),
+    "half_track": (1e-3, 10.0, " m"),
+}
+
+
 @dataclass(frozen=True)
 class RobotParams:
     """Physical parameters of the dynamic model (METHOD §2).
@@ -57,7 +70,8 @@ class RobotParams:
         Moment of inertia ``I`` about the centre of mass, kg m^2.
     com_offset : float
         Distance ``d`` from the axle centre forward to the centre of mass, m
-        (``>= 0``; the other parameters must be positive).
+        (``>= 0``; the other parameters must be positive). Every field must
+        lie in its :data:`PARAM_RANGES` range.
     wheel_radius : float
         Wheel radius ``r``, m.
     half_track : float
@@ -87,7 +101,8 @@ class RobotParams:
                 raise ScenarioError(
                     f"robot.{f.name}", f"must be positive and finite; got {value!r}."
                 )
-            object.__setattr__(self, f.name, float(value))
+            low, high, unit = PARAM_RANGES[f.name]
+            object.__setattr__(self, f.name, real(value, f"robot.{f.name}", low=low, high=high, unit=unit))
 
     @property
     def turning_inertia(self) -> float:

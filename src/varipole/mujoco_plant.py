@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._errors import ScenarioError, SimulationError
+from ._numbers import real
 from .hardware import Limits
 from .models import RobotParams
 
@@ -132,12 +133,26 @@ class BodyDetails:
             if value < 0 or (value == 0 and f.name != "caster_friction"):
                 rule = ">= 0" if f.name == "caster_friction" else "positive"
                 raise ScenarioError(f"details.{f.name}", f"must be {rule}; got {value!r}.")
-            object.__setattr__(self, f.name, float(value))
+            low, high = DETAIL_RANGES[f.name]
+            object.__setattr__(self, f.name, real(value, f"details.{f.name}", low=low, high=high))
         if self.caster_distance_ratio <= 1.0:
             raise ScenarioError(
                 "details.caster_distance_ratio",
                 f"must exceed 1 (the caster must sit ahead of the centre of mass); got {self.caster_distance_ratio!r}.",
             )
+
+
+#: Accepted range (inclusive) of each :class:`BodyDetails` field, within which
+#: every robot of :data:`varipole.models.PARAM_RANGES` builds and steps in MuJoCo.
+DETAIL_RANGES: dict[str, tuple[float, float]] = {
+    "wheel_mass_ratio": (1e-3, 1.0),
+    "wheel_width_ratio": (1e-2, 10.0),
+    "caster_distance_ratio": (1.0, 100.0),
+    "caster_radius_ratio": (1e-2, 1.0),
+    "caster_friction": (0.0, 10.0),
+    "floor_friction": (1e-2, 10.0),
+    "servo_time_constant": (1e-4, 10.0),
+}
 
 
 @dataclass(frozen=True)
@@ -581,6 +596,7 @@ def simulate_mujoco(
     video: str | Path | None = None,
     fps: float = 10.0,
     size: tuple[int, int] = (360, 480),
+    max_memory: int | str | None = None,
 ) -> SimulationResult:
     """Run a scenario's controller against the MuJoCo body of its ``plant_robot``.
 
@@ -607,6 +623,10 @@ def simulate_mujoco(
         GIF frames per simulated second, played in real time.
     size : (int, int)
         Frame height and width, pixels (at most 960 x 1280).
+    max_memory : int or str, optional
+        As for :func:`~varipole.simulation.simulate`: refuse a run whose
+        estimated memory (records and GIF frames) exceeds it; default the
+        memory available.
 
     Returns
     -------
@@ -640,7 +660,7 @@ def simulate_mujoco(
     from types import SimpleNamespace
 
     from ._sampled import DigitalController
-    from .simulation import SimulationResult, _sampled_signals
+    from .simulation import SimulationResult, _sampled_signals, estimate_run
 
     mujoco = _mujoco()
     steps, stride, sub, period = _grid(scenario)
@@ -654,6 +674,11 @@ def simulate_mujoco(
     names = ("x", "y", "theta", "v", "omega")[: y0.size]
     ny = len(names)
     frames = _Frames(Path(video), fps, size, scenario) if video is not None else None
+    frame_bytes = 0 if frames is None else (steps // frames.every + 1) * frames.size[0] * frames.size[1]
+    estimate_run(
+        steps=steps, stride=stride, robots=1, n_state=ny + c0.size, n_input=2, sampled=True, control_steps=sub,
+        extra_per_sample=8 * 14, extra={"fps": frame_bytes},  # the body's 6 records and 8 more signals
+    ).check(max_memory)  # fmt: skip
 
     robot = MujocoRobot(scenario.plant_robot, model, details, timestep=scenario.dt, limits=scenario.limits)
     if model == "kinematic":  # the robot already moves as the law commands at t = 0, as the unicycle does

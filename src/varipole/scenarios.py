@@ -39,6 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._errors import ScenarioError
+from ._numbers import MAX_MAGNITUDE, real
 from .hardware import ControlSettings, Limits, SensorNoise
 from .controllers import Controller, DynamicFlatnessController, KinematicFlatnessController
 from .models import DynamicPlant, KinematicPlant, Plant, RobotParams
@@ -66,6 +67,8 @@ _INITIAL_DEFAULTS = {"a": 0.0, "omega": 0.0}
 #: Points per second of run (at least 201) at which trajectories and poles are
 #: checked for finiteness, conjugate symmetry and distinctness when loaded.
 CHECK_RATE = 20.0
+#: Most points of that check grid, whatever the duration (a long run is checked more sparsely).
+MAX_CHECK_POINTS = 200_001
 _REQUIRED = object()
 
 
@@ -288,21 +291,34 @@ def _poles(table: Mapping[str, Any], axis: str, order: int, model: str) -> list[
 
 
 def _check_grid(sc_duration: float) -> NDArray[np.float64]:
-    return np.linspace(0.0, sc_duration, max(201, int(CHECK_RATE * sc_duration) + 1))
+    """``CHECK_RATE`` points per second of run, at least 201 and at most ``MAX_CHECK_POINTS``."""
+    return np.linspace(0.0, sc_duration, int(min(max(201, CHECK_RATE * sc_duration + 1), MAX_CHECK_POINTS)))
 
 
-def _check_finite(values: NDArray, t: NDArray, name: str, what: str) -> None:
-    bad = ~np.isfinite(values)
-    if bad.any():
-        first = t[np.nonzero(bad.reshape(t.shape[0], -1).any(axis=1))[0][0]]
-        raise ScenarioError(name, f"{what} is not finite at t = {first:g} s.")
+def _check_finite(values: NDArray, t: NDArray, name: str, what: str, *, high: float | None = None) -> None:
+    """Raise naming the first time where ``values`` is not finite (or, with ``high``, exceeds it in magnitude)."""
+    rows = values.reshape(t.shape[0], -1)
+    for bad, rule in ((~np.isfinite(rows), "is not finite"), (np.abs(rows) > (np.inf if high is None else high), "")):
+        if bad.any():
+            i = np.nonzero(bad.any(axis=1))[0][0]
+            rule = rule or f"is {np.abs(rows[i]).max():.3g} in magnitude, more than {high:g}"
+            raise ScenarioError(name, f"{what} {rule} at t = {t[i]:g} s.")
+
+
+def _monic(roots: NDArray[np.complex128]) -> NDArray[np.complex128]:
+    """Coefficients of ``prod_k (z - roots[i, k])`` for every row ``i``, highest power first (``np.poly`` per row)."""
+    coeffs = np.zeros((roots.shape[0], roots.shape[1] + 1), dtype=complex)
+    coeffs[:, 0] = 1.0
+    for k in range(roots.shape[1]):
+        coeffs[:, 1 : k + 2] -= roots[:, k : k + 1] * coeffs[:, : k + 1]
+    return coeffs
 
 
 def _check_poles(poles: PoleSchedule, t: NDArray, name: str) -> None:
     rho = poles.derivatives(t, poles.n)
     for k in range(poles.n):
         _check_finite(rho[:, k], t, f"{name}[{k}]", "this PD-eigenvalue or one of its derivatives")
-    coeffs = np.array([np.poly(row) for row in rho[:, :, 0]])  # real iff closed under conjugation
+    coeffs = _monic(rho[:, :, 0])  # real iff closed under conjugation
     scale = np.maximum(np.abs(coeffs).max(axis=1), 1.0)
     bad = np.abs(coeffs.imag).max(axis=1) > 1e-9 * scale
     if bad.any():
@@ -341,25 +357,20 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
     from .simulation import sample_grid
 
     sample_grid(duration, dt, sample_dt)
-    grid = _check_grid(duration)
 
+    # every key is read and checked first; only then are trajectory and poles evaluated on the check grid
     trajectory = trajectory_from_table(_table(data, "trajectory"))
-    flag = trajectory.flag(grid, order + 1)
-    for i, axis in enumerate("xy"):
-        _check_finite(flag[..., i], grid, f"trajectory.{axis}", f"the trajectory or one of its first {order} derivatives")
-
     poles_t = _table(data, "poles")
     _check_keys(poles_t, ("x", "y", "adaptive"), "poles")
     if "x" not in poles_t:
         raise ScenarioError("poles.x", f"is missing (a list of {order} PD-eigenvalues is required).")
     px_texts = _poles(poles_t, "x", order, model)
     poles_x = ExpressionPoles(px_texts, field="poles.x")
-    _check_poles(poles_x, grid, "poles.x")
     if "y" in poles_t:
         poles_y: PoleSchedule = ExpressionPoles(_poles(poles_t, "y", order, model), field="poles.y")
-        _check_poles(poles_y, grid, "poles.y")
     else:
         poles_y = poles_x
+    checked = [(poles_x, "poles.x")] + ([(poles_y, "poles.y")] if poles_y is not poles_x else [])
     adaptive_t = poles_t.get("adaptive")
     if adaptive_t is not None:
         if not isinstance(adaptive_t, dict):
@@ -430,6 +441,14 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
     if not isinstance(times, list):
         raise ScenarioError("metrics.times", f"must be a list of times; got {_kind(times)}.")
     report = tuple(_report_time(v, i, duration, sample_dt) for i, v in enumerate(times))
+
+    grid = _check_grid(duration)
+    flag = trajectory.flag(grid, order + 1)
+    for i, axis in enumerate("xy"):
+        _check_finite(flag[..., i], grid, f"trajectory.{axis}", f"the trajectory or one of its first {order} derivatives",
+                      high=MAX_MAGNITUDE)  # fmt: skip
+    for poles, key in checked:
+        _check_poles(poles, grid, key)
 
     return Scenario(
         name=name,

@@ -27,13 +27,14 @@ from typing import Any, Callable, Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._errors import ScenarioError, SimulationError
+from ._errors import ResourceError, ScenarioError, SimulationError
 from ._kernels import heading
+from ._numbers import byte_size, bytes_text, real
 from .controllers import Controller
 from .hardware import ControlSettings, Limits, SensorNoise
 from .models import Plant, RobotParams
 
-__all__ = ["SimulationResult", "simulate", "METHODS", "sample_grid"]
+__all__ = ["SimulationResult", "simulate", "METHODS", "sample_grid", "RunSize", "estimate_run", "scenario_size", "available_memory"]
 
 Array = NDArray[np.float64]
 
@@ -128,22 +129,188 @@ class SimulationResult:
 _POSE_SIGNALS = frozenset({"x", "y", "theta", "x_d", "y_d", "e1", "e2", "limit_ratio", "pole_scale"})
 
 
+#: Most integration steps one run may take (``duration / dt``): beyond, the
+#: run would take hours and its step counter could overflow the compiled loop's.
+MAX_STEPS = 2**31
+
+
 def sample_grid(duration: float, dt: float, sample_dt: float) -> tuple[int, int]:
     """Validate the time grid; return ``(steps, stride)``.
 
     ``sample_dt`` must be a whole multiple of ``dt`` and ``duration`` of
-    ``sample_dt`` (to 1e-9 relative), so every sample falls on a step.
+    ``sample_dt`` (to 1e-9 relative), so every sample falls on a step; the
+    run may take at most :data:`MAX_STEPS` steps. Ratios are compared as
+    floats before any rounding, so ``duration = 1e308`` or ``dt = 5e-324``
+    are refused naming the key, not overflowed.
     """
-    for key, value in (("duration", duration), ("dt", dt), ("sample_dt", sample_dt)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-            raise ScenarioError(key, f"must be a positive finite number of seconds; got {value!r}.")
-    stride = round(sample_dt / dt)
+    duration, dt, sample_dt = (real(v, k, positive=True, unit=" s") for k, v in
+                               (("duration", duration), ("dt", dt), ("sample_dt", sample_dt)))  # fmt: skip
+    per_sample, samples_f = sample_dt / dt, duration / sample_dt  # inf or 0.0 on over/underflow
+    if not per_sample <= MAX_STEPS:
+        raise ScenarioError("dt", f"`sample_dt` / `dt` = {sample_dt:g} s / {dt:g} s is {per_sample:.3g} steps per "
+                            f"sample; at most {MAX_STEPS} steps per run: raise `dt` or lower `sample_dt`.")  # fmt: skip
+    stride = round(per_sample)
     if stride < 1 or abs(stride * dt - sample_dt) > 1e-9 * sample_dt:
         raise ScenarioError("sample_dt", f"must be a whole multiple of `dt` = {dt:g}; got {sample_dt:g}.")
-    samples = round(duration / sample_dt)
+    if not samples_f * stride <= MAX_STEPS:
+        key, fix = ("duration", "shorten `duration`") if samples_f > MAX_STEPS else ("dt", "raise `dt` or shorten `duration`")
+        raise ScenarioError(key, f"{duration:g} s at `dt` = {dt:g} s is {samples_f * stride:.3g} steps; at most "
+                            f"{MAX_STEPS} steps per run: {fix}.")  # fmt: skip
+    samples = round(samples_f)
     if samples < 1 or abs(samples * sample_dt - duration) > 1e-9 * duration:
         raise ScenarioError("duration", f"must be a whole multiple of `sample_dt` = {sample_dt:g}; got {duration:g}.")
     return samples * stride, stride
+
+
+#: Columns assumed for a reference row (the built-in laws use 10 and 14).
+REF_WIDTH = 16
+#: Runs with more steps than this print a notice before they start (CLI).
+LONG_RUN_STEPS = 10**7
+
+
+@dataclass(frozen=True)
+class RunSize:
+    """What a run will allocate, estimated before it allocates anything (see :func:`estimate_run`).
+
+    Attributes
+    ----------
+    steps, samples, control_samples, robots : int
+        Integration steps, output samples, control samples (0 for
+        continuous control) and robots in the batch.
+    nbytes : int
+        Estimated peak memory of :func:`simulate`, bytes.
+    key : str
+        The setting whose array dominates the estimate: ``sample_dt``
+        (output samples), ``dt`` (reference chunks, which grow with
+        ``sample_dt / dt``) or ``control.rate`` (control records).
+    """
+
+    steps: int
+    samples: int
+    control_samples: int
+    robots: int
+    nbytes: int
+    key: str
+
+    def describe(self) -> str:
+        """``"1e+08 steps, 10000001 samples x 1 robot, about 2.1 GiB"``."""
+        return (f"{self.steps:.3g} steps, {self.samples} samples x {self.robots} robot{'s' * (self.robots != 1)}, "
+                f"about {bytes_text(self.nbytes)}")  # fmt: skip
+
+    def check(self, max_memory: Any = None) -> None:
+        """Raise :class:`ResourceError` if the estimate exceeds ``max_memory`` (default: the memory available).
+
+        ``max_memory`` is a byte count or a text such as ``"2GiB"``; when it is
+        given it replaces the machine's available memory as the limit.
+        """
+        if max_memory is not None:
+            limit = byte_size(max_memory, "max_memory")
+            what = f"the {bytes_text(limit)} allowed (max_memory, --max-memory)"
+        else:
+            limit = available_memory()
+            what = f"the {bytes_text(limit)} of memory available now" if limit is not None else ""
+        if limit is None or self.nbytes <= limit:
+            return
+        fix = {"sample_dt": "raise `sample_dt` or shorten `duration`", "dt": "raise `dt` or lower `sample_dt`",
+               "control.rate": "lower `control.rate` or shorten `duration`",
+               "fps": "lower `fps` (or leave out the GIF) or shorten `duration`"}[self.key]  # fmt: skip
+        if self.robots > 1:
+            fix += ", or simulate fewer robots at once"
+        raise ResourceError(self.key, f"the run needs {self.describe()}, more than {what}: {fix}.")
+
+
+def _size(plant, controller, steps, stride, batch, sampled, control, dt) -> RunSize:
+    """The :class:`RunSize` of a :func:`simulate` call."""
+    sub = 1
+    if sampled:
+        from ._sampled import control_grid
+
+        sub = control_grid(control.period, dt)[1]
+    return estimate_run(
+        steps=steps, stride=stride, robots=math.prod(batch), n_state=plant.n_state + controller.n_state,
+        n_input=len(controller.input_names), sampled=sampled, control_steps=sub,
+    )  # fmt: skip
+
+
+def scenario_size(scenario: Any) -> RunSize:
+    """The :class:`RunSize` of ``scenario.simulate()`` on the model plant (one robot), without running it."""
+    steps, stride = sample_grid(scenario.duration, scenario.dt, scenario.sample_dt)
+    sampled = scenario.control.rate is not None or scenario.sensors.active or scenario.limits.active
+    return _size(scenario.plant(), scenario.controller(), steps, stride, (), sampled, scenario.control, scenario.dt)
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available now: ``MemAvailable`` of /proc/meminfo, else free pages; ``None`` if unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        import os
+
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def estimate_run(
+    *,
+    steps: int,
+    stride: int,
+    robots: int,
+    n_state: int,
+    n_input: int,
+    sampled: bool,
+    control_steps: int = 1,
+    extra_per_sample: int = 0,
+    extra: Mapping[str, int] | None = None,
+) -> RunSize:
+    """Estimate the peak memory of a run from its grid, before allocating (calibrated on the built-ins).
+
+    Per output sample: the states, the commands and about ``REF_WIDTH``
+    signals per robot, and a reference row; per reference chunk of
+    the continuous loop (at least 2048 steps, a whole number of samples):
+    two chunks of ``2 * chunk + 1`` rows alive and their temporaries; per
+    control sample of a sampled loop: the noise, measurement, command and
+    limit records per robot and a reference row (as Python floats for one
+    robot). Measured peaks of the built-in laws are 0.7 to 0.95 of this.
+
+    Parameters
+    ----------
+    steps, stride : int
+        From :func:`sample_grid`.
+    robots : int
+        Robots in the batch.
+    n_state : int
+        Plant plus controller state components.
+    n_input : int
+        Plant inputs.
+    sampled : bool
+        Sampled-data loop (records per control sample) or continuous ``rk4``.
+    control_steps : int
+        Integration steps per control sample.
+    extra_per_sample : int
+        Further bytes per output sample (e.g. a MuJoCo body's records).
+    extra : mapping of str to int, optional
+        Further bytes by the setting they grow with (e.g. ``{"fps": ...}``
+        for the frames of a GIF).
+    """
+    samples = steps // stride + 1
+    per_sample = 8 * (robots * (n_state + n_input + REF_WIDTH) + REF_WIDTH + 1) + extra_per_sample
+    parts = {"sample_dt": samples * per_sample}
+    n_ctrl = -(-steps // control_steps) if sampled else 0
+    if sampled:
+        per_ctrl = 8 * robots * (2 * n_state + n_input + 2) + 8 * REF_WIDTH * (5 if robots == 1 else 1)
+        parts["control.rate"] = n_ctrl * per_ctrl
+    else:
+        chunk = min(steps, max(1, CHUNK_STEPS // stride) * stride)
+        parts["dt"] = int(3.5 * 8 * (2 * chunk + 1) * REF_WIDTH)
+    parts.update(extra or {})
+    return RunSize(steps=steps, samples=samples, control_samples=n_ctrl, robots=robots,
+                   nbytes=sum(parts.values()), key=max(parts, key=parts.get))  # fmt: skip
 
 
 def _closed_loop(plant: Plant, controller: Controller, ny: int) -> Callable[[Array, Array], Array]:
@@ -332,6 +499,7 @@ def simulate(
     limits: Limits | None = None,
     geometry: RobotParams | None = None,
     u0: ArrayLike | None = None,
+    max_memory: int | str | None = None,
     **options: float,
 ) -> SimulationResult:
     """Simulate the closed loop of ``plant`` and ``controller``.
@@ -376,6 +544,10 @@ def simulate(
         Sampled runs: the command applied before the first sample, from
         which acceleration limits count (a robot already moving); default
         the kinematic flatness law's ``(v(0), 0)``, otherwise zero.
+    max_memory : int or str, optional
+        Refuse (:class:`~varipole.ResourceError`) a run whose estimated peak
+        memory (:func:`estimate_run`) exceeds this many bytes (or a text such
+        as ``"2GiB"``); default the memory available now (MemAvailable).
     **options
         ``rtol`` and ``atol`` for ``dop853``.
 
@@ -387,6 +559,9 @@ def simulate(
     ------
     ScenarioError
         Bad grid, method or initial-state shape.
+    ResourceError
+        The run would need more memory than ``max_memory``; nothing large
+        was allocated.
     SimulationError
         The loop became non-finite, the speed fell below ``control.v_min``
         under the ``error`` policy, or the solver failed.
@@ -410,6 +585,7 @@ def simulate(
         if not np.all(np.isfinite(arr)):
             raise ScenarioError(key, "all components of the initial state must be finite.")
     batch = np.broadcast_shapes(y0.shape[:-1], c0.shape[:-1])
+    _size(plant, controller, steps, stride, batch, sampled, control, float(dt)).check(max_memory)
     start = time.perf_counter()
     if sampled:
         from ._sampled import run_sampled

@@ -23,6 +23,7 @@ numba is already loaded (see :func:`gains_from_spectrum`).
 
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -32,6 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _synthesis as _s
 from ._errors import ScenarioError, SingularityError
+from ._numbers import real
 from ._synthesis import IMAG_RTOL, SINGULAR_RTOL  # noqa: F401 (public here before _synthesis held them)
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -306,7 +308,7 @@ def sd_eigenvalues(rho: ArrayLike) -> NDArray[np.complex128]:
     return lam
 
 
-def gains(schedule: PoleSchedule, t: ArrayLike, *, field: str = "poles") -> NDArray[np.float64]:
+def gains(schedule: PoleSchedule, t: ArrayLike, *, field: str = "poles", finite: bool = False) -> NDArray[np.float64]:
     """The gains of a pole schedule at times ``t``.
 
     Parameters
@@ -314,13 +316,51 @@ def gains(schedule: PoleSchedule, t: ArrayLike, *, field: str = "poles") -> NDAr
     schedule : PoleSchedule
         ``n`` PD-eigenvalues as functions of time.
     t : array_like, shape (...)
+    finite : bool
+        Raise a :class:`ScenarioError` naming the first time where the
+        eigenvalues or the gains overflow (are not finite), instead of
+        returning non-finite gains or calling overflowed eigenvalues
+        "repeated".
 
     Returns
     -------
     ndarray, shape (..., n)
     """
     t = np.asarray(t, dtype=float)
-    return gains_from_spectrum(schedule.derivatives(t, schedule.n), t=t, field=field)
+    if not finite:
+        return gains_from_spectrum(schedule.derivatives(t, schedule.n), t=t, field=field)
+    with np.errstate(over="ignore", invalid="ignore"):
+        rho = schedule.derivatives(t, schedule.n)
+    try:
+        alpha = gains_from_spectrum(rho, t=t, field=field)
+    except SingularityError:
+        _raise_overflow(rho, None, t, field)  # a "singular" matrix of overflowed numbers is an overflow
+        raise
+    _raise_overflow(rho, alpha, t, field)
+    return alpha
+
+
+def _raise_overflow(rho: NDArray, alpha: NDArray | None, t: NDArray, field: str) -> None:
+    """Raise naming the first time where the eigenvalues, their Riccati polynomials or the gains left the float range.
+
+    Parameters
+    ----------
+    rho : ndarray, shape (..., n, n)
+    alpha : ndarray, shape (..., n), or None
+    """
+    rho = np.asarray(rho, dtype=complex)
+    with np.errstate(**_QUIET):
+        tr, ti = _riccati(rho, rho.shape[-1])  # (n + 1, n + 1, ..., n): P_j^(l) of every eigenvalue
+    axes = (0, 1, tr.ndim - 1)
+    over = ~(np.isfinite(tr).all(axis=axes) & np.isfinite(ti).all(axis=axes))
+    if alpha is not None:
+        over |= ~np.isfinite(alpha).all(axis=-1)
+    if np.any(over):
+        at = _first_time(over, t)
+        with np.errstate(invalid="ignore"):
+            size = np.abs(rho[..., 0][over]).max()
+        raise ScenarioError(field, f"the gains overflow (leave the floating-point range) at t = {at:.6g} s, "
+                            f"where the PD-eigenvalues reach {size:.3g} in magnitude.")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -426,19 +466,27 @@ def check_stability(
     -------
     StabilityReport
     """
-    if not (np.isfinite(t0) and np.isfinite(t1) and t1 > t0):
+    t0, t1 = real(t0, "horizon"), real(t1, "horizon")
+    if not t1 > t0 or not math.isfinite(t1 - t0):
         raise ScenarioError("horizon", f"must satisfy t0 < t1, both finite; got [{t0}, {t1}].")
     window = (t1 - t0) / 4 if window is None else float(window)
     if not 0 < window <= t1 - t0:
         raise ScenarioError("window", f"must be in (0, {t1 - t0:g}]; got {window}.")
     t = np.linspace(t0, t1, samples)
-    rho = schedule(t)  # (samples, n)
+    with np.errstate(over="ignore", invalid="ignore"):
+        rho = schedule(t)  # (samples, n)
     re = rho.real
-    dt = t[1] - t[0]
-    cum = np.concatenate([np.zeros((1, re.shape[1])), np.cumsum(0.5 * (re[1:] + re[:-1]) * dt, axis=0)])
-    mean = cum[-1] / (t1 - t0)
+    # trapezoid means in units of the grid step, so a long horizon cannot overflow the integral
+    with np.errstate(over="ignore", invalid="ignore"):
+        cum = np.concatenate([np.zeros((1, re.shape[1])), np.cumsum(0.5 * (re[1:] + re[:-1]), axis=0)])
+    bad = ~np.isfinite(rho).all(axis=1) | ~np.isfinite(cum).all(axis=1)
+    if bad.any():
+        raise ScenarioError("horizon", f"the PD-eigenvalues (or their integral) overflow at t = {t[bad][0]:.6g} s; "
+                            f"got a horizon of [{t0:g}, {t1:g}] s: shorten it.")  # fmt: skip
+    mean = cum[-1] / (samples - 1)
+    dt = (t1 - t0) / (samples - 1)
     w = max(1, int(round(window / dt)))
-    worst = ((cum[w:] - cum[:-w]) / (w * dt)).max(axis=0)
+    worst = ((cum[w:] - cum[:-w]) / w).max(axis=0)
     half = t >= t0 + 0.5 * (t1 - t0)
     growth = _growth_exponent(t[half] - t0, np.abs(rho[half]))
     n = rho.shape[-1]

@@ -13,9 +13,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._errors import ScenarioError
+from ._numbers import MAX_MAGNITUDE
 from ._series import ExpressionStacks, check_order, polyval
 
 __all__ = ["Trajectory", "PolynomialTrajectory", "ExpressionTrajectory", "WaypointTrajectory", "paper_trajectory"]
+
+#: Largest time stretch ``λ`` that ``max_speed`` / ``max_acceleration`` may ask of waypoints.
+MAX_TIME_SCALE = 1e6
 
 
 class Trajectory(ABC):
@@ -131,6 +135,7 @@ class WaypointTrajectory(Trajectory):
         If given, all times are stretched by the smallest factor
         ``λ >= 1`` that keeps ``|z'| <= max_speed`` and ``|z''| <= max_acceleration``
         (speed scales as ``1/λ``, acceleration as ``1/λ²``); see :attr:`time_scale`.
+        ``λ`` may be at most :data:`MAX_TIME_SCALE`.
     field : str
         Scenario key used in error messages.
     """
@@ -151,6 +156,10 @@ class WaypointTrajectory(Trajectory):
             raise ScenarioError(f"{field}.points", f"needs at least 2 waypoints [t, x, y]; got {times.size}.")
         if not (np.all(np.isfinite(times)) and np.all(np.isfinite(points))):
             raise ScenarioError(f"{field}.points", "waypoints must be finite.")
+        big = np.nonzero(np.abs(np.column_stack([times, points])).max(axis=1) > MAX_MAGNITUDE)[0]
+        if big.size:
+            raise ScenarioError(f"{field}.points[{big[0]}]", f"must be [t, x, y] of magnitude <= {MAX_MAGNITUDE:g} "
+                                f"(s, m); got [{times[big[0]]:g}, {points[big[0], 0]:g}, {points[big[0], 1]:g}].")  # fmt: skip
         bad = np.nonzero(np.diff(times) <= 0)[0]
         if bad.size:
             i = int(bad[0]) + 1
@@ -169,19 +178,20 @@ class WaypointTrajectory(Trajectory):
         self.field = field
         self.time_scale = 1.0
         self._fit(1.0)
-        for key, limit, power in (("max_speed", max_speed, 1), ("max_acceleration", max_acceleration, 2)):
+        for key, limit in (("max_speed", max_speed), ("max_acceleration", max_acceleration)):
             if limit is not None and not (np.isfinite(limit) and limit > 0):
                 raise ScenarioError(f"{field}.{key}", f"must be positive and finite; got {limit!r}.")
         if max_speed is not None or max_acceleration is not None:
             t = np.linspace(times[0], times[-1], 4001)
-            peak_v = np.hypot(*self(t, 1).T).max()
-            peak_a = np.hypot(*self(t, 2).T).max()
-            lam = max(
-                1.0,
-                peak_v / max_speed if max_speed else 1.0,
-                np.sqrt(peak_a / max_acceleration) if max_acceleration else 1.0,
-            )
-            self._fit(lam)
+            stretch = {
+                "max_speed": np.hypot(*self(t, 1).T).max() / max_speed if max_speed else 1.0,
+                "max_acceleration": np.sqrt(np.hypot(*self(t, 2).T).max() / max_acceleration) if max_acceleration else 1.0,
+            }  # fmt: skip
+            key = max(stretch, key=stretch.get)
+            if not stretch[key] <= MAX_TIME_SCALE:
+                raise ScenarioError(f"{field}.{key}", f"would slow the waypoint times down {stretch[key]:.3g} times; "
+                                    f"at most {MAX_TIME_SCALE:g}: raise `{key}`.")  # fmt: skip
+            self._fit(max(1.0, *stretch.values()))
 
     def _fit(self, lam: float) -> None:
         from scipy.interpolate import make_interp_spline
