@@ -187,7 +187,7 @@ def test_gains_horizon_sets_the_checked_interval(capsys):
 @pytest.mark.parametrize(
     ("args", "pattern"),
     [(["--at", "nan"], r"^varipole: error: `--at`: times must be finite"),
-     (["--horizon", "6", "2"], r"^varipole: error: `horizon`: must satisfy t0 < t1")],
+     (["--horizon", "6", "2"], r"^varipole: error: `--horizon`: must satisfy 0 <= T0 < T1")],
     ids=["at-nan", "horizon-reversed"],
 )
 def test_gains_bad_input_exits_2_with_one_line(args, pattern, capsys):

@@ -64,7 +64,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise _BadInput('`--gif`: renders a run on MuJoCo (plant = "mujoco") into figures/run.gif; '
                         "not with `--no-plots`.")  # fmt: skip
     max_memory = _max_memory(args.max_memory)
-    _note_long_run(scenario)
+    _note_long_run(scenario, max_memory)
     ideal = None  # the ideal-model run of a scenario simulated on another plant
     with tempfile.TemporaryDirectory() as scratch:
         gif = Path(scratch) / "run.gif" if args.gif else None
@@ -128,14 +128,25 @@ def _max_memory(value: str | None) -> int | None:
         raise _BadInput(str(exc)) from None
 
 
-def _note_long_run(scenario) -> None:
-    """One line on stderr before a run of more than ``LONG_RUN_STEPS`` steps: its size, so a wait is expected."""
+def _note_long_run(scenario, max_memory: int | None) -> None:
+    """Refuse a run too large for the memory; before one of more than ``LONG_RUN_STEPS`` steps, one line on its size."""
     from .simulation import LONG_RUN_STEPS, scenario_size
 
     size = scenario_size(scenario)
+    size.check(max_memory)
     if size.steps > LONG_RUN_STEPS:
         print(f"varipole: note: a long run, {size.describe()} (raise `dt` or `sample_dt`, or shorten `duration`, "
               "for a quicker one)", file=sys.stderr, flush=True)  # fmt: skip
+
+
+def _time(value: float, option: str, rule: str) -> float:
+    """A time option's value, finite and >= 0, else one line stating ``rule``."""
+    from ._numbers import real
+
+    try:
+        return real(value, option, nonnegative=True)
+    except VaripoleError:
+        raise _BadInput(f"`{option}`: {rule}; got {value!r}." if option == "--at" else f"`{option}`: {rule}.") from None
 
 
 def _cmd_gains(args: argparse.Namespace) -> int:
@@ -143,15 +154,11 @@ def _cmd_gains(args: argparse.Namespace) -> int:
 
     from .spectral import check_stability, gains
 
-    from ._numbers import real
-
     scenario = _load(args.scenario)
-    try:
-        times = [real(t, "--at", nonnegative=True, unit=" s") for t in args.at] if args.at else \
-            [scenario.duration * q for q in (0.0, 0.25, 0.5, 0.75, 1.0)]  # fmt: skip
-        t0, t1 = (real(t, "--horizon", nonnegative=True) for t in args.horizon) if args.horizon else (0.0, scenario.duration)
-    except VaripoleError as exc:
-        raise _BadInput(str(exc)) from None
+    times = [_time(t, "--at", "times must be finite and >= 0") for t in args.at] if args.at else \
+        [scenario.duration * q for q in (0.0, 0.25, 0.5, 0.75, 1.0)]  # fmt: skip
+    horizon = args.horizon or (0.0, scenario.duration)
+    t0, t1 = (_time(t, "--horizon", f"must satisfy 0 <= T0 < T1, both finite; got {horizon[0]:g} {horizon[1]:g}") for t in horizon)
     if not t0 < t1:
         raise _BadInput(f"`--horizon`: must satisfy 0 <= T0 < T1, both finite; got {t0:g} {t1:g}.")
     n = scenario.order

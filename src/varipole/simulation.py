@@ -134,6 +134,13 @@ _POSE_SIGNALS = frozenset({"x", "y", "theta", "x_d", "y_d", "e1", "e2", "limit_r
 MAX_STEPS = 2**31
 
 
+def _seconds(value: Any, key: str) -> float:
+    try:
+        return real(value, key, positive=True)
+    except ScenarioError:
+        raise ScenarioError(key, f"must be a positive finite number of seconds; got {value!r}.") from None
+
+
 def sample_grid(duration: float, dt: float, sample_dt: float) -> tuple[int, int]:
     """Validate the time grid; return ``(steps, stride)``.
 
@@ -143,8 +150,7 @@ def sample_grid(duration: float, dt: float, sample_dt: float) -> tuple[int, int]
     floats before any rounding, so ``duration = 1e308`` or ``dt = 5e-324``
     are refused naming the key, not overflowed.
     """
-    duration, dt, sample_dt = (real(v, k, positive=True, unit=" s") for k, v in
-                               (("duration", duration), ("dt", dt), ("sample_dt", sample_dt)))  # fmt: skip
+    duration, dt, sample_dt = (_seconds(v, k) for k, v in (("duration", duration), ("dt", dt), ("sample_dt", sample_dt)))
     per_sample, samples_f = sample_dt / dt, duration / sample_dt  # inf or 0.0 on over/underflow
     if not per_sample <= MAX_STEPS:
         raise ScenarioError("dt", f"`sample_dt` / `dt` = {sample_dt:g} s / {dt:g} s is {per_sample:.3g} steps per "
