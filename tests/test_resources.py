@@ -166,6 +166,7 @@ def test_estimate_covers_the_measured_peak():
     size = estimate_run(steps=steps, stride=stride, robots=1, n_state=6, n_input=2, sampled=False)
     import tracemalloc
 
+    simulate(sc.plant(), sc.controller(), y0, c0, duration=0.1, dt=1e-3, sample_dt=1e-3)  # compiles, untraced
     tracemalloc.start()
     simulate(sc.plant(), sc.controller(), y0, c0, duration=200.0, dt=1e-3, sample_dt=1e-3)
     peak = tracemalloc.get_traced_memory()[1]
