@@ -466,9 +466,13 @@ def check_stability(
     -------
     StabilityReport
     """
-    t0, t1 = real(t0, "horizon"), real(t1, "horizon")
-    if not t1 > t0 or not math.isfinite(t1 - t0):
+    try:
+        start, end = real(t0, "horizon"), real(t1, "horizon")
+    except ScenarioError:
+        start = end = math.nan
+    if not (end > start and math.isfinite(end - start)):
         raise ScenarioError("horizon", f"must satisfy t0 < t1, both finite; got [{t0}, {t1}].")
+    t0, t1 = start, end
     window = (t1 - t0) / 4 if window is None else float(window)
     if not 0 < window <= t1 - t0:
         raise ScenarioError("window", f"must be in (0, {t1 - t0:g}]; got {window}.")
