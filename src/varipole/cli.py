@@ -139,14 +139,14 @@ def _note_long_run(scenario, max_memory: int | None) -> None:
               "for a quicker one)", file=sys.stderr, flush=True)  # fmt: skip
 
 
-def _time(value: float, option: str, rule: str) -> float:
-    """A time option's value, finite and >= 0, else one line stating ``rule``."""
+def _time(value: float, option: str, message: str) -> float:
+    """A time option's value if it is finite and >= 0, else ``message`` as the one line."""
     from ._numbers import real
 
     try:
         return real(value, option, nonnegative=True)
     except VaripoleError:
-        raise _BadInput(f"`{option}`: {rule}; got {value!r}." if option == "--at" else f"`{option}`: {rule}.") from None
+        raise _BadInput(f"`{option}`: {message}.") from None
 
 
 def _cmd_gains(args: argparse.Namespace) -> int:
@@ -155,12 +155,15 @@ def _cmd_gains(args: argparse.Namespace) -> int:
     from .spectral import check_stability, gains
 
     scenario = _load(args.scenario)
-    times = [_time(t, "--at", "times must be finite and >= 0") for t in args.at] if args.at else \
-        [scenario.duration * q for q in (0.0, 0.25, 0.5, 0.75, 1.0)]  # fmt: skip
+    if args.at:
+        times = [_time(t, "--at", f"times must be finite and >= 0; got {t!r}") for t in args.at]
+    else:
+        times = [scenario.duration * q for q in (0.0, 0.25, 0.5, 0.75, 1.0)]
     horizon = args.horizon or (0.0, scenario.duration)
-    t0, t1 = (_time(t, "--horizon", f"must satisfy 0 <= T0 < T1, both finite; got {horizon[0]:g} {horizon[1]:g}") for t in horizon)
+    rule = f"must satisfy 0 <= T0 < T1, both finite; got {horizon[0]:g} {horizon[1]:g}"
+    t0, t1 = (_time(t, "--horizon", rule) for t in horizon)
     if not t0 < t1:
-        raise _BadInput(f"`--horizon`: must satisfy 0 <= T0 < T1, both finite; got {t0:g} {t1:g}.")
+        raise _BadInput(f"`--horizon`: {rule}.")
     n = scenario.order
     header = f"{'t (s)':>10}  " + "  ".join(f"{f'alpha{j}':>14}" for j in range(1, n + 1))
     for axis, poles in (("x", scenario.poles_x), ("y", scenario.poles_y)):

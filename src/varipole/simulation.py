@@ -34,7 +34,10 @@ from .controllers import Controller
 from .hardware import ControlSettings, Limits, SensorNoise
 from .models import Plant, RobotParams
 
-__all__ = ["SimulationResult", "simulate", "METHODS", "sample_grid", "RunSize", "estimate_run", "scenario_size", "available_memory"]
+__all__ = [
+    "SimulationResult", "simulate", "METHODS", "sample_grid", "RunSize", "estimate_run", "scenario_size",
+    "available_memory",
+]  # fmt: skip
 
 Array = NDArray[np.float64]
 
@@ -129,12 +132,13 @@ class SimulationResult:
 _POSE_SIGNALS = frozenset({"x", "y", "theta", "x_d", "y_d", "e1", "e2", "limit_ratio", "pole_scale"})
 
 
-#: Most integration steps one run may take (``duration / dt``): beyond, the
-#: run would take hours and its step counter could overflow the compiled loop's.
+#: Most integration steps one run may take (``duration / dt``): beyond, a run
+#: takes hours even compiled, and the step grid's float arithmetic degrades.
 MAX_STEPS = 2**31
 
 
 def _seconds(value: Any, key: str) -> float:
+    """A time-grid key: a positive finite number of seconds."""
     try:
         return real(value, key, positive=True)
     except ScenarioError:
