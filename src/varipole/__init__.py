@@ -19,6 +19,7 @@ from typing import Any
 from ._errors import (
     ExpressionError,
     MissingDependency,
+    ResourceError,
     ScenarioError,
     SimulationError,
     SingularityError,
@@ -36,6 +37,7 @@ __all__ = [
     "SimulationError",
     "MissingDependency",
     "VaripoleWarning",
+    "ResourceError",
     "__version__",
 ]
 

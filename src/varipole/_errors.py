@@ -15,6 +15,7 @@ __all__ = [
     "SimulationError",
     "MissingDependency",
     "VaripoleWarning",
+    "ResourceError",
 ]
 
 
@@ -89,3 +90,20 @@ class VaripoleWarning(UserWarning):
 
     The command line prints each as one line, ``varipole: warning: ...``.
     """
+
+
+class ResourceError(VaripoleError, MemoryError):
+    """A run would need more memory (or steps) than allowed; refused before allocating.
+
+    Parameters
+    ----------
+    field : str
+        The key to change, e.g. ``"sample_dt"``.
+    message : str
+        The estimate, the limit and what to change.
+    """
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = field
+        self.message = message
+        super().__init__(f"`{field}`: {message}" if field else message)
