@@ -195,7 +195,7 @@ def test_recovery_after_saturation_does_not_overshoot_one_by_more_than_a_few_per
 @pytest.mark.parametrize(("kwargs", "key", "rule"), [
     ({"min_scale": 0.0}, "min_scale", r"must be in \(0, 1\]"),
     ({"min_scale": 1.5}, "min_scale", r"must be in \(0, 1\]"),
-    ({"min_scale": math.nan}, "min_scale", r"must be in \(0, 1\]"),
+    ({"min_scale": math.nan}, "min_scale", "must be finite"),
     ({"margin": 0.0}, "margin", r"must be in \(0, 1\]"),
     ({"margin": 1.01}, "margin", r"must be in \(0, 1\]"),
     ({"bandwidth": 0.0}, "bandwidth", "must be positive and finite"),

@@ -338,7 +338,8 @@ def test_control_settings_defaults_and_period():
 @pytest.mark.parametrize("field", ["x", "y", "theta", "v", "omega"])
 @pytest.mark.parametrize("value", [-1e-3, math.inf, math.nan, "0.1", True])
 def test_sensor_noise_rejects_bad_deviations_naming_the_field(field, value):
-    with pytest.raises(ScenarioError, match=rf"^`sensors\.{field}`: must be a finite standard deviation >= 0"):
+    rule = "must be a number" if isinstance(value, (str, bool)) else "must be finite and >= 0"
+    with pytest.raises(ScenarioError, match=rf"^`sensors\.{field}`: {rule}"):
         SensorNoise(**{field: value})
 
 

@@ -213,7 +213,6 @@ def test_latin1_text_is_refused_naming_the_file_and_the_byte(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("x", "v", "reason"),
     [
-        ("1e170*t", "1e170", r"its `kanayama\.ky`: must be positive and finite; got 0\.0\."),
         ("1e-170*t", "1e-170", r"a gain is out of the float range \(OverflowError\)\."),
         ("0", "0.0", r"its `nominal_speed`: must be positive and finite; got 0\.0\."),
     ],
@@ -223,6 +222,13 @@ def test_a_path_the_baselines_cannot_be_tuned_to_is_refused_by_from_scenario(x, 
     with pytest.raises(ScenarioError, match=r"^`trajectory`: the suite cannot build its controllers for this path "
                        rf"on the kinematic model \(rule 'initial'\): {reason}$"):  # fmt: skip
         SuiteTrajectory.from_scenario(scenario, "odd.toml")
+
+
+def test_a_path_too_fast_for_floating_point_is_refused_when_read(tmp_path):
+    """At 1e170 m/s the Kanayama gain ky = (w_n / v_n)**2 would underflow to 0: the scenario never gets that far."""
+    with pytest.raises(ScenarioError, match=r"^`trajectory\.x`: the trajectory or one of its first 2 derivatives is "
+                       r"1e\+170 in magnitude, more than 1e\+100"):  # fmt: skip
+        load(_write(tmp_path, _with_trajectory("1e170*t", "1e170", "odd")))
 
 
 def test_compare_refuses_such_a_path_with_exit_2_before_running(tmp_path, capsys):

@@ -563,7 +563,7 @@ VALIDATION = [
     (K, {"control": {"v_min": 0}}, "control.v_min", "must be positive and finite"),
     (K, {"control": {"v_min": -0.02}}, "control.v_min", "must be positive and finite"),
     (K, {"control": {"hz": 50}}, "control.hz", "unknown key"),
-    *[(D, {"sensors": {k: -0.001}}, f"sensors.{k}", "must be a finite standard deviation >= 0")
+    *[(D, {"sensors": {k: -0.001}}, f"sensors.{k}", "must be finite and >= 0")
       for k in ("x", "y", "theta", "v", "omega")],
     (D, {"sensors": {"x": "noisy"}}, "sensors.x", "must be a number"),
     (D, {"sensors": {"x": math.nan}}, "sensors.x", "must be finite"),

@@ -230,7 +230,7 @@ INVALID = [
     ("kinematic", _set("initial.x", "0"), ScenarioError, r"^`initial\.x`: must be a number"),
     ("kinematic", _set("metrics.times", 5.0), ScenarioError, r"^`metrics\.times`: must be a list of times"),
     # non-finite numbers
-    ("kinematic", _set("duration", math.inf), ScenarioError, r"^`duration`: must be finite; got inf"),
+    ("kinematic", _set("duration", math.inf), ScenarioError, r"^`duration`: must be positive and finite; got inf"),
     ("kinematic", _set("initial.x", math.nan), ScenarioError, r"^`initial\.x`: must be finite; got nan"),
     ("kinematic", _set("trajectory.y", math.inf), ScenarioError, r"^`trajectory\.y`: must be finite; got inf"),
     ("dynamic", _set("robot.mass", math.inf), ScenarioError, r"^`robot\.mass`: must be finite; got inf"),
@@ -357,7 +357,7 @@ def test_valid_toml_text_loads(tmp_path):
 
 @pytest.mark.parametrize(
     ("duration", "x", "pattern"),
-    [("inf", "0.0", r"^`duration`: must be finite; got inf"),
+    [("inf", "0.0", r"^`duration`: must be positive and finite; got inf"),
      ("4.0", "nan", r"^`initial\.x`: must be finite; got nan"),
      ('"4"', "0.0", r"^`duration`: must be a number; got str '4'")],
     ids=["duration-inf", "initial.x-nan", "duration-string"],

@@ -70,12 +70,13 @@ def real(
     if not _is_real(value):
         raise ScenarioError(field, f"must be a number; got {describe(value)}.")
     x = float(value)
-    if math.isnan(x) or (finite and not math.isfinite(x)):
-        raise ScenarioError(field, f"must be finite; got {value!r}.")
-    if positive and not x > 0:
+    bad = math.isnan(x) or (finite and not math.isfinite(x))
+    if positive and (bad or not x > 0):  # one message for the one rule, whichever part was broken
         raise ScenarioError(field, f"must be positive{' and finite' if finite else ''}; got {value!r}.")
-    if nonnegative and not x >= 0:
-        raise ScenarioError(field, f"must be >= 0; got {value!r}.")
+    if nonnegative and (bad or not x >= 0):
+        raise ScenarioError(field, f"must be {'finite and ' if finite else ''}>= 0; got {value!r}.")
+    if bad:
+        raise ScenarioError(field, f"must be finite; got {value!r}.")
     if low is not None and x < low:
         raise ScenarioError(field, f"must be >= {low:g}{unit}; got {value!r}.")
     if high is not None and x > high:
@@ -83,15 +84,21 @@ def real(
     return x
 
 
-def whole(value: Any, field: str, *, minimum: int | None = 0, maximum: int | None = None) -> int:
-    """``value`` as an int if it is a whole number (not a bool, not a float) within the bounds."""
+def whole(
+    value: Any, field: str, *, minimum: int | None = 0, maximum: int | None = None, noun: str = "whole number"
+) -> int:
+    """``value`` as an int if it is a whole number (not a bool, not a float) within the bounds.
+
+    ``noun`` names the quantity in the message ("must be a whole number of
+    samples >= 0").
+    """
+    bounds = " and ".join(f"{op} {b}" for op, b in ((">=", minimum), ("<=", maximum)) if b is not None)
+    rule = f"must be a {noun}{' ' + bounds if bounds else ''}; got "
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise ScenarioError(field, f"must be a whole number; got {describe(value)}.")
+        raise ScenarioError(field, rule + (f"{value!r}." if bounds else f"{describe(value)}."))
     n = int(value)
-    if minimum is not None and n < minimum:
-        raise ScenarioError(field, f"must be a whole number >= {minimum}; got {value!r}.")
-    if maximum is not None and n > maximum:
-        raise ScenarioError(field, f"must be a whole number <= {maximum}; got {value!r}.")
+    if (minimum is not None and n < minimum) or (maximum is not None and n > maximum):
+        raise ScenarioError(field, rule + f"{value!r}.")
     return n
 
 

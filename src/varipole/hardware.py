@@ -24,7 +24,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from ._errors import ScenarioError
-from ._numbers import MAX_MAGNITUDE, real
+from ._numbers import MAX_MAGNITUDE, real, whole
 
 __all__ = ["ControlSettings", "SensorNoise", "Limits", "LOW_SPEED_POLICIES", "apply_limits"]
 
@@ -41,14 +41,9 @@ V_MIN = 0.02
 
 
 def _positive(owner: str, name: str, value: float | None, *, optional: bool = True) -> float | None:
-    key = f"{owner}.{name}"
     if value is None and optional:
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(key, f"must be a number; got {type(value).__name__} {value!r}.")
-    if not math.isfinite(value) or value <= 0:
-        raise ScenarioError(key, f"must be positive and finite; got {value!r}.")
-    return float(value)
+    return real(value, f"{owner}.{name}", positive=True)
 
 
 @dataclass(frozen=True)
@@ -79,8 +74,7 @@ class ControlSettings:
             if rate < 1.0:
                 raise ScenarioError("control.rate", f"must be at least 1 Hz; got {rate!r}.")
             object.__setattr__(self, "rate", rate)
-        if isinstance(self.delay, bool) or not isinstance(self.delay, int) or self.delay < 0:
-            raise ScenarioError("control.delay", f"must be a whole number of samples >= 0; got {self.delay!r}.")
+        whole(self.delay, "control.delay", minimum=0, noun="whole number of samples")
         if self.delay and self.rate is None:
             raise ScenarioError("control.delay", "needs `control.rate` (a delay counts control samples).")
         if self.low_speed not in LOW_SPEED_POLICIES:
@@ -122,11 +116,9 @@ class SensorNoise:
             if f.name == "seed":
                 continue
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-                raise ScenarioError(f"sensors.{f.name}", f"must be a finite standard deviation >= 0; got {value!r}.")
-            object.__setattr__(self, f.name, real(value, f"sensors.{f.name}", high=MAX_MAGNITUDE))
-        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0):
-            raise ScenarioError("sensors.seed", f"must be a whole number >= 0; got {self.seed!r}.")
+            object.__setattr__(self, f.name, real(value, f"sensors.{f.name}", nonnegative=True, high=MAX_MAGNITUDE))
+        if self.seed is not None:
+            whole(self.seed, "sensors.seed", minimum=0)
 
     @property
     def active(self) -> bool:

@@ -16,8 +16,6 @@ The equations are those of METHOD §1-2 (paper eqs. (1), (7), (10)-(15)).
 
 from __future__ import annotations
 
-import math
-import numbers
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, fields
 from typing import Any, Callable, Sequence
@@ -26,7 +24,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import _kernels as _k
-from ._errors import ScenarioError
 from ._numbers import real
 
 __all__ = [
@@ -87,20 +84,10 @@ class RobotParams:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Real):
-                raise ScenarioError(
-                    f"robot.{f.name}", f"must be a number; got {type(value).__name__} {value!r}."
-                )
-            if f.name == "com_offset":  # the centre of mass may sit on the axle
-                if not math.isfinite(value) or value < 0:
-                    raise ScenarioError(f"robot.{f.name}", f"must be finite and >= 0; got {value!r}.")
-            elif not math.isfinite(value) or value <= 0:
-                raise ScenarioError(
-                    f"robot.{f.name}", f"must be positive and finite; got {value!r}."
-                )
-            low, high, unit = PARAM_RANGES[f.name]
-            object.__setattr__(self, f.name, real(value, f"robot.{f.name}", low=low, high=high, unit=unit))
+            key, low, high, unit = f"robot.{f.name}", *PARAM_RANGES[f.name]
+            on_axle = f.name == "com_offset"  # the centre of mass may sit on the axle
+            real(getattr(self, f.name), key, positive=not on_axle, nonnegative=on_axle)
+            object.__setattr__(self, f.name, real(getattr(self, f.name), key, low=low, high=high, unit=unit))
 
     @property
     def turning_inertia(self) -> float:

@@ -124,14 +124,10 @@ class BodyDetails:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ScenarioError(f"details.{f.name}", f"must be a finite number; got {value!r}.")
-            if value < 0 or (value == 0 and f.name != "caster_friction"):
-                rule = ">= 0" if f.name == "caster_friction" else "positive"
-                raise ScenarioError(f"details.{f.name}", f"must be {rule}; got {value!r}.")
-            low, high = DETAIL_RANGES[f.name]
-            object.__setattr__(self, f.name, real(value, f"details.{f.name}", low=low, high=high))
+            key, (low, high) = f"details.{f.name}", DETAIL_RANGES[f.name]
+            frictionless = f.name == "caster_friction"  # may be 0
+            real(getattr(self, f.name), key, positive=not frictionless, nonnegative=frictionless)
+            object.__setattr__(self, f.name, real(getattr(self, f.name), key, low=low, high=high))
         if self.caster_distance_ratio <= 1.0:
             raise ScenarioError(
                 "details.caster_distance_ratio",
@@ -762,8 +758,7 @@ class _Frames:
     def __init__(self, path: Path, fps: float, size: tuple[int, int], scenario: Scenario) -> None:
         if path.suffix.lower() != ".gif":
             raise ScenarioError("video", f"must be a path ending in .gif; got {str(path)!r}.")
-        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not 0 < fps <= 1 / scenario.dt:
-            raise ScenarioError("fps", f"must be a frame rate in (0, 1/dt = {1 / scenario.dt:g}] Hz; got {fps!r}.")
+        real(fps, "fps", positive=True, high=1 / scenario.dt, unit=" Hz (1/dt)")
         height, width = size
         if not (0 < height <= 960 and 0 < width <= 1280):
             raise ScenarioError("size", f"must be (height, width) within (960, 1280) pixels; got {size!r}.")

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._errors import ScenarioError
+from ._numbers import real
 from ._series import ExpressionStacks, check_order, polyval
 
 __all__ = ["PoleSchedule", "ConstantPoles", "PolynomialPoles", "ExpressionPoles", "PoleScale", "LimitAwarePoles",
@@ -162,12 +163,11 @@ class PoleScale:
     """
 
     def __init__(self, *, min_scale: float = 0.2, bandwidth: float = 4.0, margin: float = 0.9) -> None:
-        for key, value, lo in (("min_scale", min_scale, 0.0), ("margin", margin, 0.0)):
-            if not (np.isfinite(value) and lo < value <= 1.0):
+        for key, value in (("min_scale", min_scale), ("margin", margin)):
+            if not 0.0 < real(value, f"poles.adaptive.{key}") <= 1.0:
                 raise ScenarioError(f"poles.adaptive.{key}", f"must be in (0, 1]; got {value!r}.")
-        if not (np.isfinite(bandwidth) and bandwidth > 0):
-            raise ScenarioError("poles.adaptive.bandwidth", f"must be positive and finite; got {bandwidth!r}.")
-        self.min_scale, self.bandwidth, self.margin = float(min_scale), float(bandwidth), float(margin)
+        bandwidth = real(bandwidth, "poles.adaptive.bandwidth", positive=True)
+        self.min_scale, self.bandwidth, self.margin = float(min_scale), bandwidth, float(margin)
         self.reset(())
 
     def reset(self, batch: tuple[int, ...], t0: float = 0.0) -> None:

@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._errors import ScenarioError
-from ._numbers import MAX_MAGNITUDE, describe
+from ._numbers import MAX_MAGNITUDE, describe, real
 from .hardware import ControlSettings, Limits, SensorNoise
 from .expressions import MAX_LENGTH
 from .controllers import Controller, DynamicFlatnessController, KinematicFlatnessController
@@ -341,14 +341,7 @@ def _number(data: Mapping[str, Any], key: str, where: str, default: Any = _REQUI
         if default is _REQUIRED:
             raise ScenarioError(name, "is missing (a number is required).")
         return float(default)
-    value = data[key]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ScenarioError(name, f"must be a number; got {_kind(value)}.")
-    if not math.isfinite(value):
-        raise ScenarioError(name, f"must be finite; got {value!r}.")
-    if positive and value <= 0:
-        raise ScenarioError(name, f"must be positive; got {value!r}.")
-    return float(value)
+    return real(data[key], name, positive=positive)
 
 
 def _string(data: Mapping[str, Any], key: str, where: str = "", default: Any = _REQUIRED, *,

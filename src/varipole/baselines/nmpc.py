@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .. import _kernels as _k
 from .._errors import MissingDependency, ScenarioError, SimulationError
+from .._numbers import whole
 from .._rk4 import rk4_step
 from ..controllers import Controller
 from ..models import RobotParams, stack
@@ -65,9 +66,7 @@ class MPCSettings:
         for key in ("rate", "horizon", "tolerance"):
             object.__setattr__(self, key, _positive(f"mpc.{key}", getattr(self, key)))
         for key in ("substeps", "max_iter"):
-            value = getattr(self, key)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ScenarioError(f"mpc.{key}", f"must be a whole number >= 1; got {value!r}.")
+            whole(getattr(self, key), f"mpc.{key}", minimum=1)
         steps = round(self.horizon * self.rate)
         if steps < 1 or abs(steps - self.horizon * self.rate) > 1e-9 * steps:
             raise ScenarioError(

@@ -288,8 +288,7 @@ class LQRWeights:
         if len(efforts) != 2:
             raise ScenarioError("lqr.efforts", f"must list 2 tolerances; got {len(efforts)}.")
         for i, e in enumerate(errors):
-            if isinstance(e, bool) or not isinstance(e, (int, float)) or math.isnan(e) or e <= 0:
-                raise ScenarioError(f"lqr.errors[{i}]", f"must be positive (inf: unweighted); got {e!r}.")
+            real(e, f"lqr.errors[{i}]", positive=True, finite=False)  # inf: unweighted
         object.__setattr__(self, "errors", tuple(float(e) for e in errors))
         object.__setattr__(self, "efforts", tuple(_positive(f"lqr.efforts[{i}]", e) for i, e in enumerate(efforts)))
 

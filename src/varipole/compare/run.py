@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from .. import __version__
 from .._errors import ScenarioError, VaripoleError
+from .._numbers import whole
 from ..baselines import POLE_RULES, baseline_suite
 from ..controllers import Controller
 from ..scenarios import Scenario, from_dict
@@ -314,10 +315,8 @@ def run_suite(
     -------
     Suite
     """
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ScenarioError("seed", f"must be a whole number >= 0; got {seed!r}.")
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise ScenarioError("jobs", f"must be a whole number >= 1; got {jobs!r}.")
+    whole(seed, "seed", minimum=0)
+    whole(jobs, "jobs", minimum=1)
     names = [t.name for t in trajectories]
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)

@@ -38,7 +38,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import _backends
-from .._errors import ExpressionError
+from .._errors import ExpressionError, ScenarioError
+from .._numbers import whole
 from ._parse import MAX_DEPTH, MAX_EXPONENT, MAX_LENGTH, MAX_NODES, _check_text, _convert, _snippet
 from ._tree import MAX_DERIVATIVE_NODES, Node, _differentiate, _Invalid, _is_zero, _plan, _TooLarge, _walk
 
@@ -101,11 +102,10 @@ class Expression:
         return self._is_complex
 
     def _check_order(self, order: int) -> int:
-        if isinstance(order, (bool, np.bool_)) or not isinstance(order, (int, np.integer)) \
-                or order < 0:
-            raise ExpressionError(self._field,
-                                  f"derivative order must be an integer >= 0, got {order!r}")
-        return int(order)
+        try:
+            return whole(order, "order")
+        except ScenarioError as exc:
+            raise ExpressionError(self._field, f"derivative order {exc.message}") from None
 
     def derivative(self, order: int) -> Node:
         """The symbolic ``order``-th derivative with respect to ``t`` (cached).
