@@ -16,10 +16,11 @@ from numpy.typing import NDArray
 
 from ._diagnosis import nonfinite_cause
 from ._errors import ScenarioError, SimulationError
-from .controllers import Controller
-from .hardware import ControlSettings, Limits, SensorNoise, apply_limits
+from ._grid import control_grid
 from ._kernels import heading
 from ._rk4 import rk4_step
+from .controllers import Controller
+from .hardware import ControlSettings, Limits, SensorNoise, apply_limits
 from .models import Plant, RobotParams, stack
 
 Array = NDArray[np.float64]
@@ -58,17 +59,6 @@ def resolve_seed(sensors: SensorNoise) -> int | None:
     if sensors.seed is not None:
         return sensors.seed
     return int(np.random.SeedSequence().entropy % (2**63))
-
-
-def control_grid(period: float | None, dt: float) -> tuple[float, int]:
-    """``(period, steps per period)``; no rate means a sample every step."""
-    period = dt if period is None else period
-    sub = round(period / dt)
-    if sub < 1 or abs(sub * dt - period) > 1e-9 * period:
-        raise ScenarioError(
-            "control.rate", f"its period 1/rate = {period:g} s must be a whole multiple of `dt` = {dt:g} s."
-        )
-    return period, sub
 
 
 class DigitalController:

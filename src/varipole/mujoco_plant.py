@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._errors import MissingDependency, ScenarioError, SimulationError
+from ._grid import control_grid, sample_grid
 from ._numbers import real
 from .hardware import Limits
 from .models import RobotParams
@@ -574,9 +575,6 @@ class MujocoRobot:
 
 def _grid(scenario: Scenario) -> tuple[int, int, int, float]:
     """``(steps, stride, sub, period)``: physics steps, steps per output sample and per control sample."""
-    from ._sampled import control_grid
-    from .simulation import sample_grid
-
     steps, stride = sample_grid(scenario.duration, scenario.dt, scenario.sample_dt)
     period, sub = control_grid(scenario.control.period, scenario.dt)
     return steps, stride, sub, period
@@ -649,7 +647,6 @@ def simulate_mujoco(
         ``control.v_min`` under the ``error`` policy, or rendering failed.
     """
     from dataclasses import asdict
-
     from types import SimpleNamespace
 
     from ._sampled import DigitalController

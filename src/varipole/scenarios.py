@@ -42,10 +42,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._errors import ScenarioError
+from ._grid import control_grid, sample_grid
 from ._numbers import MAX_MAGNITUDE, describe, real
-from .hardware import ControlSettings, Limits, SensorNoise
-from .expressions import MAX_LENGTH
 from .controllers import Controller, DynamicFlatnessController, KinematicFlatnessController
+from .expressions import MAX_LENGTH
+from .hardware import ControlSettings, Limits, SensorNoise
 from .models import DynamicPlant, KinematicPlant, Plant, RobotParams
 from .poles import ExpressionPoles, LimitAwarePoles, PoleScale, PoleSchedule
 from .spectral import gains_from_spectrum
@@ -445,8 +446,6 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
     duration = _number(data, "duration", "", positive=True)
     dt = _number(data, "dt", "", 1e-3, positive=True)
     sample_dt = _number(data, "sample_dt", "", 1e-2, positive=True)
-    from .simulation import sample_grid
-
     sample_grid(duration, dt, sample_dt)
 
     # every key is read and checked first; only then are trajectory and poles evaluated on the check grid
@@ -510,12 +509,7 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
     limits = _settings(data, "limits", Limits, {k: "number" for k in Limits.__dataclass_fields__})
     if model == "kinematic" and limits.wheel_torque is not None:
         raise ScenarioError("limits.wheel_torque", "applies to the dynamic model only (the kinematic plant takes speeds).")
-    if control.period is not None:
-        sub = round(control.period / dt)
-        if sub < 1 or abs(sub * dt - control.period) > 1e-9 * control.period:
-            raise ScenarioError(
-                "control.rate", f"its period 1/rate = {control.period:g} s must be a whole multiple of `dt` = {dt:g} s."
-            )
+    control_grid(control.period, dt)
     if adaptive_t is not None and not limits.active:
         raise ScenarioError("poles.adaptive", "adapts the poles to actuator limits: it needs a [limits] table.")
     if control.delay and control.period is not None and control.delay * control.period >= duration:

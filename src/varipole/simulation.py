@@ -29,8 +29,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._diagnosis import nonfinite_cause
 from ._errors import MissingDependency, ResourceError, ScenarioError, SimulationError
+from ._grid import MAX_STEPS, control_grid, sample_grid  # noqa: F401  (MAX_STEPS: public here)
 from ._kernels import heading
-from ._numbers import byte_size, bytes_text, describe, finite_array, real
+from ._numbers import byte_size, bytes_text, describe, finite_array
 from ._rk4 import rk4_step
 from .controllers import Controller
 from .hardware import ControlSettings, Limits, SensorNoise
@@ -134,46 +135,6 @@ class SimulationResult:
 _POSE_SIGNALS = frozenset({"x", "y", "theta", "x_d", "y_d", "e1", "e2", "limit_ratio", "pole_scale"})
 
 
-#: Most integration steps one run may take (``duration / dt``): beyond, a run
-#: takes hours even compiled, and the step grid's float arithmetic degrades.
-MAX_STEPS = 2**31
-
-
-def _seconds(value: Any, key: str) -> float:
-    """A time-grid key: a positive finite number of seconds."""
-    try:
-        return real(value, key, positive=True)
-    except ScenarioError:
-        raise ScenarioError(key, f"must be a positive finite number of seconds; got {value!r}.") from None
-
-
-def sample_grid(duration: float, dt: float, sample_dt: float) -> tuple[int, int]:
-    """Validate the time grid; return ``(steps, stride)``.
-
-    ``sample_dt`` must be a whole multiple of ``dt`` and ``duration`` of
-    ``sample_dt`` (to 1e-9 relative), so every sample falls on a step; the
-    run may take at most :data:`MAX_STEPS` steps. Ratios are compared as
-    floats before any rounding, so ``duration = 1e308`` or ``dt = 5e-324``
-    are refused naming the key, not overflowed.
-    """
-    duration, dt, sample_dt = (_seconds(v, k) for k, v in (("duration", duration), ("dt", dt), ("sample_dt", sample_dt)))
-    per_sample, samples_f = sample_dt / dt, duration / sample_dt  # inf or 0.0 on over/underflow
-    if not per_sample <= MAX_STEPS:
-        raise ScenarioError("dt", f"`sample_dt` / `dt` = {sample_dt:g} s / {dt:g} s is {per_sample:.3g} steps per "
-                            f"sample; at most {MAX_STEPS} steps per run: raise `dt` or lower `sample_dt`.")  # fmt: skip
-    stride = round(per_sample)
-    if stride < 1 or abs(stride * dt - sample_dt) > 1e-9 * sample_dt:
-        raise ScenarioError("sample_dt", f"must be a whole multiple of `dt` = {dt:g}; got {sample_dt:g}.")
-    if not samples_f * stride <= MAX_STEPS:
-        key, fix = ("duration", "shorten `duration`") if samples_f > MAX_STEPS else ("dt", "raise `dt` or shorten `duration`")
-        raise ScenarioError(key, f"{duration:g} s at `dt` = {dt:g} s is {samples_f * stride:.3g} steps; at most "
-                            f"{MAX_STEPS} steps per run: {fix}.")  # fmt: skip
-    samples = round(samples_f)
-    if samples < 1 or abs(samples * sample_dt - duration) > 1e-9 * duration:
-        raise ScenarioError("duration", f"must be a whole multiple of `sample_dt` = {sample_dt:g}; got {duration:g}.")
-    return samples * stride, stride
-
-
 #: Columns assumed for a reference row (the built-in laws use 10 and 14).
 REF_WIDTH = 16
 #: Runs with more steps than this print a notice before they start (CLI).
@@ -235,8 +196,6 @@ def _size(plant, controller, steps, stride, batch, sampled, control, dt) -> RunS
     """The :class:`RunSize` of a :func:`simulate` call."""
     sub = 1
     if sampled:
-        from ._sampled import control_grid
-
         sub = control_grid(control.period, dt)[1]
     return estimate_run(
         steps=steps, stride=stride, robots=math.prod(batch), n_state=plant.n_state + controller.n_state,
