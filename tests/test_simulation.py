@@ -21,7 +21,7 @@ from scipy.integrate import solve_ivp
 from varipole._errors import ScenarioError, SimulationError
 from varipole.controllers import Controller
 from varipole.models import KinematicPlant
-from varipole.scenarios import from_dict
+from varipole.scenarios import builtin, from_dict
 from varipole.simulation import sample_grid, simulate
 
 #: Two backends / batch vs single runs: same arithmetic up to round-off (state units).
@@ -591,3 +591,19 @@ def test_numba_loop_cache_follows_edits_of_the_kernels(tmp_path):
         thetas.append(float(out.stdout))
     assert thetas[0] == pytest.approx(0.3, abs=1e-12)
     assert thetas[1] == pytest.approx(0.7, abs=1e-12)
+
+
+@pytest.mark.parametrize(("asked", "sampled", "ran"), [
+    ("auto", False, "numba"), ("numba", False, "numba"), ("numpy", False, "numpy"), ("auto", True, "numpy"),
+])  # fmt: skip
+def test_result_info_records_the_engine_that_ran_not_the_one_asked(asked, sampled, ran):
+    pytest.importorskip("numba")
+    from varipole.hardware import ControlSettings
+
+    sc = builtin("paper-kinematic")
+    y0, c0 = sc.initial_state()
+    control = ControlSettings(rate=50.0) if sampled else None
+    res = simulate(sc.plant(), sc.controller(), y0, c0, duration=1.0, sample_dt=0.1, backend=asked, control=control)
+    assert (res.info["backend"], res.info["method"]) == (ran, "rk4")
+    dop = simulate(sc.plant(), sc.controller(), y0, c0, duration=1.0, sample_dt=0.1, method="dop853")
+    assert (dop.info["backend"], dop.info["method"]) == ("numpy", "dop853")

@@ -724,6 +724,8 @@ def simulate_mujoco(
         signals[name] = out_body[:, j]
     info = {
         "sampled": True,
+        "backend": "mujoco",
+        "method": "mujoco",
         "plant": "mujoco",
         "mujoco_version": mujoco.__version__,
         "control_period": period,

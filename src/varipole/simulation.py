@@ -74,7 +74,8 @@ class SimulationResult:
     wall_time : float
         Seconds spent integrating.
     info : mapping
-        ``sampled`` (bool); for sampled runs also ``control_period`` (s),
+        ``sampled`` (bool), ``method`` and ``backend`` (the engine that
+        ran: ``"numba"`` or ``"numpy"``, whatever was asked); for sampled runs also ``control_period`` (s),
         ``seed`` (the noise seed used, or None), ``saturated_fraction``
         (shape ``(...)``, the fraction of control samples whose command
         exceeded a limit) and ``peak_limit_ratio`` (the largest command over
@@ -294,7 +295,7 @@ def _closed_loop(plant: Plant, controller: Controller, ny: int) -> Callable[[Arr
 
 
 def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto"):
-    runner = _select_backend(plant, controller, s0, steps, backend)
+    engine, runner = _select_backend(plant, controller, s0, steps, backend)
     out = np.empty((steps // stride + 1,) + s0.shape)
     out[0] = s0
     s = s0
@@ -326,7 +327,7 @@ def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto"):
                 f"the closed loop became non-finite between t = {t0 + (k - stride) * dt:.6g} s "
                 f"and t = {t0 + k * dt:.6g} s: {cause}"
             )
-    return out, 4 * steps
+    return out, 4 * steps, engine
 
 
 _WORKER: list[Any] = []  # one thread for the compiled loops, created on first use
@@ -355,6 +356,7 @@ def _overlapped(integrate: Callable[[], tuple], prepare: Callable[[], Array]) ->
 
 
 def _select_backend(plant, controller, s0, steps, backend):
+    """``(name, runner)``: the engine that will integrate, ``"numba"`` or ``"numpy"``, and its loop."""
     has_kernels = plant.kernel is not None and controller.kernel is not None
     if backend not in BACKENDS:
         raise ScenarioError("backend", f"must be one of {sorted(BACKENDS)}; got {backend!r}.")
@@ -365,12 +367,12 @@ def _select_backend(plant, controller, s0, steps, backend):
             if backend == "numba":
                 raise MissingDependency("backend 'numba'", "numba", "fast") from None
         else:
-            return _jit.rk4_runner(plant, controller, s0.shape)
+            return "numba", _jit.rk4_runner(plant, controller, s0.shape)
     elif backend == "numba":
         raise ScenarioError("backend", "'numba' needs a plant and controller with kernels (the built-ins).")
     if has_kernels:
-        return _kernel_runner(plant, controller, s0.ndim == 1)
-    return _array_runner(plant, controller)
+        return "numpy", _kernel_runner(plant, controller, s0.ndim == 1)
+    return "numpy", _array_runner(plant, controller)
 
 
 #: Values of :func:`simulate`'s ``backend``.
@@ -440,11 +442,12 @@ def _dop853(plant, controller, s0, t0, dt, steps, stride, *, rtol=1e-10, atol=1e
     sol = solve_ivp(rhs, (t0, t1), s0.ravel(), method="DOP853", t_eval=t_eval, rtol=rtol, atol=atol)
     if not sol.success or sol.y.shape[1] != t_eval.size:
         raise SimulationError(f"DOP853 failed: {sol.message}")
-    return np.moveaxis(sol.y, -1, 0).reshape((t_eval.size,) + shape), sol.nfev
+    return np.moveaxis(sol.y, -1, 0).reshape((t_eval.size,) + shape), sol.nfev, "numpy"
 
 
-#: The integration methods :func:`simulate` accepts.
-METHODS: dict[str, Callable[..., tuple[Array, int]]] = {"rk4": _rk4, "dop853": _dop853}
+#: The integration methods :func:`simulate` accepts; each returns the samples, the right-hand-side
+#: evaluations and the engine that ran (``"numba"`` or ``"numpy"``).
+METHODS: dict[str, Callable[..., tuple[Array, int, str]]] = {"rk4": _rk4, "dop853": _dop853}
 
 
 def simulate(
@@ -556,18 +559,19 @@ def simulate(
             u0=None if u0 is None else np.asarray(u0, dtype=float),
         )  # fmt: skip
         traj_y, traj_c, n_rhs = rec["y"], rec["c"], rec["n_rhs"]
+        engine = "numpy"  # the sampled loop runs in Python
     else:
         s0 = np.concatenate(
             [np.broadcast_to(y0, batch + y0.shape[-1:]), np.broadcast_to(c0, batch + c0.shape[-1:])], axis=-1
         )
         if method == "rk4":
             options = {**options, "backend": backend}
-        traj, n_rhs = METHODS[method](plant, controller, s0, float(t0), float(dt), steps, stride, **options)
+        traj, n_rhs, engine = METHODS[method](plant, controller, s0, float(t0), float(dt), steps, stride, **options)
         traj_y, traj_c = traj[..., : plant.n_state], traj[..., plant.n_state :]
     wall = time.perf_counter() - start
     y, c = np.moveaxis(traj_y, 0, -2), np.moveaxis(traj_c, 0, -2)  # (..., T, n)
     t = t0 + np.arange(y.shape[-2]) * sample_dt
-    info: dict[str, Any] = {"sampled": sampled}
+    info: dict[str, Any] = {"sampled": sampled, "backend": engine, "method": method}
     if sampled:
         u, signals = _sampled_signals(plant, controller, t, y, rec)
         ratio = np.moveaxis(rec["ratio"], 0, -1)  # (..., K)
