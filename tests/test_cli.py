@@ -44,7 +44,7 @@ def _stderr_lines(text):
 def test_run_without_plots_writes_csv_and_summary(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["run", "paper-kinematic", "--out", str(out), "--no-plots"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["summary.json", "trajectory.csv"]
+    assert sorted(p.name for p in out.iterdir()) == [".varipole-output.json", "summary.json", "trajectory.csv"]
     stdout = capsys.readouterr().out
     assert re.search(rf"written to\s+{re.escape(str(out))}$", stdout, re.M)
 

@@ -243,7 +243,8 @@ def test_compare_quick_writes_the_tables_and_figures(tmp_path):
     out = tmp_path / "cmp"
     proc = _cli("--quick", "--out", out)
     assert proc.returncode == 0, proc.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["compare.csv", "compare.json", "compare.md", "figures"]
+    assert sorted(p.name for p in out.iterdir()) == [".varipole-output.json", "compare.csv", "compare.json",
+                                                     "compare.md", "figures"]  # fmt: skip
     names = sorted(p.name for p in (out / "figures").iterdir())
     assert names == sorted(f"{s}.{f}" for s in ("envelopes-dynamic", "envelopes-kinematic", "tradeoff")
                            for f in ("png", "svg"))  # fmt: skip

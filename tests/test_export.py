@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import varipole
+from varipole import OutputError
 from varipole.export import columns, trajectory_table, write_run
 from varipole.scenarios import from_dict
 from varipole.simulation import simulate
@@ -212,34 +213,33 @@ def test_failed_figures_leave_no_target_and_no_temp(run, tmp_path):
 def test_failed_figures_keep_old_content(run, tmp_path):
     _, sc, r = run
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "old.txt").write_text("previous run", encoding="utf-8")
+    write_run(out, sc, r, figures=lambda folder: (folder / "old.png").write_bytes(b"previous run"))
+    before = {p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     with pytest.raises(Boom):
         write_run(out, sc, r, figures=_failing_figures)
-    assert sorted(p.name for p in out.iterdir()) == ["old.txt"]
-    assert (out / "old.txt").read_text(encoding="utf-8") == "previous run"
+    assert {p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     assert [p.name for p in tmp_path.iterdir()] == ["out"]
 
 
 def test_successful_write_replaces_the_folder_whole(run, tmp_path):
     _, sc, r = run
     out = tmp_path / "out"
-    out.mkdir()
-    (out / "old.txt").write_text("previous run", encoding="utf-8")
+    write_run(out, sc, r, figures=lambda folder: (folder / "old.png").write_bytes(b"previous run"))
 
     def figures(folder):
         (folder / "fig.png").write_bytes(b"\x89PNG")
 
     write_run(out, sc, r, figures=figures)
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == [
-        "figures", "figures/fig.png", "summary.json", "trajectory.csv"]  # fmt: skip
+        ".varipole-output.json", "figures", "figures/fig.png", "summary.json", "trajectory.csv"]  # fmt: skip
     assert [p.name for p in tmp_path.iterdir()] == ["out"]
 
 
 def test_write_without_figures_creates_no_figures_folder(run, tmp_path):
     _, sc, r = run
     write_run(tmp_path / "out", sc, r)
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["summary.json", "trajectory.csv"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [".varipole-output.json", "summary.json",
+                                                                     "trajectory.csv"]  # fmt: skip
 
 
 def test_write_creates_missing_parents(run, tmp_path):
@@ -253,7 +253,7 @@ def test_target_that_is_a_file_is_refused_and_kept(run, tmp_path):
     _, sc, r = run
     out = tmp_path / "out"
     out.write_text("not a folder", encoding="utf-8")
-    with pytest.raises(FileExistsError, match="is not a folder"):
+    with pytest.raises(OutputError, match="is not a folder"):
         write_run(out, sc, r)
     assert out.read_text(encoding="utf-8") == "not a folder"
     assert [p.name for p in tmp_path.iterdir()] == ["out"]

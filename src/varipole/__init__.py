@@ -12,7 +12,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from ._errors import ExpressionError, ScenarioError, SimulationError, SingularityError, VaripoleError
+from ._errors import ExpressionError, OutputError, ScenarioError, SimulationError, SingularityError, VaripoleError
 
 __version__ = "0.1.0"
 
@@ -22,6 +22,7 @@ __all__ = [
     "ExpressionError",
     "SingularityError",
     "SimulationError",
+    "OutputError",
     "__version__",
 ]
 

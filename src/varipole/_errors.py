@@ -13,6 +13,7 @@ __all__ = [
     "ExpressionError",
     "SingularityError",
     "SimulationError",
+    "OutputError",
 ]
 
 
@@ -60,3 +61,20 @@ class SingularityError(VaripoleError, ArithmeticError):
 
 class SimulationError(VaripoleError, RuntimeError):
     """A simulation failed while running (non-finite state, solver failure)."""
+
+
+class OutputError(VaripoleError, OSError):
+    """An output folder is refused: not varipole's to replace, protected, busy or unusable.
+
+    Parameters
+    ----------
+    field : str
+        The argument or option naming the folder, e.g. ``"out_dir"`` or ``"--out"``.
+    message : str
+        Which folder, what rule it breaks, and what to do instead.
+    """
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = field
+        self.message = message
+        super().__init__(f"`{field}`: {message}")

@@ -1,18 +1,24 @@
 """The ``varipole`` command: a thin layer over the library.
 
 Exit status: 0 on success, 2 on bad input (one line on stderr, no
-traceback), 1 on a failure while running.
+traceback; a refused ``--out`` folder, also one another varipole is
+writing, is bad input), 1 on a failure while running, 130 on SIGINT and
+143 on SIGTERM (one line; the previous output is left as it was).
 """
 
 from __future__ import annotations
 
 import argparse
+import shlex
+import signal
 import sys
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Sequence
+from typing import Iterator, Sequence
 
 from . import __version__
-from ._errors import VaripoleError
+from ._errors import OutputError, VaripoleError
+from ._outdir import OutputFolder, Terminated, catch_signals, check_signals, received, scratch_folder
 
 __all__ = ["main"]
 
@@ -30,6 +36,24 @@ def _load(spec: str):
         return load(spec)
     except VaripoleError as exc:
         raise _BadInput(str(exc)) from None
+
+
+def _out_folder(args: argparse.Namespace, default: Path, inputs: Sequence[str]) -> OutputFolder:
+    """The checked ``--out`` folder (not locked yet); ``inputs`` are files it may not hold."""
+    out = args.out if args.out is not None else default
+    return OutputFolder(out, overwrite=args.overwrite, protect=[f for f in inputs if Path(f).is_file()],
+                        field="--out", overwrite_option="--overwrite", command=args.command_line)  # fmt: skip
+
+
+@contextmanager
+def _writing(out: OutputFolder) -> Iterator[None]:
+    """A failure to write the output (disk full...) is a failed run, in one line."""
+    try:
+        yield
+    except OutputError:
+        raise
+    except OSError as exc:
+        raise VaripoleError(f"could not write {out.shown!r}: {exc.strerror or exc}.") from None
 
 
 def _print_rows(rows: list[tuple[str, str]]) -> None:
@@ -52,20 +76,17 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     import shutil
-    import tempfile
 
     from .export import write_run
 
     scenario = _load(args.scenario)
-    out = Path(args.out) if args.out else Path("varipole-out") / scenario.name
-    if out.exists() and not out.is_dir():
-        raise _BadInput(f"`--out`: {str(out)!r} exists and is not a folder.")
+    out = _out_folder(args, Path("varipole-out") / scenario.name, [args.scenario])
     if args.gif and (scenario.plant_kind != "mujoco" or args.no_plots):
         raise _BadInput('`--gif`: renders a run on MuJoCo (plant = "mujoco") into figures/run.gif; '
                         "not with `--no-plots`.")  # fmt: skip
     ideal = None  # the ideal-model run of a scenario simulated on another plant
-    with tempfile.TemporaryDirectory() as scratch:
-        gif = Path(scratch) / "run.gif" if args.gif else None
+    with out, scratch_folder() as scratch:
+        gif = scratch / "run.gif" if args.gif else None
         figures = None
         if not args.no_plots:
             from .plots import save_run_figures
@@ -80,7 +101,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             ideal = scenario.on_model().simulate(method=args.method, backend=args.backend)
         else:
             result = scenario.simulate(method=args.method, backend=args.backend)
-        data = write_run(out, scenario, result, backend=args.backend, figures=figures)
+        check_signals()  # an interrupt a library swallowed still stops the run here
+        with _writing(out):
+            data = write_run(out, scenario, result, backend=args.backend, figures=figures)
     m = data["metrics"]
     rows = [
         ("scenario", f"{scenario.name} ({scenario.model}, {scenario.duration:g} s, {result.method})"),
@@ -100,7 +123,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             if ideal is not None else []
         ),  # fmt: skip
         ("wall time (s)", f"{result.wall_time:.3f}"),
-        ("written to", str(out)),
+        ("written to", out.shown),
     ]
     _print_rows(rows)
     return EXIT_OK
@@ -161,9 +184,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from . import compare
 
-    out = Path(args.out) if args.out else Path("varipole-out") / "compare"
-    if out.exists() and not out.is_dir():
-        raise _BadInput(f"`--out`: {str(out)!r} exists and is not a folder.")
+    out = _out_folder(args, Path("varipole-out") / "compare", args.trajectory or [])
     models = {"both": compare.MODELS, "kinematic": ("kinematic",), "dynamic": ("dynamic",)}
     if args.model not in models:
         raise _BadInput(f"`--model`: must be one of {', '.join(models)}; got {args.model!r}.")
@@ -206,17 +227,20 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         if interactive:
             print(f"\r[{done}/{total}] {what:<60}", end="" if done < total else "\n", file=sys.stderr, flush=True)
 
-    suite = compare.run_suite(
-        trajectories=[available[n] for n in trajs], conditions=[conditions[n] for n in conds],
-        models=models[args.model], controllers=keys, rules=None if args.rules is None else rules,
-        quick=args.quick, seed=seed, jobs=jobs, progress=progress,
-    )  # fmt: skip
-    figures = None
-    if not args.no_plots:
-        from .plots import save_compare_figures
+    with out:
+        suite = compare.run_suite(
+            trajectories=[available[n] for n in trajs], conditions=[conditions[n] for n in conds],
+            models=models[args.model], controllers=keys, rules=None if args.rules is None else rules,
+            quick=args.quick, seed=seed, jobs=jobs, progress=progress,
+        )  # fmt: skip
+        check_signals()
+        figures = None
+        if not args.no_plots:
+            from .plots import save_compare_figures
 
-        figures = save_compare_figures
-    compare.write_compare(out, suite, figures=figures)
+            figures = save_compare_figures
+        with _writing(out):
+            compare.write_compare(out, suite, figures=figures)
     failed = [r for r in suite.runs if r.status != "ok"]
     rows = [
         ("runs", f"{len(suite.runs)} ({len(failed)} failed)"),
@@ -224,10 +248,16 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         ("conditions", ", ".join(conds)),
         ("controllers", ", ".join(dict.fromkeys(r.label for r in suite.runs))),
         ("wall time (s)", f"{suite.settings['wall_time_s']:.1f} ({jobs} job{'s' if jobs > 1 else ''})"),
-        ("written to", str(out)),
+        ("written to", out.shown),
     ]
     _print_rows(rows)
     return EXIT_OK
+
+
+_OUT_HELP = ("output folder (default ./varipole-out/{}); replaced whole if varipole wrote it, "
+             "a non-empty folder it did not write is refused")  # fmt: skip
+_OVERWRITE_HELP = ("replace the --out folder even if varipole did not write it or it was changed since "
+                   "(never the current folder, its parents, or the scenario's folder)")  # fmt: skip
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -242,7 +272,8 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="simulate a scenario and write its outputs",
                          description="Simulate SCENARIO; write trajectory.csv, summary.json and figures/.")  # fmt: skip
     run.add_argument("scenario", metavar="SCENARIO", help="a built-in name (see `varipole scenarios`) or a .toml path")
-    run.add_argument("--out", metavar="DIR", help="output folder (default ./varipole-out/<name>); replaced whole")
+    run.add_argument("--out", metavar="DIR", help=_OUT_HELP.format("<name>"))
+    run.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
     run.add_argument("--no-plots", action="store_true", help="skip the figures")
     run.add_argument("--gif", action="store_true",
                      help='render a MuJoCo run (plant = "mujoco") offscreen into figures/run.gif')  # fmt: skip
@@ -268,7 +299,8 @@ def _parser() -> argparse.ArgumentParser:
         description="Run every trajectory under every condition with every controller, on both models; "
         "write compare.csv, compare.md, compare.json and figures/. NAMES are comma-separated.",
     )  # fmt: skip
-    c.add_argument("--out", metavar="DIR", help="output folder (default ./varipole-out/compare); replaced whole")
+    c.add_argument("--out", metavar="DIR", help=_OUT_HELP.format("compare"))
+    c.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
     c.add_argument("--trajectory", metavar="FILE", action="append",
                    help="add a scenario TOML's trajectory, duration, initial state and robot (repeatable)")  # fmt: skip
     c.add_argument("--trajectories", metavar="NAMES", help="run only these (built-ins and added files' names)")
@@ -289,19 +321,32 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; return the exit status."""
+    """Run the command line; return the exit status.
+
+    SIGINT and SIGTERM stop the run (also one a library swallowed: the
+    command checks for it before writing): exit 130 or 143, one line.
+    """
     args = _parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except _BadInput as exc:
-        print(f"varipole: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except VaripoleError as exc:
-        print(f"varipole: run failed: {exc}", file=sys.stderr)
-        return EXIT_FAILED
-    except KeyboardInterrupt:
-        print("varipole: interrupted", file=sys.stderr)
-        return 130
+    args.command_line = shlex.join(["varipole", *(sys.argv[1:] if argv is None else argv)])
+    stop, message, status = None, "", EXIT_OK
+    with catch_signals():
+        try:
+            status = args.func(args)
+            check_signals()
+        except KeyboardInterrupt:
+            stop = signal.SIGINT
+        except Terminated:
+            stop = signal.SIGTERM
+        except (_BadInput, OutputError) as exc:
+            message, status = f"error: {exc}", EXIT_BAD_INPUT
+        except VaripoleError as exc:
+            message, status = f"run failed: {exc}", EXIT_FAILED
+        stop = received() or stop
+    if stop is not None:
+        message, status = ("interrupted" if stop == signal.SIGINT else "terminated"), 128 + stop
+    if message:
+        print(f"varipole: {message}", file=sys.stderr)
+    return status
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -40,6 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 from . import __version__
 from ._errors import ScenarioError, VaripoleError
 from ._kernels import heading, unicycle_rhs
+from ._outdir import OutputFolder
 from .baselines import (
     POLE_RULES,
     Bandwidth,
@@ -889,9 +890,13 @@ def run_suite(
         method = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
         with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context(method)) as pool:
             futures = {pool.submit(_run_task, task): task for task in tasks}
-            for future in as_completed(futures):
-                done.append(future.result())
-                report(futures[future])
+            try:
+                for future in as_completed(futures):
+                    done.append(future.result())
+                    report(futures[future])
+            except BaseException:  # a failure or a signal (SIGTERM): stop now, not after every queued run
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
     order = {(t.name, m, c.name, k, r): i for i, (t, m, c, k, r) in enumerate(
         (t, m, c, k, r) for t in trajectories for m in MODELS for c in conditions
         for k in CONTROLLERS[m] for r in ("",) + POLE_RULES)}  # fmt: skip
@@ -1133,27 +1138,33 @@ def markdown(suite: Suite) -> str:
 
 
 def write_compare(
-    out_dir: Path, suite: Suite, *, figures: Callable[[Path, Suite], None] | None = None
+    out_dir: str | os.PathLike[str] | OutputFolder,
+    suite: Suite,
+    *,
+    figures: Callable[[Path, Suite], None] | None = None,
+    overwrite: bool = False,
 ) -> list[Path]:
     """Write ``compare.csv``, ``compare.md``, ``compare.json`` (and ``figures/``) into ``out_dir`` atomically.
 
     Everything goes to a temporary sibling folder, which replaces ``out_dir``
-    as a whole only when every file is complete.
+    as a whole only when every file is complete, and only if varipole wrote
+    it (or ``overwrite``): see :func:`varipole.export.atomic_folder`.
 
     Parameters
     ----------
-    out_dir : Path
+    out_dir : path-like or OutputFolder
     suite : Suite
     figures : callable, optional
         Called with the (temporary) ``figures`` folder and the suite to fill it.
+    overwrite : bool
+        Replace a non-empty folder varipole did not write, or changed since.
 
     Returns
     -------
     list of Path
         The files written, under ``out_dir``.
     """
-    out_dir = Path(out_dir)
-    with atomic_folder(out_dir) as tmp:
+    with atomic_folder(out_dir, overwrite=overwrite) as tmp:
         (tmp / "compare.csv").write_text(csv_text(suite.runs), encoding="utf-8")
         (tmp / "compare.md").write_text(markdown(suite), encoding="utf-8")
         (tmp / "compare.json").write_text(json.dumps(json_ready(suite.settings), indent=2, ensure_ascii=False) + "\n",
@@ -1162,4 +1173,4 @@ def write_compare(
             (tmp / "figures").mkdir()
             figures(tmp / "figures", suite)
         written = sorted(p.relative_to(tmp) for p in tmp.rglob("*") if p.is_file())
-    return [out_dir / p for p in written]
+    return [Path(out_dir) / p for p in written]

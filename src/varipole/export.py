@@ -2,7 +2,9 @@
 
 :func:`write_run` writes a whole output folder atomically: everything goes to
 a temporary sibling folder first, which replaces the target only when every
-file is complete, so a failed run leaves nothing half-written.
+file is complete, so a failed run leaves nothing half-written. Only a folder
+varipole wrote itself (it holds a manifest, ``.varipole-output.json``) is
+replaced; the rules are in :mod:`varipole._outdir`.
 """
 
 from __future__ import annotations
@@ -11,8 +13,6 @@ import json
 import math
 import os
 import platform
-import shutil
-import tempfile
 from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
@@ -21,6 +21,7 @@ from typing import Any, Callable, Iterator, Mapping
 import numpy as np
 
 from . import __version__
+from ._outdir import OutputFolder
 from .scenarios import Scenario
 from .simulation import SimulationResult
 
@@ -133,28 +134,36 @@ def json_ready(obj: Any) -> Any:
 
 
 def write_run(
-    out_dir: Path,
+    out_dir: str | os.PathLike[str] | OutputFolder,
     scenario: Scenario,
     result: SimulationResult,
     *,
     backend: str | None = None,
     figures: Callable[[Path], None] | None = None,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Write ``trajectory.csv``, ``summary.json`` and optionally ``figures/``, atomically.
 
     Parameters
     ----------
-    out_dir : Path
-        Replaced as a whole if it exists.
+    out_dir : path-like or OutputFolder
+        Replaced as a whole if it exists and varipole wrote it (or ``overwrite``).
     figures : callable, optional
         Called with the (temporary) figures folder to fill it.
+    overwrite : bool
+        Replace a non-empty folder varipole did not write, or changed since.
 
     Returns
     -------
     dict
         The summary written.
+
+    Raises
+    ------
+    OutputError
+        If ``out_dir`` is refused (see :mod:`varipole._outdir`); nothing is written then.
     """
-    with atomic_folder(out_dir) as tmp:
+    with atomic_folder(out_dir, overwrite=overwrite) as tmp:
         write_csv(tmp / "trajectory.csv", columns(scenario.model), trajectory_table(result, scenario.model))
         data = summary(scenario, result, backend=backend)
         (tmp / "summary.json").write_text(json.dumps(data, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
@@ -165,30 +174,18 @@ def write_run(
 
 
 @contextmanager
-def atomic_folder(out_dir: Path) -> Iterator[Path]:
+def atomic_folder(out_dir: str | os.PathLike[str] | OutputFolder, *, overwrite: bool = False) -> Iterator[Path]:
     """A temporary sibling folder to fill; it replaces ``out_dir`` whole if the block succeeds.
 
-    On any exception the temporary folder is removed and ``out_dir`` is left
-    as it was, so a failed run leaves nothing half-written.
+    ``out_dir`` is checked and locked first (unless it is an
+    :class:`~varipole._outdir.OutputFolder` its caller holds already); a
+    manifest of the files is added before the swap. On any exception the
+    temporary folder is removed and ``out_dir`` is left as it was, so a failed
+    run leaves nothing half-written.
     """
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".tmp", dir=out_dir.parent))
-    try:
-        yield tmp
-        _replace_dir(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
-def _replace_dir(src: Path, dst: Path) -> None:
-    if dst.is_symlink() or (dst.exists() and not dst.is_dir()):
-        raise FileExistsError(f"{str(dst)!r} exists and is not a folder")
-    old = None
-    if dst.exists():
-        old = dst.with_name(f".{dst.name}.{os.getpid()}.old")
-        os.replace(dst, old)
-    os.replace(src, dst)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    if isinstance(out_dir, OutputFolder):
+        with out_dir.replacing() as tmp:
+            yield tmp
+    else:
+        with OutputFolder(out_dir, overwrite=overwrite) as folder, folder.replacing() as tmp:
+            yield tmp
