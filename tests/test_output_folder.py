@@ -348,21 +348,49 @@ def test_a_signal_during_the_run_exits_with_one_line_and_keeps_the_previous_outp
 
 # --- 4. an interrupt a library swallows still stops the run -----------------------------------
 
+class _SignalsWhenCollected:
+    def __init__(self, signum):
+        self.signum = signum
+
+    def __del__(self):
+        os.kill(os.getpid(), self.signum)
+        time.sleep(0.05)
+
+
+def _swallowed(signum):  # what llvmlite did to a KeyboardInterrupt during the numba cache write
+    try:
+        os.kill(os.getpid(), signum)
+        time.sleep(0.05)
+    except BaseException:
+        pass
+
+
+def _unraisable(signum):  # raised in a __del__: Python prints "Exception ignored in ..." and goes on
+    obj = _SignalsWhenCollected(signum)
+    del obj
+
+
+def _converted(signum):  # a library that wraps every exception, as type.__new__ does in __set_name__
+    try:
+        os.kill(os.getpid(), signum)
+        time.sleep(0.05)
+    except BaseException as exc:
+        raise RuntimeError("wrapped") from exc
+
+
+@pytest.mark.parametrize("how", [_swallowed, _unraisable, _converted], ids=lambda f: f.__name__.strip("_"))
 @pytest.mark.parametrize(("signum", "status", "line"), [(signal.SIGINT, 130, "varipole: interrupted"),
                                                          (signal.SIGTERM, 143, "varipole: terminated")])  # fmt: skip
-def test_a_swallowed_signal_stops_the_run_before_writing(work, monkeypatch, capsys, signum, status, line):
+def test_a_signal_a_library_swallows_stops_the_run_before_writing(work, monkeypatch, capsys, signum, status, line, how):
     before = _previous_output(work)
     original = Scenario.simulate
 
-    def swallowing(self, *a, **k):
-        try:
-            os.kill(os.getpid(), signum)
-            time.sleep(0.05)
-        except BaseException:  # what llvmlite did to a KeyboardInterrupt ("Exception ignored")
-            pass
+    def simulate(self, *a, **k):
+        how(signum)
         return original(self, *a, **k)
 
-    monkeypatch.setattr(Scenario, "simulate", swallowing)
+    monkeypatch.setattr(Scenario, "simulate", simulate)
+    monkeypatch.setattr(sys, "unraisablehook", sys.__unraisablehook__)  # Python's own, which prints to stderr
     capsys.readouterr()
     assert _run(_quick(work), "d") == status
     assert _lines(capsys.readouterr().err) == [line]

@@ -80,14 +80,24 @@ def catch_signals() -> Iterator[None]:
     """Within the block SIGINT raises ``KeyboardInterrupt`` and SIGTERM :class:`Terminated`; both are recorded.
 
     The record (:func:`received`) outlives an exception a library swallows,
-    so :func:`check_signals` at a safe point still stops the run.
+    so :func:`check_signals` at a safe point still stops the run. Where
+    Python itself swallows it (a callback, a ``__del__``: "Exception
+    ignored in ..."), nothing is printed.
     """
     global _received
     _received = None
     previous = {s: signal.signal(s, _on_signal) for s in _STOP_SIGNALS}
+    hook = sys.unraisablehook
+
+    def quiet(unraisable: Any) -> None:
+        if not (_received is not None and issubclass(unraisable.exc_type, (KeyboardInterrupt, Terminated))):
+            hook(unraisable)
+
+    sys.unraisablehook = quiet
     try:
         yield
     finally:
+        sys.unraisablehook = hook
         for s, handler in previous.items():
             signal.signal(s, handler)
 

@@ -341,6 +341,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             message, status = f"error: {exc}", EXIT_BAD_INPUT
         except VaripoleError as exc:
             message, status = f"run failed: {exc}", EXIT_FAILED
+        except BaseException:  # a library turned the signal into another error (e.g. RuntimeError)
+            if received() is None:
+                raise
         stop = received() or stop
     if stop is not None:
         message, status = ("interrupted" if stop == signal.SIGINT else "terminated"), 128 + stop
