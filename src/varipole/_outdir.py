@@ -51,7 +51,7 @@ try:
 except ImportError:  # pragma: no cover - not on Windows
     fcntl = None  # type: ignore[assignment]
 
-__all__ = ["MANIFEST", "OutputFolder", "Terminated", "catch_signals", "check_signals", "scratch_folder"]
+__all__ = ["MANIFEST", "OutputFolder", "Interrupted", "Terminated", "catch_signals", "check_signals", "scratch_folder"]
 
 #: The manifest varipole writes into each output folder.
 MANIFEST = ".varipole-output.json"
@@ -66,18 +66,24 @@ class Terminated(BaseException):
     """SIGTERM, raised like :class:`KeyboardInterrupt` is for SIGINT."""
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT. A subclass, not ``KeyboardInterrupt`` itself: once that exact type has gone through
+    one of CPython's ``PyRun_*`` calls (an import the signal cut short), ``python -m`` ends by
+    SIGINT whatever exit status the program returns."""
+
+
 _received: int | None = None
 
 
 def _on_signal(signum: int, frame: Any) -> None:
     global _received
     _received = _received or signum
-    raise KeyboardInterrupt if signum == signal.SIGINT else Terminated()
+    raise Interrupted() if signum == signal.SIGINT else Terminated()
 
 
 @contextmanager
 def catch_signals() -> Iterator[None]:
-    """Within the block SIGINT raises ``KeyboardInterrupt`` and SIGTERM :class:`Terminated`; both are recorded.
+    """Within the block SIGINT raises :class:`Interrupted` and SIGTERM :class:`Terminated`; both are recorded.
 
     The record (:func:`received`) outlives an exception a library swallows,
     so :func:`check_signals` at a safe point still stops the run. Where
@@ -110,7 +116,7 @@ def received() -> int | None:
 def check_signals() -> None:
     """Raise again a recorded SIGINT or SIGTERM (one that a library may have swallowed)."""
     if _received is not None:
-        raise KeyboardInterrupt if _received == signal.SIGINT else Terminated()
+        raise Interrupted() if _received == signal.SIGINT else Terminated()
 
 
 @contextmanager
