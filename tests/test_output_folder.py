@@ -494,3 +494,18 @@ def test_a_failure_to_write_is_a_failed_run_in_one_line(work, monkeypatch, capsy
     assert _lines(capsys.readouterr().err) == ["varipole: run failed: could not write 'd': No space left on device."]
     assert _tree(work / "d") == before
     assert sorted(os.listdir(work)) == ["d", "quick.toml"]
+
+
+@pytest.mark.slow
+def test_sigterm_stops_compare_without_running_the_queued_runs(work):
+    proc = _cli("compare", "--quick", "--jobs", "2", "--no-plots", "--out", "c", cwd=work)
+    deadline = time.monotonic() + 60
+    while not (work / ".c.varipole.lock").exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.01)
+    time.sleep(2)
+    proc.send_signal(signal.SIGTERM)
+    start = time.monotonic()
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 143 and _lines(stderr) == ["varipole: terminated"], stderr
+    assert time.monotonic() - start < 30  # the running tasks end (a few seconds); the full suite takes over a minute
+    assert sorted(os.listdir(work)) == []
