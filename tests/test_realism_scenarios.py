@@ -32,6 +32,7 @@ import pytest
 from scipy.optimize import brentq
 
 from varipole._errors import ScenarioError, SimulationError
+from varipole._outdir import write_manifest
 from varipole.controllers import DynamicFlatnessController
 from varipole.models import DynamicPlant, RobotParams
 from varipole.scenarios import builtin, builtin_names, from_dict
@@ -457,6 +458,7 @@ def test_cli_run_that_stops_leaves_an_existing_output_folder_untouched(tmp_path)
     (out / "summary.json").write_text('{"old": true}\n', encoding="utf-8")
     (out / "figures").mkdir()
     (out / "figures" / "path.png").write_bytes(b"old png")
+    write_manifest(out, "an earlier run")  # varipole's own folder, which it would replace
     before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     proc = _cli("run", toml, "--out", out, cwd=tmp_path)
     assert proc.returncode == 1 and "t = " in proc.stderr and "Traceback" not in proc.stderr
