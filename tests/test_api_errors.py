@@ -458,5 +458,5 @@ def test_cli_run_without_numba_cache_warns_in_one_line(tmp_path):
     from varipole._jit import NO_CACHE_WARNING
 
     assert _stderr_lines(proc.stderr) == [f"varipole: warning: {NO_CACHE_WARNING}"]
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["summary.json", "trajectory.csv"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [".varipole-output.json", "summary.json", "trajectory.csv"]
 

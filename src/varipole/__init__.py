@@ -19,6 +19,7 @@ from typing import Any
 from ._errors import (
     ExpressionError,
     MissingDependency,
+    OutputError,
     ResourceError,
     ScenarioError,
     SimulationError,
@@ -38,6 +39,7 @@ __all__ = [
     "MissingDependency",
     "VaripoleWarning",
     "ResourceError",
+    "OutputError",
     "__version__",
 ]
 

@@ -16,6 +16,7 @@ __all__ = [
     "MissingDependency",
     "VaripoleWarning",
     "ResourceError",
+    "OutputError",
 ]
 
 
@@ -23,7 +24,16 @@ class VaripoleError(Exception):
     """Root of every error raised on purpose by varipole."""
 
 
-class ScenarioError(VaripoleError, ValueError):
+class _FieldError(VaripoleError):
+    """An error about one named key, argument or option: the message starts with its name."""
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = field
+        self.message = message
+        super().__init__(f"`{field}`: {message}" if field else message)
+
+
+class ScenarioError(_FieldError, ValueError):
     """A scenario, parameter or option is invalid.
 
     Parameters
@@ -34,11 +44,6 @@ class ScenarioError(VaripoleError, ValueError):
     message : str
         What rule was broken and what was received.
     """
-
-    def __init__(self, field: str, message: str) -> None:
-        self.field = field
-        self.message = message
-        super().__init__(f"`{field}`: {message}" if field else message)
 
 
 class ExpressionError(ScenarioError):
@@ -92,7 +97,7 @@ class VaripoleWarning(UserWarning):
     """
 
 
-class ResourceError(VaripoleError, MemoryError):
+class ResourceError(_FieldError, MemoryError):
     """A run would need more memory (or steps) than allowed; refused before allocating.
 
     Parameters
@@ -103,7 +108,14 @@ class ResourceError(VaripoleError, MemoryError):
         The estimate, the limit and what to change.
     """
 
-    def __init__(self, field: str, message: str) -> None:
-        self.field = field
-        self.message = message
-        super().__init__(f"`{field}`: {message}" if field else message)
+
+class OutputError(_FieldError, OSError):
+    """An output folder is refused: not varipole's to replace, protected, busy or unusable.
+
+    Parameters
+    ----------
+    field : str
+        The argument or option naming the folder, e.g. ``"out_dir"`` or ``"--out"``.
+    message : str
+        Which folder, what rule it breaks, and what to do instead.
+    """

@@ -1,16 +1,20 @@
 """The ``varipole`` command: a thin layer over the library.
 
 Exit status: 0 on success, 2 on bad input (one line on stderr, no
-traceback), 1 on a failure while running or an internal error (one line;
-``varipole --debug COMMAND`` adds the traceback). Warnings are one line
-each, ``varipole: warning: ...``; numpy's floating-point warnings are not
-shown (a failure's one line says what happened).
+traceback), a refused ``--out`` folder (also one another varipole is
+writing) included; 1 on a failure while running or an internal error (one
+line; ``varipole --debug COMMAND`` adds the traceback); 130 on SIGINT and
+143 on SIGTERM (one line; the previous output is left as it was). Warnings
+are one line each, ``varipole: warning: ...``; numpy's floating-point
+warnings are not shown (a failure's one line says what happened).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import shlex
+import signal
 import sys
 import traceback
 import warnings
@@ -18,7 +22,8 @@ from pathlib import Path
 from typing import Iterator, Sequence
 
 from . import __version__
-from ._errors import ResourceError, SimulationError, VaripoleError, VaripoleWarning
+from ._errors import OutputError, ResourceError, SimulationError, VaripoleError, VaripoleWarning
+from ._outdir import OutputFolder, Terminated, catch_signals, check_signals, received, scratch_folder
 
 __all__ = ["main"]
 
@@ -37,6 +42,24 @@ def _load(spec: str, option: str = ""):
         return load(spec)
     except VaripoleError as exc:
         raise _BadInput(f"{option} {spec!r}: {exc}" if option else str(exc)) from None
+
+
+def _out_folder(args: argparse.Namespace, default: Path, inputs: Sequence[str]) -> OutputFolder:
+    """The checked ``--out`` folder (not locked yet); ``inputs`` are files it may not hold."""
+    out = args.out if args.out is not None else default
+    return OutputFolder(out, overwrite=args.overwrite, protect=[f for f in inputs if Path(f).is_file()],
+                        field="--out", overwrite_option="--overwrite", command=args.command_line)  # fmt: skip
+
+
+@contextlib.contextmanager
+def _writing(out: OutputFolder) -> Iterator[None]:
+    """A failure to write the output (disk full...) is a failed run, in one line."""
+    try:
+        yield
+    except OutputError:
+        raise
+    except OSError as exc:
+        raise VaripoleError(f"could not write {out.shown!r}: {exc.strerror or exc}.") from None
 
 
 def _print_rows(rows: list[tuple[str, str]]) -> None:
@@ -59,22 +82,19 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     import shutil
-    import tempfile
 
     from .export import write_run
 
     scenario = _load(args.scenario)
-    out = Path(args.out) if args.out else Path("varipole-out") / scenario.name
-    if out.exists() and not out.is_dir():
-        raise _BadInput(f"`--out`: {str(out)!r} exists and is not a folder.")
+    out = _out_folder(args, Path("varipole-out") / scenario.name, [args.scenario])
     if args.gif and (scenario.plant_kind != "mujoco" or args.no_plots):
         raise _BadInput('`--gif`: renders a run on MuJoCo (plant = "mujoco") into figures/run.gif; '
                         "not with `--no-plots`.")  # fmt: skip
     max_memory = _max_memory(args.max_memory)
     _note_long_run(scenario, max_memory)
     ideal = None  # the ideal-model run of a scenario simulated on another plant
-    with tempfile.TemporaryDirectory() as scratch:
-        gif = Path(scratch) / "run.gif" if args.gif else None
+    with out, scratch_folder() as scratch:
+        gif = scratch / "run.gif" if args.gif else None
         figures = None
         if not args.no_plots:
             from .plots import save_run_figures
@@ -100,7 +120,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 raise SimulationError(f"{exc}; the PD-eigenvalues of {unstable} are NOT shown stable on "
                                       f"[0, {scenario.duration:g}] s (see `varipole gains`)") from exc  # fmt: skip
             raise
-        data = write_run(out, scenario, result, backend=args.backend, figures=figures)
+        check_signals()  # an interrupt a library swallowed still stops the run here
+        with _writing(out):
+            data = write_run(out, scenario, result, backend=args.backend, figures=figures)
     for text in dict.fromkeys(mujoco_said):
         _warn(f"MuJoCo: {text}")
     stability = data["stability"]
@@ -127,7 +149,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         ("stability", ", ".join(f"{axis} {'stable' if r['stable'] else 'NOT shown stable'}"
                                 for axis, r in stability.items()) + f" on [0, {scenario.duration:g}] s"),
         ("wall time (s)", f"{result.wall_time:.3f}"),
-        ("written to", str(out)),
+        ("written to", out.shown),
     ]  # fmt: skip
     _print_rows(rows)
     return EXIT_OK
@@ -277,9 +299,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     from . import compare
     from .baselines import POLE_RULES
 
-    out = Path(args.out) if args.out else Path("varipole-out") / "compare"
-    if out.exists() and not out.is_dir():
-        raise _BadInput(f"`--out`: {str(out)!r} exists and is not a folder.")
+    out = _out_folder(args, Path("varipole-out") / "compare", args.trajectory or [])
     models = {"both": compare.MODELS, "kinematic": ("kinematic",), "dynamic": ("dynamic",)}
     if args.model not in models:
         raise _BadInput(f"`--model`: must be one of {', '.join(models)}; got {args.model!r}.")
@@ -322,17 +342,20 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         if interactive:
             print(f"\r[{done}/{total}] {what:<60}", end="" if done < total else "\n", file=sys.stderr, flush=True)
 
-    suite = compare.run_suite(
-        trajectories=[available[n] for n in trajs], conditions=[conditions[n] for n in conds],
-        models=models[args.model], controllers=keys, rules=None if args.rules is None else rules,
-        quick=args.quick, seed=seed, jobs=jobs, progress=progress,
-    )  # fmt: skip
-    figures = None
-    if not args.no_plots:
-        from .plots import save_compare_figures
+    with out:
+        suite = compare.run_suite(
+            trajectories=[available[n] for n in trajs], conditions=[conditions[n] for n in conds],
+            models=models[args.model], controllers=keys, rules=None if args.rules is None else rules,
+            quick=args.quick, seed=seed, jobs=jobs, progress=progress,
+        )  # fmt: skip
+        check_signals()
+        figures = None
+        if not args.no_plots:
+            from .plots import save_compare_figures
 
-        figures = save_compare_figures
-    compare.write_compare(out, suite, figures=figures)
+            figures = save_compare_figures
+        with _writing(out):
+            compare.write_compare(out, suite, figures=figures)
     failed = [r for r in suite.runs if r.status != "ok"]
     rows = [
         ("runs", f"{len(suite.runs)} ({len(failed)} failed)"),
@@ -340,10 +363,16 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         ("conditions", ", ".join(conds)),
         ("controllers", ", ".join(dict.fromkeys(r.label for r in suite.runs))),
         ("wall time (s)", f"{suite.settings['wall_time_s']:.1f} ({jobs} job{'s' if jobs > 1 else ''})"),
-        ("written to", str(out)),
+        ("written to", out.shown),
     ]
     _print_rows(rows)
     return EXIT_OK
+
+
+_OUT_HELP = ("output folder (default ./varipole-out/{}); replaced whole if varipole wrote it, "
+             "a non-empty folder it did not write is refused")  # fmt: skip
+_OVERWRITE_HELP = ("replace the --out folder even if varipole did not write it or it was changed since "
+                   "(never the current folder, its parents, or the scenario's folder)")  # fmt: skip
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -360,7 +389,8 @@ def _parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="simulate a scenario and write its outputs",
                          description="Simulate SCENARIO; write trajectory.csv, summary.json and figures/.")  # fmt: skip
     run.add_argument("scenario", metavar="SCENARIO", help="a built-in name (see `varipole scenarios`) or a .toml path")
-    run.add_argument("--out", metavar="DIR", help="output folder (default ./varipole-out/<name>); replaced whole")
+    run.add_argument("--out", metavar="DIR", help=_OUT_HELP.format("<name>"))
+    run.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
     run.add_argument("--no-plots", action="store_true", help="skip the figures")
     run.add_argument("--gif", action="store_true",
                      help='render a MuJoCo run (plant = "mujoco") offscreen into figures/run.gif')  # fmt: skip
@@ -389,7 +419,8 @@ def _parser() -> argparse.ArgumentParser:
         description="Run every trajectory under every condition with every controller, on both models; "
         "write compare.csv, compare.md, compare.json and figures/. NAMES are comma-separated.",
     )  # fmt: skip
-    c.add_argument("--out", metavar="DIR", help="output folder (default ./varipole-out/compare); replaced whole")
+    c.add_argument("--out", metavar="DIR", help=_OUT_HELP.format("compare"))
+    c.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
     c.add_argument("--trajectory", metavar="FILE", action="append",
                    help="add a scenario TOML's trajectory, duration, initial state and robot (repeatable)")  # fmt: skip
     c.add_argument("--trajectories", metavar="NAMES", help="run only these (built-ins and added files' names)")
@@ -435,33 +466,53 @@ def _protect_negative_times(argv: Sequence[str]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; return the exit status."""
-    args = _parser().parse_args(_protect_negative_times(sys.argv[1:] if argv is None else argv))
+    """Run the command line; return the exit status.
+
+    SIGINT and SIGTERM stop the run (also one a library swallowed: the
+    command checks for it before writing): exit 130 or 143, one line.
+    """
+    words = list(sys.argv[1:] if argv is None else argv)
+    args = _parser().parse_args(_protect_negative_times(words))
+    args.command_line = shlex.join(["varipole", *words])
     with warnings.catch_warnings():
         if not args.debug:
             warnings.simplefilter("ignore", RuntimeWarning)  # numpy's floating-point warnings
             warnings.showwarning = _one_line_warning
-        return _run(args)
+        with catch_signals():
+            return _run(args)
 
 
 def _run(args: argparse.Namespace) -> int:
     """``args.func(args)``; every error as one line on stderr (with the traceback before it under ``--debug``)."""
+    error: BaseException | None = None
+    line, status = "", EXIT_OK
     try:
-        return args.func(args)
-    except (_BadInput, ResourceError) as exc:  # a run too large for the memory is refused like bad input
+        status = args.func(args)
+        check_signals()
+    except (KeyboardInterrupt, Terminated) as exc:
+        error = exc
+    except (_BadInput, ResourceError, OutputError) as exc:  # a run too large or a refused folder: bad input
         error, line, status = exc, f"varipole: error: {exc}", EXIT_BAD_INPUT
     except VaripoleError as exc:
         error, line, status = exc, f"varipole: run failed: {exc}", EXIT_FAILED
-    except KeyboardInterrupt as exc:
-        error, line, status = exc, "varipole: interrupted", 130
-    except Exception as exc:  # a bug: said in one line; --debug gives the traceback for the report
+    except Exception as exc:  # a bug (said in one line; --debug gives the traceback), or a signal a library wrapped
         text = " ".join(str(exc).split())
         text = text if len(text) <= INTERNAL_TEXT else text[: INTERNAL_TEXT - 3] + "..."
         hint = "" if args.debug else " (run with --debug for the traceback)"
         error, line, status = exc, f"varipole: internal error: {type(exc).__name__}: {text}{hint}", EXIT_FAILED
-    if args.debug:
+    except BaseException as exc:  # e.g. SystemExit: not ours to report, unless a signal caused it
+        if received() is None:
+            raise
+        error = exc
+    stop = received()  # a signal overrides whatever error it caused
+    if stop is None and isinstance(error, (KeyboardInterrupt, Terminated)):
+        stop = signal.SIGINT if isinstance(error, KeyboardInterrupt) else signal.SIGTERM
+    if stop is not None:
+        line, status = f"varipole: {'interrupted' if stop == signal.SIGINT else 'terminated'}", 128 + stop
+    if args.debug and error is not None:
         traceback.print_exception(error, file=sys.stderr)
-    print(line, file=sys.stderr)
+    if line:
+        print(line, file=sys.stderr)
     return status
 
 

@@ -6,6 +6,7 @@ import csv
 import io
 import json
 import math
+import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import fields
 from pathlib import Path
@@ -14,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .._outdir import OutputFolder
 from ..export import atomic_folder, json_ready
 from .metrics import SETTLE_TOLERANCE
 from .run import LATE_FRACTION, QUICK_DURATION, RunResult, Suite
@@ -180,27 +182,33 @@ def markdown(suite: Suite) -> str:
 
 
 def write_compare(
-    out_dir: Path, suite: Suite, *, figures: Callable[[Path, Suite], None] | None = None
+    out_dir: str | os.PathLike[str] | OutputFolder,
+    suite: Suite,
+    *,
+    figures: Callable[[Path, Suite], None] | None = None,
+    overwrite: bool = False,
 ) -> list[Path]:
     """Write ``compare.csv``, ``compare.md``, ``compare.json`` (and ``figures/``) into ``out_dir`` atomically.
 
     Everything goes to a temporary sibling folder, which replaces ``out_dir``
-    as a whole only when every file is complete.
+    as a whole only when every file is complete, and only if varipole wrote
+    it (or ``overwrite``): see :func:`varipole.export.atomic_folder`.
 
     Parameters
     ----------
-    out_dir : Path
+    out_dir : path-like or OutputFolder
     suite : Suite
     figures : callable, optional
         Called with the (temporary) ``figures`` folder and the suite to fill it.
+    overwrite : bool
+        Replace a non-empty folder varipole did not write, or changed since.
 
     Returns
     -------
     list of Path
         The files written, under ``out_dir``.
     """
-    out_dir = Path(out_dir)
-    with atomic_folder(out_dir) as tmp:
+    with atomic_folder(out_dir, overwrite=overwrite) as tmp:
         (tmp / "compare.csv").write_text(csv_text(suite.runs), encoding="utf-8")
         (tmp / "compare.md").write_text(markdown(suite), encoding="utf-8")
         (tmp / "compare.json").write_text(json.dumps(json_ready(suite.settings), indent=2, ensure_ascii=False) + "\n",
@@ -209,4 +217,4 @@ def write_compare(
             (tmp / "figures").mkdir()
             figures(tmp / "figures", suite)
         written = sorted(p.relative_to(tmp) for p in tmp.rglob("*") if p.is_file())
-    return [out_dir / p for p in written]
+    return [Path(out_dir) / p for p in written]

@@ -354,9 +354,13 @@ def run_suite(
         method = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
         with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context(method)) as pool:
             futures = {pool.submit(_run_task, task): task for task in tasks}
-            for future in as_completed(futures):
-                done.append(future.result())
-                report(futures[future])
+            try:
+                for future in as_completed(futures):
+                    done.append(future.result())
+                    report(futures[future])
+            except BaseException:  # a failure or a signal (SIGTERM): stop now, not after every queued run
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise
     order = {(t.name, m, c.name, k, r): i for i, (t, m, c, k, r) in enumerate(
         (t, m, c, k, r) for t in trajectories for m in MODELS for c in conditions
         for k in CONTROLLERS[m] for r in ("",) + POLE_RULES)}  # fmt: skip
