@@ -147,7 +147,7 @@ def test_control_period_is_recorded(oracle):
     assert r.info["sampled"] and r.info["control_period"] == pytest.approx(0.001, rel=1e-15)
     # ideal settings: continuous, nothing sampled recorded
     r = _scenario(oracle, "kinematic", duration=0.2).simulate()
-    assert r.info == {"sampled": False}
+    assert r.info["sampled"] is False and set(r.info) == {"sampled", "backend", "method"}
 
 
 @pytest.mark.parametrize("rate", [300.0, 2000.0, 7.0])
