@@ -248,7 +248,7 @@ def test_scenario_builds_the_waypoint_trajectory():
     ({"max_speed": 0}, r"trajectory\.max_speed", "must be positive"),
     ({"max_speed": -0.1}, r"trajectory\.max_speed", "must be positive"),
     ({"max_speed": "fast"}, r"trajectory\.max_speed", "must be a number"),
-    ({"max_acceleration": math.inf}, r"trajectory\.max_acceleration", "must be finite"),
+    ({"max_acceleration": math.inf}, r"trajectory\.max_acceleration", "must be positive and finite"),
     ({"speed": 0.1}, r"trajectory\.speed", "unknown key"),
     ({"x": "t"}, r"trajectory\.x", "unknown key"),
 ])  # fmt: skip
