@@ -442,3 +442,20 @@ def test_compiled_law_needs_a_kernel():
 
     with pytest.raises(ScenarioError, match=r"^`controller`: Hold has no kernel"):
         Hold().compiled_law(3)
+
+
+def test_compiled_law_takes_the_plant_size_the_law_declares():
+    pytest.importorskip("numba")
+    from varipole.baselines import baseline_suite
+    from varipole.scenarios import builtin
+
+    for name, size in (("paper-kinematic", 3), ("paper-dynamic", 5)):
+        sc = builtin(name)
+        for key, (ctrl, c0) in baseline_suite(sc).items():
+            assert ctrl.plant_state_size == sc.plant().n_state == size, key
+            y0, _ = sc.initial_state()
+            ref = ctrl.reference(0.0)
+            np.testing.assert_array_equal(ctrl.compiled_law()(ref, y0, np.asarray(c0, dtype=float)),
+                                          ctrl.compiled_law(size)(ref, y0, np.asarray(c0, dtype=float)))  # fmt: skip
+    with pytest.raises(ScenarioError, match=r"^`n_plant_state`: must be a whole number >= 1; got 0\.$"):
+        builtin("paper-kinematic").controller().compiled_law(0)

@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _kernels as _k
 from ._errors import MissingDependency, ScenarioError, SingularityError
-from ._numbers import describe, finite_array, real
+from ._numbers import describe, finite_array, real, whole
 from .hardware import V_MIN
 from .models import RobotParams, components, stack
 from .poles import PoleSchedule
@@ -94,13 +94,17 @@ class Controller(ABC):
         c_dot : ndarray, shape (..., n_state)
         """
 
-    def compiled_law(self, n_plant_state: int, *, checked: bool = True) -> Callable[..., tuple[float, ...]]:
+    def compiled_law(
+        self, n_plant_state: int | None = None, *, checked: bool = True
+    ) -> Callable[..., tuple[float, ...]]:
         """The law of one robot compiled by numba, for a control loop written in Python.
 
         Parameters
         ----------
-        n_plant_state : int
-            Size of the plant state ``y`` (3 for the unicycle, 5 for the dynamic model).
+        n_plant_state : int, optional
+            Size of the plant state ``y`` (3 for the unicycle, 5 for the
+            dynamic model); default :attr:`plant_state_size`, which every
+            built-in law declares.
         checked : bool
             Call through numba's dispatcher, which refuses anything but 1-D
             contiguous float64 arrays (``TypeError``). ``False`` enters the
@@ -126,7 +130,12 @@ class Controller(ABC):
             from . import _jit
         except ImportError:
             raise MissingDependency("a compiled law", "numba", "fast") from None
-        sizes = (int(np.shape(self.reference(0.0))[-1]), int(n_plant_state), self.n_state)
+        if n_plant_state is None:
+            if self.plant_state_size is None:
+                raise ScenarioError("n_plant_state", f"{type(self).__name__} declares no plant_state_size: give it.")
+            n_plant_state = self.plant_state_size
+        ny = whole(n_plant_state, "n_plant_state", minimum=1)
+        sizes = (int(np.shape(self.reference(0.0))[-1]), ny, self.n_state)
         return _jit.one_robot_law(self.kernel, self.kernel_params, sizes, checked=checked)
 
     def __call__(self, t: ArrayLike, y: ArrayLike, c: ArrayLike) -> tuple[Array, Array]:

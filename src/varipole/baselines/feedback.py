@@ -67,6 +67,7 @@ class _KinematicBaseline(_KernelBaseline):
 
     model = "kinematic"
     input_names = ("v", "omega")
+    plant_state_size = 3
 
     def _named(self, r: tuple, y: tuple, u: tuple, aux: tuple) -> dict[str, Array]:
         return {"v": u[0], "omega": u[1], "u1": self._speed_rate(r, y, u), "u2": u[1]}
@@ -84,6 +85,7 @@ class _DynamicBaseline(_KernelBaseline):
 
     model = "dynamic"
     input_names = ("tau_r", "tau_l")
+    plant_state_size = 5
 
     def __init__(self, trajectory: Trajectory, *, params: RobotParams) -> None:
         super().__init__(trajectory)

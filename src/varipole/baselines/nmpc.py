@@ -139,7 +139,7 @@ class NMPCController(Controller):
         self.params = params
         self.model = settings.weights.model
         self.input_names = ("v", "omega") if self.model == "kinematic" else ("tau_r", "tau_l")
-        self.nx = 3 if self.model == "kinematic" else 5
+        self.nx = self.plant_state_size = 3 if self.model == "kinematic" else 5
         self.table = RiccatiTable(settings.weights)
         self._solver: Any = None
         self._guess: Array | None = None
