@@ -187,9 +187,7 @@ class _FlatnessController(Controller):
         v_min: float = V_MIN,
     ) -> None:
         poles_y = poles_x if poles_y is None else poles_y
-        if not (np.isfinite(v_min) and v_min >= 0):
-            raise ScenarioError("control.v_min", f"must be finite and >= 0; got {v_min!r}.")
-        self.v_min = float(v_min)
+        self.v_min = real(v_min, "control.v_min", nonnegative=True)
         for key, p in (("poles.x", poles_x), ("poles.y", poles_y)):
             if p.n != self.order:
                 raise ScenarioError(

@@ -84,10 +84,11 @@ class RobotParams:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            key, low, high, unit = f"robot.{f.name}", *PARAM_RANGES[f.name]
+            low, high, unit = PARAM_RANGES[f.name]
             on_axle = f.name == "com_offset"  # the centre of mass may sit on the axle
-            real(getattr(self, f.name), key, positive=not on_axle, nonnegative=on_axle)
-            object.__setattr__(self, f.name, real(getattr(self, f.name), key, low=low, high=high, unit=unit))
+            value = real(getattr(self, f.name), f"robot.{f.name}", positive=not on_axle, nonnegative=on_axle,
+                         low=low, high=high, unit=unit)  # fmt: skip
+            object.__setattr__(self, f.name, value)
 
     @property
     def turning_inertia(self) -> float:

@@ -125,10 +125,11 @@ class BodyDetails:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            key, (low, high) = f"details.{f.name}", DETAIL_RANGES[f.name]
+            low, high = DETAIL_RANGES[f.name]
             frictionless = f.name == "caster_friction"  # may be 0
-            real(getattr(self, f.name), key, positive=not frictionless, nonnegative=frictionless)
-            object.__setattr__(self, f.name, real(getattr(self, f.name), key, low=low, high=high))
+            value = real(getattr(self, f.name), f"details.{f.name}", positive=not frictionless,
+                         nonnegative=frictionless, low=low, high=high)  # fmt: skip
+            object.__setattr__(self, f.name, value)
         if self.caster_distance_ratio <= 1.0:
             raise ScenarioError(
                 "details.caster_distance_ratio",
@@ -327,8 +328,7 @@ def mjcf(
     """
     if model not in ("kinematic", "dynamic"):
         raise ScenarioError("model", f"must be 'kinematic' or 'dynamic'; got {model!r}.")
-    if not (isinstance(timestep, (int, float)) and math.isfinite(timestep) and timestep > 0):
-        raise ScenarioError("dt", f"must be a positive finite physics step; got {timestep!r}.")
+    real(timestep, "dt", positive=True)  # the physics step
     eff = body_effects(robot, details)
     m, inertia, d, r, b = robot.mass, robot.inertia, robot.com_offset, robot.wheel_radius, robot.half_track
     m_w, j_w, j_t = _wheel_inertias(robot, details)

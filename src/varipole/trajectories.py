@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._errors import ScenarioError
-from ._numbers import MAX_MAGNITUDE
+from ._numbers import MAX_MAGNITUDE, real
 from ._series import ExpressionStacks, check_order, polyval
 
 __all__ = ["Trajectory", "PolynomialTrajectory", "ExpressionTrajectory", "WaypointTrajectory", "paper_trajectory"]
@@ -179,8 +179,8 @@ class WaypointTrajectory(Trajectory):
         self.time_scale = 1.0
         self._fit(1.0)
         for key, limit in (("max_speed", max_speed), ("max_acceleration", max_acceleration)):
-            if limit is not None and not (np.isfinite(limit) and limit > 0):
-                raise ScenarioError(f"{field}.{key}", f"must be positive and finite; got {limit!r}.")
+            if limit is not None:
+                real(limit, f"{field}.{key}", positive=True)
         if max_speed is not None or max_acceleration is not None:
             t = np.linspace(times[0], times[-1], 4001)
             stretch = {
