@@ -590,3 +590,19 @@ def test_cli_gif_is_for_mujoco_runs(tmp_path, capsys):
 
     assert main(["run", "paper-dynamic", "--gif", "--out", str(tmp_path / "out")]) == 2
     assert "`--gif`" in capsys.readouterr().err
+
+
+@needs_mujoco
+def test_limit_aware_poles_run_on_the_mujoco_body():
+    from varipole.mujoco_plant import simulate_mujoco
+    from varipole.poles import LimitAwarePoles, PoleScale
+
+    scenario = builtin("paper-dynamic-mujoco-limits")
+    poles = LimitAwarePoles(scenario.poles_x, PoleScale(min_scale=0.2))
+    res = simulate_mujoco(replace(scenario, poles_x=poles, poles_y=poles))
+    scale, ratio = res.signals["pole_scale"], res.signals["limit_ratio"]
+    first = int(np.argmax(ratio > 1.0 + 1e-12))  # the first output sample whose command hit a limit
+    assert ratio[first] > 1.0 and np.all(scale[: first + 1] == 1.0)  # the poles learn of it one sample late
+    assert scale.min() < 0.95 and scale.min() >= 0.2  # slowed, within the floor
+    assert scale[-1] == pytest.approx(1.0, abs=1e-6)  # restored once the limits stop binding
+    assert res.max_error(after=10.0) < 5e-3

@@ -32,7 +32,6 @@ from . import _backends, _synthesis
 from ._errors import ScenarioError, VaripoleWarning
 from ._kernels import HEADING, heading
 
-
 __all__ = ["jitted", "rk4_runner", "one_robot_law", "synthesis_runner"]
 
 _NAMESPACES: dict[str, dict[str, object]] = {}

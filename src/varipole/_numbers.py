@@ -17,7 +17,7 @@ import numpy as np
 
 from ._errors import ScenarioError
 
-__all__ = ["real", "whole", "describe", "finite_array", "byte_size", "bytes_text", "MAX_MAGNITUDE"]
+__all__ = ["real", "whole", "describe", "quoted", "finite_array", "byte_size", "bytes_text", "MAX_MAGNITUDE"]
 
 #: Largest magnitude accepted for trajectory values, waypoint coordinates and
 #: noise levels: the laws multiply up to three such numbers, and ``1e100`` cubed
@@ -25,10 +25,17 @@ __all__ = ["real", "whole", "describe", "finite_array", "byte_size", "bytes_text
 MAX_MAGNITUDE = 1e100
 
 
+def quoted(text: str) -> str:
+    """A received string as shown in a message: quoted, escaped, at most about 60 characters."""
+    return repr(text if len(text) <= 60 else text[:57] + "...")
+
+
 def describe(value: Any) -> str:
-    """What was received, for a message: the type and a short repr."""
+    """What was received, for a message: the type and a short repr (a string: :func:`quoted`)."""
     if isinstance(value, dict):
         return "a table"
+    if isinstance(value, str):
+        return f"str {quoted(value)}"
     text = repr(value)
     if len(text) > 60:
         text = text[:57] + "..."

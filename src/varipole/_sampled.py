@@ -3,13 +3,20 @@
 The controller runs every control period ``T``: it reads a measurement
 (delayed by whole samples, with seeded Gaussian noise), computes a command,
 the actuators enforce the limits, the controller's internal state is synced
-to what was applied (no wind-up), and the command is held while the plant is
-integrated with fixed-step RK4 at ``dt``. The internal state integrates its
-rate over the period, exactly as :class:`varipole.controllers.ControlLoop`
-does on a robot.
+to what was applied (no wind-up), and the command is held while the plant
+steps at ``dt``. The internal state integrates its rate over the period,
+exactly as :class:`varipole.controllers.ControlLoop` does on a robot.
+
+:func:`run_sampled` is the one loop; a plant enters it as a :class:`Stepper`
+(the model plants as :class:`ModelStepper`, RK4 on their ODE; a MuJoCo body
+as :class:`varipole.mujoco_plant.MujocoStepper`), and the run comes back as
+a frozen :class:`SampledRecord` that builds its own signals.
 """
 
 from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,36 +27,134 @@ from ._grid import control_grid
 from ._kernels import heading
 from ._rk4 import rk4_step
 from .controllers import Controller
-from .hardware import ControlSettings, Limits, SensorNoise, apply_limits
-from .models import Plant, RobotParams, stack
+from .hardware import Hardware, SensorNoise, apply_limits
+from .models import Plant
 
 Array = NDArray[np.float64]
 
 
-def _plant_step(plant: Plant, scalar: bool):
-    """One RK4 step of the plant alone with the input held: ``(y, u, h) -> y``.
+class Stepper(ABC):
+    """A plant as the sampled-data loop drives it: hold a command, take fixed steps, report the state.
 
-    ``scalar``: ``y`` and ``u`` are tuples of Python floats (one robot, the
-    plant's component kernel); otherwise arrays ``(..., n)`` and ``(..., m)``.
+    The model plants integrate their ODE (:class:`ModelStepper`); a MuJoCo
+    body steps its physics (:mod:`varipole.mujoco_plant`). One small
+    abstract method per job; :func:`run_sampled` is the only caller.
+
+    Attributes
+    ----------
+    batch : tuple of int
+        Robots driven at once.
+    state_names : tuple of str
+        The true state :meth:`state` reports, in the controller's layout.
+    record_names : tuple of str
+        What :meth:`record` reports at output samples: the state first,
+        then anything else the plant can tell (a body's wheel speeds, say).
+    what : str
+        Names the plant in messages ("the plant state").
     """
-    if plant.kernel is not None and scalar:
-        rhs, p = plant.kernel, plant.kernel_params
 
-        def f(u: tuple, y: tuple) -> tuple:
-            return rhs(p, y, u, heading(y))
+    batch: tuple[int, ...]
+    state_names: tuple[str, ...]
+    record_names: tuple[str, ...]
+    what: str = "the plant state"
 
-        def step(y: tuple, u: tuple, h: float) -> tuple:
-            return rk4_step(f, y, h, (u, u, u))
+    @abstractmethod
+    def state(self) -> Array:
+        """The true state now, shape ``batch + (n_state,)``."""
 
-        return step
+    @abstractmethod
+    def hold(self, u: Array) -> None:
+        """Apply the command ``u`` (shape ``batch + (n_input,)``) until the next call."""
 
-    def f_array(u: Array, y: tuple[Array]) -> tuple[Array]:  # the stacked state as one component
-        return (plant.rhs(y[0], u),)
+    @abstractmethod
+    def step(self, h: float) -> None:
+        """Advance ``h`` seconds with the command held."""
 
-    def step_array(y: Array, u: Array, h: float) -> Array:
-        return rk4_step(f_array, (y,), h, (u, u, u))[0]
+    def record(self) -> Array:
+        """What is logged at an output sample, shape ``batch + (len(record_names),)``; default the state."""
+        return self.state()
 
-    return step_array
+    def diverged(self) -> bool:
+        """Whether the plant failed in a way its state does not show (a physics engine's warnings)."""
+        return False
+
+
+class SteppedPlant(ABC):
+    """A plant that only steps (a physics engine), not an ODE: :func:`varipole.simulate` runs it sampled.
+
+    Subclasses set :attr:`state_names`, :attr:`input_names`, :attr:`model`
+    and :attr:`method` and implement :meth:`stepper`.
+
+    Attributes
+    ----------
+    model : {"kinematic", "dynamic"}
+        The model whose controllers drive it (and whose limits apply).
+    method : str
+        What integrates it, recorded as ``result.method`` and ``info["backend"]``.
+    """
+
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    model: str
+    method: str
+
+    @property
+    def n_state(self) -> int:
+        """Length of the state vector."""
+        return len(self.state_names)
+
+    @abstractmethod
+    def stepper(self, y0: Array, *, batch: tuple[int, ...], dt: float) -> Stepper:
+        """A fresh :class:`Stepper` started at ``y0`` that steps ``dt`` at a time."""
+
+    def extra_bytes(self, steps: int, dt: float) -> tuple[int, dict[str, int]]:
+        """Memory beyond the loop's records: ``(bytes per output sample, {setting: bytes})``."""
+        return 0, {}
+
+    def info(self, stepper: Stepper) -> dict:
+        """Entries of ``result.info`` after a run of ``stepper``."""
+        return {}
+
+
+class ModelStepper(Stepper):
+    """An ODE plant under a held command, one :func:`~varipole._rk4.rk4_step` per step.
+
+    One robot with a component kernel steps tuples of Python floats (the
+    fastest Python path); otherwise the stacked arrays ``(..., n)``.
+    """
+
+    def __init__(self, plant: Plant, y0: Array, batch: tuple[int, ...]) -> None:
+        self.batch, self.state_names, self.record_names = batch, plant.state_names, plant.state_names
+        y = np.broadcast_to(y0, batch + y0.shape[-1:]).astype(float)
+        self.scalar = not batch and plant.kernel is not None
+        if self.scalar:
+            rhs, p = plant.kernel, plant.kernel_params
+
+            def f(u: tuple, y: tuple) -> tuple:
+                return rhs(p, y, u, heading(y))
+
+            self.y: tuple | Array = tuple(y.tolist())
+        else:
+
+            def f(u: Array, y: tuple[Array]) -> tuple[Array]:  # the stacked state as one component
+                return (plant.rhs(y[0], u),)
+
+            self.y = y
+        self.f = f
+        self.u: tuple | Array = ()
+
+    def state(self) -> Array:
+        return np.array(self.y) if self.scalar else self.y
+
+    def hold(self, u: Array) -> None:
+        self.u = tuple(u.tolist()) if self.scalar else u
+
+    def step(self, h: float) -> None:
+        u = self.u
+        if self.scalar:
+            self.y = rk4_step(self.f, self.y, h, (u, u, u))
+        else:
+            self.y = rk4_step(self.f, (self.y,), h, (u, u, u))[0]
 
 
 def resolve_seed(sensors: SensorNoise) -> int | None:
@@ -82,9 +187,9 @@ class DigitalController:
     n_ctrl : int
         Control samples in the run.
     t0, period : float
-    control, sensors, limits : settings
-    geometry : RobotParams
-        What the limits are enforced with.
+    hardware : Hardware
+        Control settings, sensors, limits and the robot whose geometry the
+        limits are enforced with.
     model : {"kinematic", "dynamic"} or None
     u0 : ndarray, shape (..., n_input), optional
         The command applied before the first sample, from which acceleration
@@ -102,17 +207,15 @@ class DigitalController:
         n_ctrl: int,
         t0: float,
         period: float,
-        control: ControlSettings,
-        sensors: SensorNoise,
-        limits: Limits,
-        geometry: RobotParams,
+        hardware: Hardware,
         model: str | None,
         u0: Array | None = None,
     ) -> None:
+        control, sensors, limits = hardware.control, hardware.sensors, hardware.limits
         if limits.active and model is None:
             raise ScenarioError("limits", "need a plant of the kinematic or dynamic model.")
         self.controller, self.control, self.limits, self.geometry, self.model = (
-            controller, control, limits, geometry, model
+            controller, control, limits, hardware.robot, model
         )  # fmt: skip
         self.state_names, self.batch, self.period = state_names, batch, period
         self.c = np.broadcast_to(c0, batch + c0.shape[-1:]).astype(float)
@@ -200,7 +303,7 @@ class DigitalController:
         self.c = self.c + self.c_dot * h
 
     def records(self) -> dict:
-        """What :func:`varipole.simulation.simulate` turns into signals and ``info``."""
+        """The controller's part of a :class:`SampledRecord`."""
         return {
             "t_ctrl": self.t_ctrl, "meas": self.meas, "c_ctrl": self.c_ctrl, "u_ctrl": self.u,
             "ratio": self.ratio, "period": self.period, "seed": self.seed,
@@ -209,59 +312,154 @@ class DigitalController:
         }  # fmt: skip
 
 
+@dataclass(frozen=True)
+class SampledRecord:
+    """What one sampled-data run recorded; :meth:`signals` turns it into a result's signals.
+
+    Attributes
+    ----------
+    y : ndarray, shape (T, ..., n_record)
+        The stepper's records at the output samples (the true state first).
+    c : ndarray, shape (T, ..., n_controller_state)
+        The controller state at the output samples.
+    t_ctrl : ndarray, shape (K,)
+        Control sample times, s.
+    meas, c_ctrl, u_ctrl : ndarray, shape (K, ..., n)
+        What the controller measured, its state and the applied command at each sample.
+    ratio : ndarray, shape (K, ...)
+        Command over limit ratio at each sample (0 without limits).
+    period : float
+        Control period, s.
+    seed : int or None
+        The noise seed used.
+    pole_scale : ndarray, shape (K, ...), or None
+        Limit-aware poles' time scale at each sample.
+    ref : ndarray, shape (K, ..., width), or None
+        Reference rows of a stateful reference (limit-aware poles).
+    n_steps : int
+        Integration (or physics) steps taken.
+    """
+
+    y: Array
+    c: Array
+    t_ctrl: Array
+    meas: Array
+    c_ctrl: Array
+    u_ctrl: Array
+    ratio: Array
+    period: float
+    seed: int | None
+    pole_scale: Array | None
+    ref: Array | None
+    n_steps: int
+
+    def info(self) -> dict:
+        """The sampled-run entries of ``result.info``."""
+        ratio = np.moveaxis(self.ratio, 0, -1)  # (..., K)
+        return {
+            "control_period": self.period, "seed": self.seed,
+            "saturated_fraction": (ratio > 1.0 + 1e-12).mean(axis=-1), "peak_limit_ratio": ratio.max(axis=-1),
+        }  # fmt: skip
+
+    def signals(
+        self, controller: Controller, t: Array, state_names: tuple[str, ...], record_names: tuple[str, ...]
+    ) -> tuple[Array, dict[str, Array]]:
+        """``(u, signals)`` at the output times ``t``: the controller's view at its samples, held.
+
+        Names of plant states come from the true state at the output times,
+        the desired point from the controller's trajectory at the output
+        times, names of plant inputs from the applied (limited) command, the
+        stepper's further records under their names; the rest (the law's
+        intermediate signals) from the controller's computation at the last
+        control sample, held.
+        """
+        rec = np.moveaxis(self.y, 0, -2)  # (..., T, n_record)
+        k_out = zoh_index(t, self.t_ctrl, self.period)
+        k, back = np.unique(k_out, return_inverse=True)  # the law's signals once per control sample used
+        meas = np.moveaxis(self.meas, 0, -2)[..., k, :]
+        c_ctrl = np.moveaxis(self.c_ctrl, 0, -2)[..., k, :]
+        u = np.moveaxis(self.u_ctrl, 0, -2)[..., k_out, :]
+        if self.ref is not None:  # stateful references (adaptive poles): the rows used
+            law_signals = controller.signals_at(np.moveaxis(self.ref, 0, -2)[..., k, :], meas, c_ctrl)
+        else:
+            law_signals = controller.signals(self.t_ctrl[k], meas, c_ctrl)
+        signals = {name: np.asarray(v)[..., back] for name, v in law_signals.items()}
+        for j, name in enumerate(state_names):
+            if name in signals:
+                signals[name] = rec[..., j]
+        for j, name in enumerate(controller.input_names):
+            if name in signals:
+                signals[name] = u[..., j]
+        trajectory = getattr(controller, "trajectory", None)
+        shape = rec.shape[:-1]
+        if trajectory is not None and "x_d" in signals:  # the desired point at the output times, not held
+            zd = trajectory(t)
+            signals["x_d"], signals["y_d"] = np.broadcast_to(zd[..., 0], shape), np.broadcast_to(zd[..., 1], shape)
+        if "x_d" in signals:
+            signals["e1"] = signals["x"] - signals["x_d"]
+            signals["e2"] = signals["y"] - signals["y_d"]
+        signals["limit_ratio"] = np.moveaxis(self.ratio, 0, -1)[..., k_out]
+        if self.pole_scale is not None:
+            signals["pole_scale"] = np.moveaxis(self.pole_scale, 0, -1)[..., k_out]
+        for j, name in enumerate(record_names[len(state_names):], start=len(state_names)):
+            signals[name] = rec[..., j]
+        return u, signals
+
+
 def run_sampled(
-    plant: Plant,
+    stepper: Stepper,
     controller: Controller,
-    y0: Array,
     c0: Array,
     *,
     t0: float,
     dt: float,
     steps: int,
     stride: int,
-    control: ControlSettings,
-    sensors: SensorNoise,
-    limits: Limits,
-    geometry: RobotParams,
+    hardware: Hardware,
     model: str | None,
     u0: Array | None = None,
-) -> dict:
-    """Integrate the sampled-data loop; return the recorded arrays (see :func:`varipole.simulation.simulate`)."""
-    period, sub = control_grid(control.period, dt)
-    batch = np.broadcast_shapes(y0.shape[:-1], c0.shape[:-1])
-    y = np.broadcast_to(y0, batch + y0.shape[-1:]).astype(float)
+) -> SampledRecord:
+    """The one sampled-data loop: drive ``stepper`` with a digital ``controller`` for ``steps`` steps of ``dt``.
+
+    Every control period the controller samples the stepper's true state
+    (:class:`DigitalController`), the command is held while the stepper
+    takes the period's steps, and the stepper's records and the controller
+    state are logged every ``stride`` steps.
+
+    Raises
+    ------
+    SimulationError
+        The command or the plant became non-finite (naming the robot and
+        the likely cause), or the speed fell below ``control.v_min`` under
+        the ``error`` policy.
+    """
+    period, sub = control_grid(hardware.control.period, dt)
+    batch = stepper.batch
     n_ctrl = -(-steps // sub)
     digital = DigitalController(
-        controller, c0, batch=batch, state_names=plant.state_names, n_ctrl=n_ctrl, t0=t0, period=period,
-        control=control, sensors=sensors, limits=limits, geometry=geometry, model=model, u0=u0,
+        controller, c0, batch=batch, state_names=stepper.state_names, n_ctrl=n_ctrl, t0=t0, period=period,
+        hardware=hardware, model=model, u0=u0,
     )  # fmt: skip
-    scalar = len(batch) == 0 and plant.kernel is not None  # component kernel on Python floats
-    step = _plant_step(plant, scalar)
     n_out = steps // stride + 1
-    out_y = np.empty((n_out,) + y.shape)
+    first = stepper.record()
+    out_y = np.empty((n_out,) + first.shape)
     out_c = np.empty((n_out,) + digital.c.shape)
-    out_y[0], out_c[0] = y, digital.c
-    i = 0
+    out_y[0], out_c[0] = first, digital.c
+    y, i = stepper.state(), 0
     for k in range(n_ctrl):
-        u = digital.sample(k, y)
-        held = tuple(u.tolist()) if scalar else tuple(np.moveaxis(u, -1, 0))
-        yc = tuple(y.tolist()) if scalar else tuple(np.moveaxis(y, -1, 0))
+        stepper.hold(digital.sample(k, y))
         for _ in range(min(sub, steps - i)):
-            if scalar:
-                yc = step(yc, held, dt)
-            else:
-                yc = tuple(np.moveaxis(step(stack(yc), u, dt), -1, 0))
+            stepper.step(dt)
             digital.advance(dt)
             i += 1
             if i % stride == 0:
-                out_y[i // stride] = np.array(yc) if scalar else stack(yc)
-                out_c[i // stride] = digital.c
-        y, y_before = (np.array(yc) if scalar else stack(yc)), y
-        if not np.all(np.isfinite(y)):
-            cause = nonfinite_cause(controller, y_before, digital.c_ctrl[k], plant.state_names,
-                                    ~np.isfinite(y).all(axis=-1))  # fmt: skip
-            raise SimulationError(f"the plant state became non-finite by t = {t0 + i * dt:.6g} s: {cause}")
-    return {"y": out_y, "c": out_c, "n_rhs": 4 * steps, **digital.records()}
+                out_y[i // stride], out_c[i // stride] = stepper.record(), digital.c
+        y, y_before = stepper.state(), y
+        if stepper.diverged() or not np.all(np.isfinite(y)):
+            bad = ~np.isfinite(y).all(axis=-1) if not stepper.diverged() else np.ones(batch, dtype=bool)
+            cause = nonfinite_cause(controller, y_before, digital.c_ctrl[k], stepper.state_names, bad)
+            raise SimulationError(f"{stepper.what} became non-finite by t = {t0 + i * dt:.6g} s: {cause}")
+    return SampledRecord(y=out_y, c=out_c, n_steps=steps, **digital.records())
 
 
 def low_speed_message(

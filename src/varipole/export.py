@@ -23,6 +23,7 @@ import numpy as np
 from . import __version__
 from ._errors import ScenarioError
 from ._outdir import OutputFolder
+from .registry import MODELS
 from .scenarios import Scenario
 from .simulation import SimulationResult
 
@@ -31,8 +32,7 @@ __all__ = ["COLUMNS", "columns", "trajectory_table", "summary", "stability", "wr
 #: Columns of ``trajectory.csv`` shared by both models, then per model.
 COLUMNS = {
     "common": ("t", "x", "y", "theta", "v", "omega", "x_d", "y_d", "e1", "e2"),
-    "kinematic": ("u1", "u2"),
-    "dynamic": ("a", "w1", "u2bar", "tau_r", "tau_l"),
+    **{name: model.law_columns for name, model in MODELS.items()},
 }
 
 

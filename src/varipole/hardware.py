@@ -25,8 +25,9 @@ import numpy as np
 
 from ._errors import ScenarioError
 from ._numbers import MAX_MAGNITUDE, real, whole
+from .models import RobotParams
 
-__all__ = ["ControlSettings", "SensorNoise", "Limits", "LOW_SPEED_POLICIES", "apply_limits"]
+__all__ = ["ControlSettings", "SensorNoise", "Limits", "Hardware", "LOW_SPEED_POLICIES", "apply_limits"]
 
 #: ``error``: stop the run when ``|v| < v_min``; ``guard``: use
 #: ``sign(v) max(|v|, v_min)`` in the divisions of laws (7) and (15), which
@@ -163,6 +164,42 @@ class Limits:
     def as_array(self) -> np.ndarray:
         """``(wheel_torque, wheel_speed, linear_acceleration, angular_acceleration)``, ``inf`` if unset."""
         return np.array([math.inf if getattr(self, f.name) is None else getattr(self, f.name) for f in fields(self)])
+
+
+@dataclass(frozen=True)
+class Hardware:
+    """Everything a real robot adds, as one bundle: what the sampled-data loop runs with.
+
+    Parameters
+    ----------
+    control : ControlSettings
+    sensors : SensorNoise
+    limits : Limits
+    robot : RobotParams or None
+        The robot the controller believes in, with whose wheel geometry
+        the limits are enforced (and a kinematic command is turned into
+        wheel speeds); default ``RobotParams()``.
+    """
+
+    control: ControlSettings = ControlSettings()
+    sensors: SensorNoise = SensorNoise()
+    limits: Limits = Limits()
+    robot: RobotParams | None = None
+
+    def __post_init__(self) -> None:
+        for name, kind in (("control", ControlSettings), ("sensors", SensorNoise), ("limits", Limits)):
+            value = getattr(self, name)
+            if not isinstance(value, kind):
+                raise ScenarioError(name, f"must be a {kind.__name__}; got {type(value).__name__}.")
+        if self.robot is None:
+            object.__setattr__(self, "robot", RobotParams())
+        elif not isinstance(self.robot, RobotParams):
+            raise ScenarioError("geometry", f"must be a RobotParams; got {type(self.robot).__name__}.")
+
+    @property
+    def sampled(self) -> bool:
+        """Whether these settings need the sampled-data loop (a rate, noise or limits)."""
+        return self.control.rate is not None or self.sensors.active or self.limits.active
 
 
 def _wheel_scale(v, omega, anchor_v, anchor_w, r, b, w_max):

@@ -43,12 +43,14 @@ from numpy.typing import NDArray
 
 from ._errors import ScenarioError
 from ._grid import control_grid, sample_grid
-from ._numbers import MAX_MAGNITUDE, describe, real
-from .controllers import Controller, DynamicFlatnessController, KinematicFlatnessController
+from ._numbers import MAX_MAGNITUDE, describe, quoted, real
+from .controllers import Controller
 from .expressions import MAX_LENGTH
-from .hardware import ControlSettings, Limits, SensorNoise
-from .models import DynamicPlant, KinematicPlant, Plant, RobotParams
+from .hardware import ControlSettings, Hardware, Limits, SensorNoise
+from .models import Plant, RobotParams
 from .poles import ExpressionPoles, LimitAwarePoles, PoleScale, PoleSchedule
+from .registry import MODELS as _REGISTRY
+from .registry import model_named
 from .spectral import gains_from_spectrum
 from .trajectories import ExpressionTrajectory, Trajectory, WaypointTrajectory
 
@@ -59,15 +61,14 @@ else:  # pragma: no cover
 
 __all__ = ["Scenario", "load", "from_dict", "trajectory_from_table", "builtin_names", "builtin", "MODELS"]
 
-#: The models a scenario may name, with the order of their error equation.
-MODELS = {"kinematic": 2, "dynamic": 3}
+#: The models a scenario may name, with the order of their error equation (see :data:`varipole.registry.MODELS`).
+MODELS = MappingProxyType({name: m.order for name, m in _REGISTRY.items()})
 
 _TOP_KEYS = {"name", "description", "model", "plant", "duration", "dt", "sample_dt", "trajectory", "poles",
              "initial", "robot", "metrics", "control", "sensors", "limits"}  # fmt: skip
 #: Values of the top-level ``plant`` key: the model the law was derived from
 #: (with the ``[plant]`` table's parameters), or a MuJoCo body.
 PLANT_KINDS = ("model", "mujoco")
-_INITIAL_KEYS = {"kinematic": ("x", "y", "theta", "v"), "dynamic": ("x", "y", "theta", "v", "a", "omega")}
 _INITIAL_DEFAULTS = {"a": 0.0, "omega": 0.0}
 #: Points per second of run (at least 201) at which trajectories and poles are
 #: checked for finiteness, conjugate symmetry and distinctness when loaded.
@@ -153,18 +154,22 @@ class Scenario:
     @property
     def order(self) -> int:
         """Order of the error equation per axis (2 kinematic, 3 dynamic)."""
-        return MODELS[self.model]
+        return _REGISTRY[self.model].order
+
+    @property
+    def hardware(self) -> Hardware:
+        """The control settings, sensors, limits and the controller's robot, as one bundle."""
+        return Hardware(self.control, self.sensors, self.limits, self.robot)
 
     def plant(self) -> Plant:
         """The simulated robot."""
-        return KinematicPlant() if self.model == "kinematic" else DynamicPlant(self.plant_robot)
+        return _REGISTRY[self.model].plant(self.plant_robot)
 
     def controller(self) -> Controller:
         """The paper's law for this model."""
         v_min = 0.0 if self.control.low_speed == "none" else self.control.v_min
-        if self.model == "kinematic":
-            return KinematicFlatnessController(self.trajectory, self.poles_x, self.poles_y, v_min=v_min)
-        return DynamicFlatnessController(self.trajectory, self.poles_x, self.poles_y, params=self.robot, v_min=v_min)
+        return _REGISTRY[self.model].controller(self.trajectory, self.poles_x, self.poles_y, robot=self.robot,
+                                               v_min=v_min)  # fmt: skip
 
     def on_model(self) -> "Scenario":
         """The same scenario on the model the law was derived from (``plant_kind = "model"``)."""
@@ -172,10 +177,7 @@ class Scenario:
 
     def initial_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(y0, c0)``: the plant's and the controller's initial state."""
-        i = self.initial
-        if self.model == "kinematic":
-            return np.array([i["x"], i["y"], i["theta"]]), np.array([i["v"]])
-        return np.array([i["x"], i["y"], i["theta"], i["v"], i["omega"]]), np.array([i["a"]])
+        return _REGISTRY[self.model].initial_state(self.initial)
 
     def simulate(self, **options: Any):
         """Run the scenario on its plant.
@@ -192,8 +194,7 @@ class Scenario:
         y0, c0 = self.initial_state()
         return simulate(
             self.plant(), self.controller(), y0, c0,
-            duration=self.duration, dt=self.dt, sample_dt=self.sample_dt,
-            control=self.control, sensors=self.sensors, limits=self.limits, geometry=self.robot, **options,
+            duration=self.duration, dt=self.dt, sample_dt=self.sample_dt, hardware=self.hardware, **options,
         )  # fmt: skip
 
 
@@ -301,9 +302,7 @@ def _check_nesting(data: dict[str, Any], origin: str) -> None:
             raise ScenarioError(key, f"must be a 64-bit integer (TOML's range); got one of {value.bit_length()} bits.")
 
 
-def _shown(text: str) -> str:
-    """A received string as shown in a message: quoted, escaped, at most about 60 characters."""
-    return repr(text if len(text) <= 60 else text[:57] + "...")
+_shown = quoted
 
 
 def _key(key: str) -> str:
@@ -439,9 +438,7 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         raise ScenarioError("name", "must be 1-100 characters of ASCII letters, digits, '-', '_' and '.', not "
                             f"starting with '.' (it names the output folder); got {_shown(name)}.")  # fmt: skip
     description = _string(data, "description", default="", max_length=MAX_DESCRIPTION)
-    model = _string(data, "model")
-    if model not in MODELS:
-        raise ScenarioError("model", f"must be one of {', '.join(repr(m) for m in MODELS)}; got {_shown(model)}.")
+    model = model_named(_string(data, "model")).name
     order = MODELS[model]
     duration = _number(data, "duration", "", positive=True)
     dt = _number(data, "dt", "", 1e-3, positive=True)
@@ -473,7 +470,7 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         poles_y = poles_x if same else LimitAwarePoles(poles_y, scale)
 
     init_t = _table(data, "initial")
-    keys = _INITIAL_KEYS[model]
+    keys = _REGISTRY[model].initial_keys
     _check_keys(init_t, keys, "initial")
     initial = {k: _number(init_t, k, "initial", _INITIAL_DEFAULTS.get(k, _REQUIRED)) for k in keys}
 

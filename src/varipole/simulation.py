@@ -34,8 +34,9 @@ from ._kernels import heading
 from ._numbers import byte_size, bytes_text, describe, finite_array
 from ._rk4 import rk4_step
 from .controllers import Controller
-from .hardware import ControlSettings, Limits, SensorNoise
+from .hardware import ControlSettings, Hardware, Limits, SensorNoise
 from .models import Plant, RobotParams
+from .registry import model_of
 
 __all__ = [
     "SimulationResult", "simulate", "METHODS", "sample_grid", "RunSize", "estimate_run", "scenario_size",
@@ -193,14 +194,15 @@ class RunSize:
         raise ResourceError(self.key, f"the run needs {self.describe()}, more than {what}: {fix}.")
 
 
-def _size(plant, controller, steps, stride, batch, sampled, control, dt) -> RunSize:
-    """The :class:`RunSize` of a :func:`simulate` call."""
+def _size(plant, controller, steps, stride, batch, sampled, control, dt, extra=(0, {})) -> RunSize:
+    """The :class:`RunSize` of a :func:`simulate` call; ``extra``: a stepped plant's own memory."""
     sub = 1
     if sampled:
         sub = control_grid(control.period, dt)[1]
     return estimate_run(
         steps=steps, stride=stride, robots=math.prod(batch), n_state=plant.n_state + controller.n_state,
-        n_input=len(controller.input_names), sampled=sampled, control_steps=sub,
+        n_input=len(controller.input_names), sampled=sampled, control_steps=sub, extra_per_sample=extra[0],
+        extra=extra[1],
     )  # fmt: skip
 
 
@@ -466,6 +468,7 @@ def simulate(
     sensors: SensorNoise | None = None,
     limits: Limits | None = None,
     geometry: RobotParams | None = None,
+    hardware: Hardware | None = None,
     u0: ArrayLike | None = None,
     max_memory: int | str | None = None,
     **options: float,
@@ -481,7 +484,10 @@ def simulate(
 
     Parameters
     ----------
-    plant : Plant
+    plant : Plant or SteppedPlant
+        An ODE plant, or one that steps itself (a MuJoCo body,
+        :class:`varipole.mujoco_plant.MujocoPlant`), which always runs
+        sampled (every ``dt`` without a control rate).
     controller : Controller
     y0 : array_like, shape (..., n_plant_state)
         Initial plant state.
@@ -508,6 +514,9 @@ def simulate(
     geometry : RobotParams, optional
         Wheel geometry (and the controller's model) used to enforce the
         limits; default ``RobotParams()``.
+    hardware : Hardware, optional
+        ``control``, ``sensors``, ``limits`` and ``geometry`` as one bundle
+        (:class:`~varipole.hardware.Hardware`), instead of those four.
     u0 : array_like, shape (..., n_input), optional
         Sampled runs: the command applied before the first sample, from
         which acceleration limits count (a robot already moving); default
@@ -536,30 +545,34 @@ def simulate(
         The loop became non-finite, the speed fell below ``control.v_min``
         under the ``error`` policy, or the solver failed.
     """
+    from ._sampled import SteppedPlant
+
     y0, c0, batch = _entry_checks(plant, controller, y0, c0)
     if method not in METHODS:
         raise ScenarioError("method", f"must be one of {sorted(METHODS)}; got {method!r}.")
-    control = control or ControlSettings()
-    sensors = sensors or SensorNoise()
-    limits = limits or Limits()
-    geometry = geometry or RobotParams()
-    sampled = control.rate is not None or sensors.active or limits.active
+    hardware = _hardware(hardware, control, sensors, limits, geometry)
+    stepped = isinstance(plant, SteppedPlant)
+    sampled = hardware.sampled or stepped
     if sampled and method != "rk4":
-        raise ScenarioError("method", f"{method!r} integrates continuous control only; sampled control uses 'rk4'.")
+        what = f"the {plant.method} plant steps itself" if stepped else "sampled control uses 'rk4'"
+        raise ScenarioError("method", f"{method!r} integrates continuous control only; {what}.")
     sample_dt = dt if sample_dt is None else sample_dt
     steps, stride = sample_grid(duration, dt, sample_dt)
-    _size(plant, controller, steps, stride, batch, sampled, control, float(dt)).check(max_memory)
+    extra = plant.extra_bytes(steps, float(dt)) if stepped else (0, {})
+    _size(plant, controller, steps, stride, batch, sampled, hardware.control, float(dt), extra).check(max_memory)
     start = time.perf_counter()
+    info: dict[str, Any] = {"sampled": sampled}
     if sampled:
-        from ._sampled import run_sampled
+        from ._sampled import ModelStepper, run_sampled
 
+        stepper = plant.stepper(y0, batch=batch, dt=float(dt)) if stepped else ModelStepper(plant, y0, batch)
         rec = run_sampled(
-            plant, controller, y0, c0, t0=float(t0), dt=float(dt), steps=steps, stride=stride,
-            control=control, sensors=sensors, limits=limits, geometry=geometry, model=_model_of(plant),
-            u0=None if u0 is None else np.asarray(u0, dtype=float),
+            stepper, controller, c0, t0=float(t0), dt=float(dt), steps=steps, stride=stride, hardware=hardware,
+            model=model_of(plant), u0=None if u0 is None else np.asarray(u0, dtype=float),
         )  # fmt: skip
-        traj_y, traj_c, n_rhs = rec["y"], rec["c"], rec["n_rhs"]
-        engine = "numpy"  # the sampled loop runs in Python
+        traj_y, traj_c, n_rhs = rec.y, rec.c, (rec.n_steps if stepped else 4 * steps)
+        engine = plant.method if stepped else "numpy"  # the sampled loop runs in Python
+        method = plant.method if stepped else method
     else:
         s0 = np.concatenate(
             [np.broadcast_to(y0, batch + y0.shape[-1:]), np.broadcast_to(c0, batch + c0.shape[-1:])], axis=-1
@@ -571,23 +584,20 @@ def simulate(
     wall = time.perf_counter() - start
     y, c = np.moveaxis(traj_y, 0, -2), np.moveaxis(traj_c, 0, -2)  # (..., T, n)
     t = t0 + np.arange(y.shape[-2]) * sample_dt
-    info: dict[str, Any] = {"sampled": sampled, "backend": engine, "method": method}
+    info.update(backend=engine, method=method)
     if sampled:
-        u, signals = _sampled_signals(plant, controller, t, y, rec)
-        ratio = np.moveaxis(rec["ratio"], 0, -1)  # (..., K)
-        info.update(
-            control_period=rec["period"],
-            seed=rec["seed"],
-            saturated_fraction=(ratio > 1.0 + 1e-12).mean(axis=-1),
-            peak_limit_ratio=ratio.max(axis=-1),
-        )
+        u, signals = rec.signals(controller, t, stepper.state_names, stepper.record_names)
+        y = y[..., : plant.n_state]
+        info.update(rec.info())
+        if stepped:
+            info.update(plant.info(stepper))
     else:
         ref = controller.reference(t)  # once for the commands and, by Controller.signals' contract, the signals
         u, _ = controller.law(ref, y, c)
         own = type(controller).signals is not Controller.signals
         signals = controller.signals(t, y, c) if own else controller.signals_at(ref, y, c)
-        if control.low_speed == "error" and hasattr(controller, "speed"):
-            _check_speed(controller, t, y, c, control.v_min, plant)
+        if hardware.control.low_speed == "error" and hasattr(controller, "speed"):
+            _check_speed(controller, t, y, c, hardware.control.v_min, plant)
     return SimulationResult(
         t=t,
         y=y,
@@ -597,11 +607,24 @@ def simulate(
         state_names=plant.state_names,
         input_names=controller.input_names,
         method=method,
-        dt=float(dt) if method == "rk4" else float("nan"),
+        dt=float("nan") if method == "dop853" else float(dt),
         n_rhs=n_rhs,
         wall_time=wall,
         info=info,
     )
+
+
+def _hardware(hardware, control, sensors, limits, geometry) -> Hardware:
+    """The one :class:`Hardware` bundle of a :func:`simulate` call, from ``hardware=`` or its four parts."""
+    if hardware is None:
+        return Hardware(control or ControlSettings(), sensors or SensorNoise(), limits or Limits(), geometry)
+    if not isinstance(hardware, Hardware):
+        raise ScenarioError("hardware", f"must be a varipole.hardware.Hardware; got {describe(hardware)}.")
+    given = [k for k, v in (("control", control), ("sensors", sensors), ("limits", limits), ("geometry", geometry))
+             if v is not None]  # fmt: skip
+    if given:
+        raise ScenarioError("hardware", f"give either `hardware` or {', '.join(f'`{k}`' for k in given)}, not both.")
+    return hardware
 
 
 def _entry_checks(plant: Plant, controller: Controller, y0: ArrayLike, c0: ArrayLike) -> tuple[Array, Array, tuple]:
@@ -617,16 +640,19 @@ def _entry_checks(plant: Plant, controller: Controller, y0: ArrayLike, c0: Array
         states that are not numbers, of the wrong size or not finite,
         batches that do not broadcast together, an empty batch.
     """
-    for key, obj, kind in (("plant", plant, Plant), ("controller", controller, Controller)):
-        if not isinstance(obj, kind):
-            raise ScenarioError(key, f"must be a {kind.__module__}.{kind.__name__}; got {describe(obj)}.")
+    from ._sampled import SteppedPlant
+
+    if not isinstance(plant, (Plant, SteppedPlant)):
+        raise ScenarioError("plant", f"must be a varipole.models.Plant; got {describe(plant)}.")
+    if not isinstance(controller, Controller):
+        raise ScenarioError("controller", f"must be a varipole.controllers.Controller; got {describe(controller)}.")
     if controller.input_names and tuple(controller.input_names) != tuple(plant.input_names):
         raise ScenarioError(
             "controller", f"{type(controller).__name__} commands ({', '.join(controller.input_names)}) but "
             f"{type(plant).__name__} takes ({', '.join(plant.input_names)}): pair each model's plant with its "
             "own controller.",
         )  # fmt: skip
-    model = _model_of(plant)
+    model = model_of(plant)
     y0 = finite_array(y0, "y0", plant.n_state, f"the {model} model" if model else type(plant).__name__)
     c0 = finite_array(c0, "c0", controller.n_state, type(controller).__name__)
     try:
@@ -639,57 +665,6 @@ def _entry_checks(plant: Plant, controller: Controller, y0: ArrayLike, c0: Array
         key, arr = ("y0", y0) if 0 in y0.shape[:-1] else ("c0", c0)
         raise ScenarioError(key, f"must hold at least one initial state; got shape {arr.shape}.")
     return y0, c0, batch
-
-
-def _model_of(plant: Plant) -> str | None:
-    from .models import DynamicPlant, KinematicPlant
-
-    if isinstance(plant, KinematicPlant):
-        return "kinematic"
-    if isinstance(plant, DynamicPlant):
-        return "dynamic"
-    return getattr(plant, "model", None)
-
-
-def _sampled_signals(plant, controller, t, y, rec):
-    """Signals of a sampled run: the controller's view at its samples, held; pose and inputs as they were.
-
-    Names of plant states come from the true state at the output times, the
-    desired point from the controller's trajectory at the output times, names
-    of plant inputs from the applied (limited) command; the rest (the law's
-    intermediate signals) from the controller's computation at the last
-    control sample, held.
-    """
-    from ._sampled import zoh_index
-
-    k_out = zoh_index(t, rec["t_ctrl"], rec["period"])
-    k, back = np.unique(k_out, return_inverse=True)  # the law's signals once per control sample used
-    meas = np.moveaxis(rec["meas"], 0, -2)[..., k, :]
-    c_ctrl = np.moveaxis(rec["c_ctrl"], 0, -2)[..., k, :]
-    u = np.moveaxis(rec["u_ctrl"], 0, -2)[..., k_out, :]
-    if rec["ref"] is not None:  # stateful references (adaptive poles): the rows used
-        law_signals = controller.signals_at(np.moveaxis(rec["ref"], 0, -2)[..., k, :], meas, c_ctrl)
-    else:
-        law_signals = controller.signals(rec["t_ctrl"][k], meas, c_ctrl)
-    signals = {name: np.asarray(v)[..., back] for name, v in law_signals.items()}
-    k = k_out
-    for j, name in enumerate(plant.state_names):
-        if name in signals:
-            signals[name] = y[..., j]
-    for j, name in enumerate(controller.input_names):
-        if name in signals:
-            signals[name] = u[..., j]
-    trajectory = getattr(controller, "trajectory", None)
-    if trajectory is not None and "x_d" in signals:  # the desired point at the output times, not held
-        zd = trajectory(t)
-        signals["x_d"], signals["y_d"] = np.broadcast_to(zd[..., 0], y.shape[:-1]), np.broadcast_to(zd[..., 1], y.shape[:-1])
-    if "x_d" in signals:
-        signals["e1"] = signals["x"] - signals["x_d"]
-        signals["e2"] = signals["y"] - signals["y_d"]
-    signals["limit_ratio"] = np.moveaxis(rec["ratio"], 0, -1)[..., k]
-    if rec["pole_scale"] is not None:
-        signals["pole_scale"] = np.moveaxis(rec["pole_scale"], 0, -1)[..., k]
-    return u, signals
 
 
 def _check_speed(controller, t, y, c, v_min, plant) -> None:

@@ -219,13 +219,11 @@ def _run_one(
             period = 1.0 / MPC_RATE
             if abs(duration / period - round(duration / period)) < 1e-9 * duration / period:
                 sample_dt = period  # each logged sample costs the NMPC a cold solve
-        sampled = control.rate is not None or sc.sensors.active or sc.limits.active
+        hardware = replace(sc.hardware, control=control)
         # under sampled control every kinematic controller starts from the same applied command (v(0), 0)
-        u0 = np.array([sc.initial["v"], 0.0]) if sampled and sc.model == "kinematic" else None
-        result = simulate(
-            _plant(sc), ctrl, y0, c0, duration=duration, dt=sc.dt, sample_dt=sample_dt,
-            control=control, sensors=sc.sensors, limits=sc.limits, geometry=sc.robot, u0=u0,
-        )  # fmt: skip
+        u0 = np.array([sc.initial["v"], 0.0]) if hardware.sampled and sc.model == "kinematic" else None
+        result = simulate(_plant(sc), ctrl, y0, c0, duration=duration, dt=sc.dt, sample_dt=sample_dt,
+                          hardware=hardware, u0=u0)  # fmt: skip
         rate = control.rate or CONTROL_RATE
         stride = max(1, round(1.0 / (rate * sample_dt)))
         t_ctrl, y_ctrl = result.t[::stride][:TIMING_STEPS], result.y[::stride][:TIMING_STEPS]

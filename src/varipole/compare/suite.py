@@ -26,6 +26,7 @@ from ..baselines import (
 from ..controllers import Controller
 from ..hardware import ControlSettings, Limits, SensorNoise
 from ..models import KinematicPlant, Plant, RobotParams
+from ..registry import MODELS as _REGISTRY
 from ..scenarios import Scenario, from_dict, trajectory_from_table
 
 Array = NDArray[np.float64]
@@ -41,7 +42,7 @@ PAPER_DURATION = 20.0
 #: Growth of the paper's PD-eigenvalues, 1/s: ``ρ = -(1 + g t)(1 ∓ i)``, ``-2 - g t``.
 PAPER_GROWTH = 0.25
 #: The models; each runs its own laws on its own plant.
-MODELS = ("kinematic", "dynamic")
+MODELS = tuple(_REGISTRY)
 #: Controller keys, per model, in table order; ``nmpc`` only with ``with_mpc``.
 CONTROLLERS = {
     "kinematic": ("variable-poles", "constant-poles", "kanayama", "ltv-lqr", "nmpc"),
