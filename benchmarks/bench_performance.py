@@ -261,8 +261,8 @@ def _controllers():
     for name, ny in (("paper-kinematic", 3), ("paper-dynamic", 5)):
         sc = builtin(name)
         y0, _ = sc.initial_state()
-        for label, (ctrl, c0) in baseline_suite(sc).items():
-            yield f"{sc.model} {label}", ctrl, y0, np.asarray(c0, dtype=float), ny
+        for label, ctrl in baseline_suite(sc).items():
+            yield f"{sc.model} {label}", ctrl, y0, ctrl.initial_state(y0), ny
 
 
 def per_call(fn, calls: int = 10_000, repeats: int = 7) -> float:

@@ -434,9 +434,10 @@ def test_baseline_suite_for_a_scenario(model, scenarios):
     suite = baseline_suite(scenarios[model], rule="mean")
     others = {"kinematic": {"kanayama"}, "dynamic": {"fierro-lewis"}}[model]
     assert set(suite) == {"variable-poles", "constant-poles", "ltv-lqr"} | others
-    for name, (ctrl, c0) in suite.items():
-        assert c0.shape == (ctrl.n_state,), name
-    np.testing.assert_allclose(suite["constant-poles"][0].poles_x(0.0)[:2], [-3.5 + 3.5j, -3.5 - 3.5j], atol=1e-12)
+    y0, _ = scenarios[model].initial_state()
+    for name, ctrl in suite.items():
+        assert ctrl.initial_state(y0).shape == (ctrl.n_state,), name
+    np.testing.assert_allclose(suite["constant-poles"].poles_x(0.0)[:2], [-3.5 + 3.5j, -3.5 - 3.5j], atol=1e-12)
 
 
 # --- NMPC -------------------------------------------------------------------------------------------

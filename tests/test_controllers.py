@@ -451,11 +451,58 @@ def test_compiled_law_takes_the_plant_size_the_law_declares():
 
     for name, size in (("paper-kinematic", 3), ("paper-dynamic", 5)):
         sc = builtin(name)
-        for key, (ctrl, c0) in baseline_suite(sc).items():
+        for key, ctrl in baseline_suite(sc).items():
             assert ctrl.plant_state_size == sc.plant().n_state == size, key
             y0, _ = sc.initial_state()
+            c0 = ctrl.initial_state(y0)
             ref = ctrl.reference(0.0)
             np.testing.assert_array_equal(ctrl.compiled_law()(ref, y0, np.asarray(c0, dtype=float)),
                                           ctrl.compiled_law(size)(ref, y0, np.asarray(c0, dtype=float)))  # fmt: skip
     with pytest.raises(ScenarioError, match=r"^`n_plant_state`: must be a whole number >= 1; got 0\.$"):
         builtin("paper-kinematic").controller().compiled_law(0)
+
+
+# --- initial internal state -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_initial_state_on_the_desired_motion_is_the_flatness_maps_and_the_error_stays_zero(model):
+    from varipole.flatness import dynamic_from_flat, kinematic_from_flat
+    from varipole.models import DynamicPlant
+
+    sc = builtin(f"paper-{model}")
+    ctrl, t0 = sc.controller(), 3.0
+    flag = sc.trajectory.flag(np.asarray(t0), 4)
+    if model == "kinematic":
+        q, _ = kinematic_from_flat(flag)  # (x, y, theta, v)
+        y0, c_exact, plant = q[:3], q[3:], KinematicPlant()
+    else:
+        q, _ = dynamic_from_flat(flag)  # (x, y, theta, v, omega, a)
+        y0, c_exact, plant = q[:5], q[5:], DynamicPlant(sc.robot)
+    np.testing.assert_allclose(ctrl.initial_state(y0, t0), c_exact, rtol=1e-12, atol=1e-15)
+    res = simulate(plant, ctrl, y0, t0=t0, duration=5.0)  # c0 left out
+    assert np.abs(res.position_error).max() < 1e-9  # started on the desired motion, it stays there
+
+
+def test_initial_state_is_negative_facing_away_from_the_motion_and_batches():
+    ctrl = builtin("paper-kinematic").controller()
+    v_d = np.hypot(*ctrl.trajectory(0.0, order=1))
+    theta_d = np.arctan2(*ctrl.trajectory(0.0, order=1)[::-1])
+    y0 = np.array([[0.0, 0.0, theta_d], [0.0, 0.0, theta_d + np.pi], [0.0, 0.0, theta_d + np.pi / 2]])
+    np.testing.assert_allclose(ctrl.initial_state(y0)[:, 0], [v_d, -v_d, 0.0], atol=1e-12)
+
+
+def test_a_static_feedback_starts_from_an_empty_state():
+    from varipole.baselines import KanayamaController, KanayamaGains
+
+    ctrl = KanayamaController(paper_trajectory(), KanayamaGains(1.0, 1.0, 1.0))
+    assert ctrl.initial_state(np.zeros((4, 3))).shape == (4, 0)
+
+
+def test_control_loop_without_c0_starts_from_the_first_measurements_initial_state():
+    ctrl = builtin("paper-dynamic").controller()
+    y0 = np.array([0.1, -0.05, 0.3, 0.2, 0.01])
+    a, b = ControlLoop(ctrl, t0=0.5), ControlLoop(ctrl, ctrl.initial_state(y0, 0.5), t0=0.5)
+    for t, y in ((0.5, y0), (0.52, y0 + 0.001)):
+        np.testing.assert_array_equal(a.step(t, y), b.step(t, y))
+    np.testing.assert_array_equal(a.state, b.state)

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from varipole import ResourceError, ScenarioError, SingularityError
-from varipole import simulation
+from varipole import _memory, simulation
 from varipole._numbers import MAX_MAGNITUDE, byte_size
 from varipole.cli import main
 from varipole.models import PARAM_RANGES, RobotParams
@@ -115,7 +115,7 @@ def test_run_over_max_memory_is_refused_with_the_estimate(tmp_path, capsys, pape
 
 
 def test_run_over_available_memory_is_refused(tmp_path, capsys, paper, monkeypatch):
-    monkeypatch.setattr(simulation, "available_memory", lambda: 2**20)  # the paper's run needs about 2.3 MiB
+    monkeypatch.setattr(_memory, "available_memory", lambda: 2**20)  # the paper's run needs about 2.3 MiB
     line = _run_refused(tmp_path, capsys, paper)
     assert line.startswith("varipole: error: `") and "more than the 1 MiB of memory available now" in line
 
@@ -142,7 +142,7 @@ def test_api_tiny_dt_raises_resource_error_before_allocating():
 
 
 def test_api_million_robot_batch_raises_resource_error(monkeypatch):
-    monkeypatch.setattr(simulation, "available_memory", lambda: 16 * GIB)
+    monkeypatch.setattr(_memory, "available_memory", lambda: 16 * GIB)
     sc = builtin("paper-kinematic")
     y0 = np.zeros((10**6, 3))
     with pytest.raises(ResourceError, match=r"^`sample_dt`: .* x 1000000 robots, about 3\d\d GiB, more than the 16 GiB "

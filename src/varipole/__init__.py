@@ -8,7 +8,7 @@ importable from ``varipole`` itself, and each loads its module on first use
 (``from varipole import simulate, builtin``); the submodules (``models``,
 ``flatness``, ``spectral``, ``poles``, ``trajectories``, ``expressions``,
 ``controllers``, ``hardware``, ``simulation``, ``scenarios``, ``baselines``,
-``compare``, ``export``, ``plots``, ``cli``, ``mujoco_plant``) likewise.
+``compare``, ``export``, ``plots``, ``cli``, ``mujoco_plant``, ``registry``) likewise.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ __all__ = [
 
 _SUBMODULES = frozenset(
     {"models", "flatness", "spectral", "poles", "trajectories", "expressions", "controllers", "hardware",
-     "simulation", "scenarios", "baselines", "compare", "export", "plots", "cli", "mujoco_plant"}
+     "simulation", "scenarios", "baselines", "compare", "export", "plots", "cli", "mujoco_plant", "registry"}
 )  # fmt: skip
 
 #: The core names, importable from ``varipole`` itself; each module loads on first use.
@@ -57,7 +57,8 @@ _EXPORTS = {
     "trajectories": ("Trajectory", "PolynomialTrajectory", "ExpressionTrajectory", "WaypointTrajectory"),
     "poles": ("PoleSchedule", "ConstantPoles", "PolynomialPoles", "ExpressionPoles", "LimitAwarePoles", "PoleScale"),
     "spectral": ("gains", "check_stability", "StabilityReport"),
-    "hardware": ("ControlSettings", "SensorNoise", "Limits"),
+    "hardware": ("ControlSettings", "SensorNoise", "Limits", "Hardware"),
+    "registry": ("MODELS", "Model"),
     "flatness": ("kinematic_from_flat", "kinematic_to_flat", "dynamic_from_flat", "dynamic_to_flat"),
     "export": ("write_run",),
 }

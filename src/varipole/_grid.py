@@ -7,12 +7,13 @@ all call them, so a grid is refused with the same message whoever reads it.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any
 
 from ._errors import ScenarioError
 from ._numbers import real
 
-__all__ = ["MAX_STEPS", "sample_grid", "control_grid"]
+__all__ = ["MAX_STEPS", "TimeGrid", "sample_grid", "control_grid"]
 
 
 #: Most integration steps one run may take (``duration / dt``): beyond, a run
@@ -64,3 +65,56 @@ def control_grid(period: float | None, dt: float) -> tuple[float, int]:
             "control.rate", f"its period 1/rate = {period:g} s must be a whole multiple of `dt` = {dt:g} s."
         )
     return period, sub
+
+
+@dataclass(frozen=True)
+class TimeGrid:
+    """A run's time grid, checked once when made: steps of ``dt``, samples every ``sample_dt``, control periods.
+
+    Parameters
+    ----------
+    duration, dt, sample_dt : float
+        Seconds (see :func:`sample_grid` for the rules).
+    control_period : float or None
+        ``1/control.rate``, a whole multiple of ``dt``; ``None``: a control
+        sample every step.
+
+    Attributes
+    ----------
+    steps : int
+        Integration steps.
+    stride : int
+        Steps per output sample.
+    period : float
+        Control period, s (``dt`` without a rate).
+    sub : int
+        Steps per control period.
+    """
+
+    duration: float
+    dt: float
+    sample_dt: float
+    control_period: float | None = None
+    steps: int = field(init=False)
+    stride: int = field(init=False)
+    period: float = field(init=False)
+    sub: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        steps, stride = sample_grid(self.duration, self.dt, self.sample_dt)
+        period, sub = control_grid(self.control_period, float(self.dt))
+        for name, value in (("duration", float(self.duration)), ("dt", float(self.dt)),
+                            ("sample_dt", float(self.sample_dt)), ("steps", steps), ("stride", stride),
+                            ("period", period), ("sub", sub)):  # fmt: skip
+            object.__setattr__(self, name, value)
+
+    @property
+    def samples(self) -> int:
+        """Output samples, the first at the start included."""
+        return self.steps // self.stride + 1
+
+    @property
+    def control_samples(self) -> int:
+        """Control samples of a sampled run."""
+        return -(-self.steps // self.sub)
+

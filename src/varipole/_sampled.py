@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from ._diagnosis import nonfinite_cause
 from ._errors import ScenarioError, SimulationError
-from ._grid import control_grid
+from ._grid import TimeGrid
 from ._kernels import heading
 from ._rk4 import rk4_step
 from .controllers import Controller
@@ -412,14 +412,12 @@ def run_sampled(
     c0: Array,
     *,
     t0: float,
-    dt: float,
-    steps: int,
-    stride: int,
+    grid: TimeGrid,
     hardware: Hardware,
     model: str | None,
     u0: Array | None = None,
 ) -> SampledRecord:
-    """The one sampled-data loop: drive ``stepper`` with a digital ``controller`` for ``steps`` steps of ``dt``.
+    """The one sampled-data loop: drive ``stepper`` with a digital ``controller`` over ``grid``.
 
     Every control period the controller samples the stepper's true state
     (:class:`DigitalController`), the command is held while the stepper
@@ -433,9 +431,9 @@ def run_sampled(
         the likely cause), or the speed fell below ``control.v_min`` under
         the ``error`` policy.
     """
-    period, sub = control_grid(hardware.control.period, dt)
+    dt, steps, stride, period, sub = grid.dt, grid.steps, grid.stride, grid.period, grid.sub
     batch = stepper.batch
-    n_ctrl = -(-steps // sub)
+    n_ctrl = grid.control_samples
     digital = DigitalController(
         controller, c0, batch=batch, state_names=stepper.state_names, n_ctrl=n_ctrl, t0=t0, period=period,
         hardware=hardware, model=model, u0=u0,

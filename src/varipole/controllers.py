@@ -138,6 +138,22 @@ class Controller(ABC):
         sizes = (int(np.shape(self.reference(0.0))[-1]), ny, self.n_state)
         return _jit.one_robot_law(self.kernel, self.kernel_params, sizes, checked=checked)
 
+    def initial_state(self, y0: ArrayLike, t0: float = 0.0) -> Array:
+        """The internal state to start from at ``t0`` with the plant at ``y0``: what ``c0`` defaults to.
+
+        Parameters
+        ----------
+        y0 : array_like, shape (..., n_plant_state)
+        t0 : float
+            Start time, s.
+
+        Returns
+        -------
+        ndarray, shape (..., n_state)
+            Default zeros (and an empty state for a controller without one).
+        """
+        return np.zeros(np.shape(y0)[:-1] + (self.n_state,))
+
     def __call__(self, t: ArrayLike, y: ArrayLike, c: ArrayLike) -> tuple[Array, Array]:
         """``law(reference(t), y, c)``."""
         return self.law(self.reference(t), np.asarray(y, dtype=float), np.asarray(c, dtype=float))
@@ -217,6 +233,20 @@ class _FlatnessController(Controller):
     def adaptation(self):
         """The :class:`~varipole.poles.PoleScale` of limit-aware poles, or ``None``."""
         return getattr(self.poles_x, "scale", None) or getattr(self.poles_y, "scale", None)
+
+    def initial_state(self, y0: ArrayLike, t0: float = 0.0) -> Array:
+        """The prolonged state that matches the desired motion at ``t0`` along the robot's heading.
+
+        Kinematic law: ``v = ż_d(t0) · (cos θ0, sin θ0)``, the speed along
+        the heading closest to the desired velocity (negative when the
+        robot faces away from it, as for driving backwards). Dynamic law:
+        ``a = z̈_d(t0) · (cos θ0, sin θ0)``, which is ``v'`` when the robot
+        is on the desired motion. Shape ``(..., 1)``.
+        """
+        y0 = np.asarray(y0, dtype=float)
+        d = np.asarray(self.trajectory(float(t0), order=1 if self.model == "kinematic" else 2), dtype=float)
+        theta = y0[..., 2]
+        return (d[0] * np.cos(theta) + d[1] * np.sin(theta))[..., None]
 
     def speed(self, y: Array, c: Array) -> Array:
         """The speed ``v`` the law divides by, shape ``(...)``."""
@@ -353,8 +383,10 @@ class ControlLoop:
     Parameters
     ----------
     controller : Controller
-    c0 : array_like, shape (..., n_state)
-        Initial internal state (for the flatness laws: ``v(0)``, resp. ``a(0)``).
+    c0 : array_like, shape (..., n_state), optional
+        Initial internal state (for the flatness laws: ``v(0)``, resp.
+        ``a(0)``); default ``controller.initial_state(y, t)`` of the first
+        :meth:`step`'s measurement.
     t0 : float
         Time of the first sample.
 
@@ -366,13 +398,18 @@ class ControlLoop:
     ...     send(u)
     """
 
-    def __init__(self, controller: Controller, c0: ArrayLike, *, t0: float = 0.0) -> None:
+    def __init__(self, controller: Controller, c0: ArrayLike | None = None, *, t0: float = 0.0) -> None:
         if not isinstance(controller, Controller):
             raise ScenarioError("controller", f"must be a varipole.controllers.Controller; got {describe(controller)}.")
         self.controller = controller
-        self.state = finite_array(c0, "c0", controller.n_state, f"the internal state of {type(controller).__name__}")
+        self.state: Array | None = None
+        if c0 is not None:
+            self.state = self._checked_state(c0)
         self.time = real(t0, "t0")
-        self._rate = np.zeros_like(self.state)
+        self._rate = np.zeros_like(self.state) if self.state is not None else 0.0
+
+    def _checked_state(self, c: ArrayLike) -> Array:
+        return finite_array(c, "c0", self.controller.n_state, f"the internal state of {type(self.controller).__name__}")
 
     def step(self, t: float, y: ArrayLike) -> Array:
         """The command for measurement ``y`` taken at time ``t``.
@@ -402,7 +439,8 @@ class ControlLoop:
         if t < self.time:
             raise ScenarioError("t", f"must not go backwards; got {t:g} after {self.time:g}.")
         y = finite_array(y, "y", self.controller.plant_state_size, "the plant state")
-        state = self.state + self._rate * (t - self.time)
+        start = self.state if self.state is not None else self._checked_state(self.controller.initial_state(y, t))
+        state = start + self._rate * (t - self.time)
         u, rate = self.controller(t, y, state)
         if not np.isfinite(u).all():
             raise SingularityError(f"the command is not finite (u = {np.asarray(u).ravel()[:4]}): the law is singular "

@@ -30,8 +30,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import stat
-import sys
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -41,11 +39,12 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.typing import NDArray
 
+from . import _toml
 from ._errors import ScenarioError
-from ._grid import control_grid, sample_grid
-from ._numbers import MAX_MAGNITUDE, describe, quoted, real
+from ._grid import TimeGrid, control_grid
+from ._numbers import MAX_MAGNITUDE, describe, quoted
+from ._toml import MAX_FILE_SIZE, MAX_NESTING, REQUIRED  # noqa: F401  (MAX_*: documented here)
 from .controllers import Controller
-from .expressions import MAX_LENGTH
 from .hardware import ControlSettings, Hardware, Limits, SensorNoise
 from .models import Plant, RobotParams
 from .poles import ExpressionPoles, LimitAwarePoles, PoleScale, PoleSchedule
@@ -53,11 +52,6 @@ from .registry import MODELS as _REGISTRY
 from .registry import model_named
 from .spectral import gains_from_spectrum
 from .trajectories import ExpressionTrajectory, Trajectory, WaypointTrajectory
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 __all__ = ["Scenario", "load", "from_dict", "trajectory_from_table", "builtin_names", "builtin", "MODELS"]
 
@@ -75,21 +69,12 @@ _INITIAL_DEFAULTS = {"a": 0.0, "omega": 0.0}
 CHECK_RATE = 20.0
 #: Most points of that check grid, whatever the duration (a long run is checked more sparsely).
 MAX_CHECK_POINTS = 200_001
-_REQUIRED = object()
-#: Largest scenario file read, bytes (a scenario is a few kilobytes).
-MAX_FILE_SIZE = 1_000_000
-#: Deepest nesting of tables and arrays read from a file (the format needs 4).
-MAX_NESTING = 16
 #: Longest ``description``, characters; other strings (but ``name``) are bounded by
 #: :data:`~varipole.expressions.MAX_LENGTH`.
 MAX_DESCRIPTION = 10_000
 #: The rule of ``name`` (it becomes a folder name): 1-100 ASCII letters, digits,
 #: ``-``, ``_`` and ``.``, not starting with ``.``.
 NAME_RULE = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,99}")
-_BARE_KEY = re.compile(r"[A-Za-z0-9_-]{1,60}")
-_NOT_FILES = ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a named pipe (FIFO)"),
-              (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
-              (stat.S_ISSOCK, "a socket"))  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -157,6 +142,11 @@ class Scenario:
         return _REGISTRY[self.model].order
 
     @property
+    def grid(self) -> TimeGrid:
+        """The run's time grid (steps, samples, control periods), checked when the scenario was made."""
+        return TimeGrid(self.duration, self.dt, self.sample_dt, self.control.period)
+
+    @property
     def hardware(self) -> Hardware:
         """The control settings, sensors, limits and the controller's robot, as one bundle."""
         return Hardware(self.control, self.sensors, self.limits, self.robot)
@@ -211,10 +201,10 @@ def builtin(name: str) -> Scenario:
     """A built-in scenario by name (see :func:`builtin_names`)."""
     names = builtin_names()
     if name not in names:
-        raise ScenarioError("scenario", f"no built-in scenario {_shown(name)}; the built-ins are {', '.join(names)}; "
+        raise ScenarioError("scenario", f"no built-in scenario {quoted(name)}; the built-ins are {', '.join(names)}; "
                             "or give a file as a path ending in .toml (or containing a /).")  # fmt: skip
     data = (resources.files("varipole") / "builtin_scenarios" / f"{name}.toml").read_bytes()
-    return from_dict(_parse_toml(_decode(data, name), name))
+    return from_dict(_toml.parse(_toml.decode(data, name), name))
 
 
 def load(spec: str | Path) -> Scenario:
@@ -230,138 +220,12 @@ def load(spec: str | Path) -> Scenario:
     separators = {os.sep, "/"} | ({os.altsep} if os.altsep else set())
     if not isinstance(spec, Path) and not text.endswith(".toml") and not separators & set(text):
         return builtin(text)
-    return from_dict(_parse_toml(_decode(_read(text), repr(text)), repr(text)))
-
-
-def _read(path: str) -> bytes:
-    """The bytes of a regular file of at most :data:`MAX_FILE_SIZE` bytes.
-
-    Opened without blocking (a FIFO with no writer would wait forever) and
-    checked on the open descriptor, so the file checked is the file read.
-    """
-    try:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
-    except OSError as exc:
-        raise ScenarioError("scenario", f"cannot read {path!r}: {exc.strerror or exc}.") from None
-    try:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            kind = next((k for test, k in _NOT_FILES if test(info.st_mode)), "not a regular file")
-            raise ScenarioError("scenario", f"{path!r} is {kind}; a scenario must be a regular .toml file.")
-        if info.st_size > MAX_FILE_SIZE:
-            raise ScenarioError("scenario", f"{path!r} is {info.st_size} bytes; a scenario file may be at "
-                                f"most {MAX_FILE_SIZE} bytes (1 MB).")  # fmt: skip
-        chunks: list[bytes] = []
-        size = 0
-        while size <= MAX_FILE_SIZE and (chunk := os.read(fd, MAX_FILE_SIZE + 1 - size)):
-            chunks.append(chunk)
-            size += len(chunk)
-    except OSError as exc:
-        raise ScenarioError("scenario", f"cannot read {path!r}: {exc.strerror or exc}.") from None
-    finally:
-        os.close(fd)
-    data = b"".join(chunks)
-    if len(data) > MAX_FILE_SIZE:  # it grew while being read
-        raise ScenarioError("scenario", f"{path!r} is more than {MAX_FILE_SIZE} bytes (1 MB); "
-                            "a scenario file may be at most that.")  # fmt: skip
-    return data
-
-
-def _decode(data: bytes, origin: str) -> str:
-    try:
-        return data.decode("utf-8-sig")  # a byte-order mark is not part of the text
-    except UnicodeDecodeError as exc:
-        raise ScenarioError("scenario", f"{origin} is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
-                            f"{exc.start}).") from None  # fmt: skip
-
-
-def _parse_toml(text: str, origin: str) -> dict[str, Any]:
-    try:
-        data = tomllib.loads(text)
-    except ValueError as exc:  # TOMLDecodeError, or an integer of more than 4300 digits
-        raise ScenarioError("scenario", f"{origin} is not valid TOML: {exc}.") from None
-    except RecursionError:  # tomllib recurses once per level of nested arrays and inline tables
-        raise ScenarioError("scenario", f"{origin} nests arrays or tables too deeply (more than {MAX_NESTING} "
-                            "levels are refused).") from None  # fmt: skip
-    _check_nesting(data, origin)
-    return data
-
-
-def _check_nesting(data: dict[str, Any], origin: str) -> None:
-    """At most :data:`MAX_NESTING` levels of tables and arrays; integers within TOML's 64 bits."""
-    stack: list[tuple[Any, str, int]] = [(data, "", 0)]
-    while stack:  # iterative: this is the check that keeps later code from recursing deeply
-        value, key, depth = stack.pop()
-        if depth > MAX_NESTING:
-            raise ScenarioError(key, f"nests arrays or tables more than {MAX_NESTING} levels deep (in {origin}).")
-        if isinstance(value, dict):
-            stack.extend((v, f"{key}.{_key(k)}" if key else _key(k), depth + 1) for k, v in value.items())
-        elif isinstance(value, list):
-            stack.extend((v, f"{key}[{i}]", depth + 1) for i, v in enumerate(value))
-        elif isinstance(value, int) and not isinstance(value, bool) and not -(2**63) <= value < 2**63:
-            raise ScenarioError(key, f"must be a 64-bit integer (TOML's range); got one of {value.bit_length()} bits.")
-
-
-_shown = quoted
-
-
-def _key(key: str) -> str:
-    """A key as written in a dotted name: bare if it is a plain key, else quoted and shortened."""
-    return key if _BARE_KEY.fullmatch(key) else _shown(key)
-
-
-# --- validation -----------------------------------------------------------------
-
-
-def _check_keys(table: Mapping[str, Any], allowed: set[str] | tuple[str, ...], where: str) -> None:
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        key = f"{where}.{_key(unknown[0])}" if where else _key(unknown[0])
-        raise ScenarioError(key, f"unknown key; allowed here: {', '.join(sorted(allowed))}.")
-
-
-def _table(data: Mapping[str, Any], key: str, *, required: bool = True) -> Mapping[str, Any]:
-    if key not in data:
-        if required:
-            raise ScenarioError(key, "is missing (a table is required).")
-        return {}
-    value = data[key]
-    if not isinstance(value, dict):
-        raise ScenarioError(key, f"must be a table; got {_kind(value)}.")
-    return value
-
-
-def _kind(value: Any) -> str:
-    return describe(value)
-
-
-def _number(data: Mapping[str, Any], key: str, where: str, default: Any = _REQUIRED, *, positive: bool = False) -> float:
-    name = f"{where}.{key}" if where else key
-    if key not in data:
-        if default is _REQUIRED:
-            raise ScenarioError(name, "is missing (a number is required).")
-        return float(default)
-    return real(data[key], name, positive=positive)
-
-
-def _string(data: Mapping[str, Any], key: str, where: str = "", default: Any = _REQUIRED, *,
-            max_length: int = MAX_LENGTH) -> str:
-    name = f"{where}.{key}" if where else key
-    if key not in data:
-        if default is _REQUIRED:
-            raise ScenarioError(name, "is missing (a string is required).")
-        return default
-    value = data[key]
-    if not isinstance(value, str):
-        raise ScenarioError(name, f"must be a string; got {_kind(value)}.")
-    if len(value) > max_length:
-        raise ScenarioError(name, f"must be at most {max_length} characters; got {len(value)}.")
-    return value
+    return from_dict(_toml.parse(_toml.decode(_toml.read_file(text), repr(text)), repr(text)))
 
 
 def _expression_text(value: Any, name: str) -> str:
     if isinstance(value, bool) or not isinstance(value, (str, int, float)):
-        raise ScenarioError(name, f"must be an expression in t (a string) or a number; got {_kind(value)}.")
+        raise ScenarioError(name, f"must be an expression in t (a string) or a number; got {describe(value)}.")
     if not isinstance(value, str):
         if not math.isfinite(value):
             raise ScenarioError(name, f"must be finite; got {value!r}.")
@@ -373,7 +237,7 @@ def _poles(table: Mapping[str, Any], axis: str, order: int, model: str) -> list[
     name = f"poles.{axis}"
     value = table[axis]
     if not isinstance(value, list):
-        raise ScenarioError(name, f"must be a list of {order} PD-eigenvalues; got {_kind(value)}.")
+        raise ScenarioError(name, f"must be a list of {order} PD-eigenvalues; got {describe(value)}.")
     if len(value) != order:
         raise ScenarioError(name, f"must list {order} PD-eigenvalues for the {model} model; got {len(value)}.")
     return [_expression_text(v, f"{name}[{i}]") for i, v in enumerate(value)]
@@ -431,24 +295,24 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         The PD-eigenvalues of an axis coincide at some time (named).
     """
     if not isinstance(data, Mapping):
-        raise ScenarioError("scenario", f"must be a table; got {_kind(data)}.")
-    _check_keys(data, _TOP_KEYS, "")
-    name = _string(data, "name")
+        raise ScenarioError("scenario", f"must be a table; got {describe(data)}.")
+    _toml.check_keys(data, _TOP_KEYS, "")
+    name = _toml.string(data, "name")
     if not NAME_RULE.fullmatch(name):
         raise ScenarioError("name", "must be 1-100 characters of ASCII letters, digits, '-', '_' and '.', not "
-                            f"starting with '.' (it names the output folder); got {_shown(name)}.")  # fmt: skip
-    description = _string(data, "description", default="", max_length=MAX_DESCRIPTION)
-    model = model_named(_string(data, "model")).name
+                            f"starting with '.' (it names the output folder); got {quoted(name)}.")  # fmt: skip
+    description = _toml.string(data, "description", default="", max_length=MAX_DESCRIPTION)
+    model = model_named(_toml.string(data, "model")).name
     order = MODELS[model]
-    duration = _number(data, "duration", "", positive=True)
-    dt = _number(data, "dt", "", 1e-3, positive=True)
-    sample_dt = _number(data, "sample_dt", "", 1e-2, positive=True)
-    sample_grid(duration, dt, sample_dt)
+    duration = _toml.number(data, "duration", "", positive=True)
+    dt = _toml.number(data, "dt", "", 1e-3, positive=True)
+    sample_dt = _toml.number(data, "sample_dt", "", 1e-2, positive=True)
+    TimeGrid(duration, dt, sample_dt)
 
     # every key is read and checked first; only then are trajectory and poles evaluated on the check grid
-    trajectory = trajectory_from_table(_table(data, "trajectory"))
-    poles_t = _table(data, "poles")
-    _check_keys(poles_t, ("x", "y", "adaptive"), "poles")
+    trajectory = trajectory_from_table(_toml.table(data, "trajectory"))
+    poles_t = _toml.table(data, "poles")
+    _toml.check_keys(poles_t, ("x", "y", "adaptive"), "poles")
     if "x" not in poles_t:
         raise ScenarioError("poles.x", f"is missing (a list of {order} PD-eigenvalues is required).")
     px_texts = _poles(poles_t, "x", order, model)
@@ -461,37 +325,37 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
     adaptive_t = poles_t.get("adaptive")
     if adaptive_t is not None:
         if not isinstance(adaptive_t, dict):
-            raise ScenarioError("poles.adaptive", f"must be a table; got {_kind(adaptive_t)}.")
-        _check_keys(adaptive_t, ("min_scale", "bandwidth", "margin"), "poles.adaptive")
-        scale = PoleScale(**{k: _number(adaptive_t, k, "poles.adaptive", d) for k, d in
+            raise ScenarioError("poles.adaptive", f"must be a table; got {describe(adaptive_t)}.")
+        _toml.check_keys(adaptive_t, ("min_scale", "bandwidth", "margin"), "poles.adaptive")
+        scale = PoleScale(**{k: _toml.number(adaptive_t, k, "poles.adaptive", d) for k, d in
                              (("min_scale", 0.2), ("bandwidth", 4.0), ("margin", 0.9))})  # fmt: skip
         same = poles_y is poles_x
         poles_x = LimitAwarePoles(poles_x, scale)
         poles_y = poles_x if same else LimitAwarePoles(poles_y, scale)
 
-    init_t = _table(data, "initial")
+    init_t = _toml.table(data, "initial")
     keys = _REGISTRY[model].initial_keys
-    _check_keys(init_t, keys, "initial")
-    initial = {k: _number(init_t, k, "initial", _INITIAL_DEFAULTS.get(k, _REQUIRED)) for k in keys}
+    _toml.check_keys(init_t, keys, "initial")
+    initial = {k: _toml.number(init_t, k, "initial", _INITIAL_DEFAULTS.get(k, REQUIRED)) for k in keys}
 
-    robot_t = _table(data, "robot", required=False)
-    _check_keys(robot_t, tuple(RobotParams.__dataclass_fields__), "robot")
-    robot = RobotParams(**{k: _number(robot_t, k, "robot", getattr(RobotParams, k)) for k in
+    robot_t = _toml.table(data, "robot", required=False)
+    _toml.check_keys(robot_t, tuple(RobotParams.__dataclass_fields__), "robot")
+    robot = RobotParams(**{k: _toml.number(robot_t, k, "robot", getattr(RobotParams, k)) for k in
                            RobotParams.__dataclass_fields__})  # fmt: skip
 
     # `plant = "mujoco"`, or a [plant] table of robot parameters (model mismatch) with an optional `kind`
     as_table = isinstance(data.get("plant"), dict)
     plant_t = data["plant"] if as_table else {}
-    _check_keys(plant_t, ("kind", *RobotParams.__dataclass_fields__), "plant")
+    _toml.check_keys(plant_t, ("kind", *RobotParams.__dataclass_fields__), "plant")
     if as_table:
-        plant_kind = _string(plant_t, "kind", "plant", default="model")
+        plant_kind = _toml.string(plant_t, "kind", "plant", default="model")
     else:
-        plant_kind = _string(data, "plant", default="model")
+        plant_kind = _toml.string(data, "plant", default="model")
     if plant_kind not in PLANT_KINDS:
         key = "plant.kind" if as_table else "plant"
-        raise ScenarioError(key, f"must be one of {', '.join(map(repr, PLANT_KINDS))}; got {_shown(plant_kind)}.")
+        raise ScenarioError(key, f"must be one of {', '.join(map(repr, PLANT_KINDS))}; got {quoted(plant_kind)}.")
     try:
-        plant_robot = RobotParams(**{k: _number(plant_t, k, "plant", getattr(robot, k)) for k in
+        plant_robot = RobotParams(**{k: _toml.number(plant_t, k, "plant", getattr(robot, k)) for k in
                                      RobotParams.__dataclass_fields__})  # fmt: skip
     except ScenarioError as exc:
         raise ScenarioError(exc.field.replace("robot.", "plant.", 1), exc.message) from None
@@ -513,15 +377,15 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         raise ScenarioError("control.delay", f"must be shorter than the run ({duration:g} s); got "
                             f"{control.delay} samples = {control.delay * control.period:g} s.")  # fmt: skip
 
-    metrics_t = _table(data, "metrics", required=False)
-    _check_keys(metrics_t, ("times", "settle_time"), "metrics")
-    settle = _number(metrics_t, "settle_time", "metrics", duration / 2)
+    metrics_t = _toml.table(data, "metrics", required=False)
+    _toml.check_keys(metrics_t, ("times", "settle_time"), "metrics")
+    settle = _toml.number(metrics_t, "settle_time", "metrics", duration / 2)
     if not 0 <= settle <= duration:
         raise ScenarioError("metrics.settle_time", f"must lie in [0, duration = {duration:g}]; got {settle:g}.")
     default_times = sorted({round(duration * q / sample_dt) * sample_dt for q in (0.25, 0.5, 0.75, 1.0)})
     times = metrics_t.get("times", default_times)
     if not isinstance(times, list):
-        raise ScenarioError("metrics.times", f"must be a list of times; got {_kind(times)}.")
+        raise ScenarioError("metrics.times", f"must be a list of times; got {describe(times)}.")
     report = tuple(_report_time(v, i, duration, sample_dt) for i, v in enumerate(times))
 
     grid = _check_grid(duration)
@@ -557,9 +421,9 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
 
 def trajectory_from_table(table: Mapping[str, Any]) -> Trajectory:
     """A validated trajectory from a ``[trajectory]`` table: expressions (``x``, ``y``) or waypoints."""
-    kind = _string(table, "type", "trajectory", default="expression")
+    kind = _toml.string(table, "type", "trajectory", default="expression")
     if kind == "expression":
-        _check_keys(table, ("type", "x", "y"), "trajectory")
+        _toml.check_keys(table, ("type", "x", "y"), "trajectory")
         texts = []
         for axis in ("x", "y"):
             if axis not in table:
@@ -567,22 +431,22 @@ def trajectory_from_table(table: Mapping[str, Any]) -> Trajectory:
             texts.append(_expression_text(table[axis], f"trajectory.{axis}"))
         return ExpressionTrajectory(*texts)
     if kind != "waypoints":
-        raise ScenarioError("trajectory.type", f"must be 'expression' or 'waypoints'; got {_shown(kind)}.")
-    _check_keys(table, ("type", "points", "stops", "max_speed", "max_acceleration"), "trajectory")
+        raise ScenarioError("trajectory.type", f"must be 'expression' or 'waypoints'; got {quoted(kind)}.")
+    _toml.check_keys(table, ("type", "points", "stops", "max_speed", "max_acceleration"), "trajectory")
     points = table.get("points")
     if not isinstance(points, list) or not points:
-        raise ScenarioError("trajectory.points", f"must be a list of [t, x, y] waypoints; got {_kind(points)}.")
+        raise ScenarioError("trajectory.points", f"must be a list of [t, x, y] waypoints; got {describe(points)}.")
     rows = []
     for i, row in enumerate(points):
         name = f"trajectory.points[{i}]"
         if not isinstance(row, list) or len(row) != 3:
-            raise ScenarioError(name, f"must be [t, x, y]; got {_kind(row)}.")
-        rows.append([_number({name: v}, name, "") for v in row])
+            raise ScenarioError(name, f"must be [t, x, y]; got {describe(row)}.")
+        rows.append([_toml.number({name: v}, name, "") for v in row])
     stops = table.get("stops", [])
     if not isinstance(stops, list):
-        raise ScenarioError("trajectory.stops", f"must be a list of waypoint times; got {_kind(stops)}.")
-    stops = [_number({"trajectory.stops": v}, "trajectory.stops", "") for v in stops]
-    limits = {k: _number(table, k, "trajectory", None, positive=True) if k in table else None
+        raise ScenarioError("trajectory.stops", f"must be a list of waypoint times; got {describe(stops)}.")
+    stops = [_toml.number({"trajectory.stops": v}, "trajectory.stops", "") for v in stops]
+    limits = {k: _toml.number(table, k, "trajectory", None, positive=True) if k in table else None
               for k in ("max_speed", "max_acceleration")}  # fmt: skip
     arr = np.array(rows)
     return WaypointTrajectory(arr[:, 0], arr[:, 1:], stops=stops, **limits)
@@ -590,8 +454,8 @@ def trajectory_from_table(table: Mapping[str, Any]) -> Trajectory:
 
 def _settings(data: Mapping[str, Any], key: str, cls: type, kinds: Mapping[str, str]) -> Any:
     """Build a settings dataclass from an optional table, checking key names and types."""
-    table = _table(data, key, required=False)
-    _check_keys(table, tuple(kinds), key)
+    table = _toml.table(data, key, required=False)
+    _toml.check_keys(table, tuple(kinds), key)
     values: dict[str, Any] = {}
     for k, kind in kinds.items():
         if k not in table:
@@ -604,9 +468,9 @@ def _settings(data: Mapping[str, Any], key: str, cls: type, kinds: Mapping[str, 
         }[kind]
         if not ok:
             want = {"number": "a number", "int": "a whole number", "str": "a string"}[kind]
-            raise ScenarioError(f"{key}.{k}", f"must be {want}; got {_kind(v)}.")
+            raise ScenarioError(f"{key}.{k}", f"must be {want}; got {describe(v)}.")
         if kind == "str":
-            _string(table, k, key)  # bounded length
+            _toml.string(table, k, key)  # bounded length
         if kind == "number" and not math.isfinite(v):
             raise ScenarioError(f"{key}.{k}", f"must be finite; got {v!r}.")
         values[k] = float(v) if kind == "number" else v
@@ -615,7 +479,7 @@ def _settings(data: Mapping[str, Any], key: str, cls: type, kinds: Mapping[str, 
 
 def _report_time(value: Any, i: int, duration: float, sample_dt: float) -> float:
     name = f"metrics.times[{i}]"
-    t = _number({name: value}, name, "")
+    t = _toml.number({name: value}, name, "")
     k = round(t / sample_dt)
     if not 0 <= t <= duration or abs(k * sample_dt - t) > 1e-9 * max(1.0, t):
         raise ScenarioError(name, f"must be a sample time in [0, {duration:g}] (a multiple of sample_dt); got {t:g}.")

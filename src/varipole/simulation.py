@@ -19,7 +19,6 @@ shape ``(..., T, n)``, time the last axis before the components.
 from __future__ import annotations
 
 import functools
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
@@ -28,10 +27,20 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._diagnosis import nonfinite_cause
-from ._errors import MissingDependency, ResourceError, ScenarioError, SimulationError
-from ._grid import MAX_STEPS, control_grid, sample_grid  # noqa: F401  (MAX_STEPS: public here)
+from ._errors import MissingDependency, ScenarioError, SimulationError
+from ._grid import MAX_STEPS, TimeGrid, sample_grid  # noqa: F401  (MAX_STEPS, sample_grid: public here)
 from ._kernels import heading
-from ._numbers import byte_size, bytes_text, describe, finite_array
+from ._memory import (  # noqa: F401  (public here)
+    CHUNK_STEPS,
+    LONG_RUN_STEPS,
+    REF_WIDTH,
+    RunSize,
+    _size,
+    available_memory,
+    estimate_run,
+    scenario_size,
+)
+from ._numbers import describe, finite_array
 from ._rk4 import rk4_step
 from .controllers import Controller
 from .hardware import ControlSettings, Hardware, Limits, SensorNoise
@@ -45,8 +54,6 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-#: Stage times evaluated per batch of reference computations in ``rk4``.
-CHUNK_STEPS = 2048
 
 
 @dataclass(frozen=True)
@@ -135,156 +142,6 @@ class SimulationResult:
 
 
 _POSE_SIGNALS = frozenset({"x", "y", "theta", "x_d", "y_d", "e1", "e2", "limit_ratio", "pole_scale"})
-
-
-#: Columns assumed for a reference row (the built-in laws use 10 and 14).
-REF_WIDTH = 16
-#: Runs with more steps than this print a notice before they start (CLI).
-LONG_RUN_STEPS = 10**7
-
-
-@dataclass(frozen=True)
-class RunSize:
-    """What a run will allocate, estimated before it allocates anything (see :func:`estimate_run`).
-
-    Attributes
-    ----------
-    steps, samples, control_samples, robots : int
-        Integration steps, output samples, control samples (0 for
-        continuous control) and robots in the batch.
-    nbytes : int
-        Estimated peak memory of :func:`simulate`, bytes.
-    key : str
-        The setting whose array dominates the estimate: ``sample_dt``
-        (output samples), ``dt`` (reference chunks, which grow with
-        ``sample_dt / dt``) or ``control.rate`` (control records).
-    """
-
-    steps: int
-    samples: int
-    control_samples: int
-    robots: int
-    nbytes: int
-    key: str
-
-    def describe(self) -> str:
-        """``"1e+08 steps, 10000001 samples x 1 robot, about 2.1 GiB"``."""
-        return (f"{self.steps:.3g} steps, {self.samples} samples x {self.robots} robot{'s' * (self.robots != 1)}, "
-                f"about {bytes_text(self.nbytes)}")  # fmt: skip
-
-    def check(self, max_memory: Any = None) -> None:
-        """Raise :class:`ResourceError` if the estimate exceeds ``max_memory`` (default: the memory available).
-
-        ``max_memory`` is a byte count or a text such as ``"2GiB"``; when it is
-        given it replaces the machine's available memory as the limit.
-        """
-        if max_memory is not None:
-            limit = byte_size(max_memory, "max_memory")
-            what = f"the {bytes_text(limit)} allowed (max_memory, --max-memory)"
-        else:
-            limit = available_memory()
-            what = f"the {bytes_text(limit)} of memory available now" if limit is not None else ""
-        if limit is None or self.nbytes <= limit:
-            return
-        fix = {"sample_dt": "raise `sample_dt` or shorten `duration`", "dt": "raise `dt` or lower `sample_dt`",
-               "control.rate": "lower `control.rate` or shorten `duration`",
-               "fps": "lower `fps` (or leave out the GIF) or shorten `duration`"}[self.key]  # fmt: skip
-        if self.robots > 1:
-            fix += ", or simulate fewer robots at once"
-        raise ResourceError(self.key, f"the run needs {self.describe()}, more than {what}: {fix}.")
-
-
-def _size(plant, controller, steps, stride, batch, sampled, control, dt, extra=(0, {})) -> RunSize:
-    """The :class:`RunSize` of a :func:`simulate` call; ``extra``: a stepped plant's own memory."""
-    sub = 1
-    if sampled:
-        sub = control_grid(control.period, dt)[1]
-    return estimate_run(
-        steps=steps, stride=stride, robots=math.prod(batch), n_state=plant.n_state + controller.n_state,
-        n_input=len(controller.input_names), sampled=sampled, control_steps=sub, extra_per_sample=extra[0],
-        extra=extra[1],
-    )  # fmt: skip
-
-
-def scenario_size(scenario: Any) -> RunSize:
-    """The :class:`RunSize` of ``scenario.simulate()`` on the model plant (one robot), without running it."""
-    steps, stride = sample_grid(scenario.duration, scenario.dt, scenario.sample_dt)
-    sampled = scenario.control.rate is not None or scenario.sensors.active or scenario.limits.active
-    return _size(scenario.plant(), scenario.controller(), steps, stride, (), sampled, scenario.control, scenario.dt)
-
-
-def available_memory() -> int | None:
-    """Bytes of memory available now: ``MemAvailable`` of /proc/meminfo, else free pages; ``None`` if unknown."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        import os
-
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (AttributeError, ValueError, OSError):
-        return None
-
-
-def estimate_run(
-    *,
-    steps: int,
-    stride: int,
-    robots: int,
-    n_state: int,
-    n_input: int,
-    sampled: bool,
-    control_steps: int = 1,
-    extra_per_sample: int = 0,
-    extra: Mapping[str, int] | None = None,
-) -> RunSize:
-    """Estimate the peak memory of a run from its grid, before allocating (calibrated on the built-ins).
-
-    Per output sample: the states, the commands and about ``REF_WIDTH``
-    signals per robot, and a reference row; per reference chunk of
-    the continuous loop (at least 2048 steps, a whole number of samples):
-    two chunks of ``2 * chunk + 1`` rows alive and their temporaries; per
-    control sample of a sampled loop: the noise, measurement, command and
-    limit records per robot and a reference row (as Python floats for one
-    robot). Measured peaks of the built-in laws are 0.7 to 0.95 of this.
-
-    Parameters
-    ----------
-    steps, stride : int
-        From :func:`sample_grid`.
-    robots : int
-        Robots in the batch.
-    n_state : int
-        Plant plus controller state components.
-    n_input : int
-        Plant inputs.
-    sampled : bool
-        Sampled-data loop (records per control sample) or continuous ``rk4``.
-    control_steps : int
-        Integration steps per control sample.
-    extra_per_sample : int
-        Further bytes per output sample (e.g. a MuJoCo body's records).
-    extra : mapping of str to int, optional
-        Further bytes by the setting they grow with (e.g. ``{"fps": ...}``
-        for the frames of a GIF).
-    """
-    samples = steps // stride + 1
-    per_sample = 8 * (robots * (n_state + n_input + REF_WIDTH) + REF_WIDTH + 1) + extra_per_sample
-    parts = {"sample_dt": samples * per_sample}
-    n_ctrl = -(-steps // control_steps) if sampled else 0
-    if sampled:
-        per_ctrl = 8 * robots * (2 * n_state + n_input + 2) + 8 * REF_WIDTH * (5 if robots == 1 else 1)
-        parts["control.rate"] = n_ctrl * per_ctrl
-    else:
-        chunk = min(steps, max(1, CHUNK_STEPS // stride) * stride)
-        parts["dt"] = int(3.5 * 8 * (2 * chunk + 1) * REF_WIDTH)
-    parts.update(extra or {})
-    return RunSize(steps=steps, samples=samples, control_samples=n_ctrl, robots=robots,
-                   nbytes=sum(parts.values()), key=max(parts, key=parts.get))  # fmt: skip
 
 
 def _closed_loop(plant: Plant, controller: Controller, ny: int) -> Callable[[Array, Array], Array]:
@@ -456,7 +313,7 @@ def simulate(
     plant: Plant,
     controller: Controller,
     y0: ArrayLike,
-    c0: ArrayLike,
+    c0: ArrayLike | None = None,
     *,
     duration: float,
     dt: float = 1e-3,
@@ -491,8 +348,9 @@ def simulate(
     controller : Controller
     y0 : array_like, shape (..., n_plant_state)
         Initial plant state.
-    c0 : array_like, shape (..., n_controller_state)
-        Initial controller state; broadcast against ``y0``.
+    c0 : array_like, shape (..., n_controller_state), optional
+        Initial controller state; broadcast against ``y0``; default
+        ``controller.initial_state(y0, t0)``.
     duration : float
         Simulated time, s.
     dt : float
@@ -547,7 +405,7 @@ def simulate(
     """
     from ._sampled import SteppedPlant
 
-    y0, c0, batch = _entry_checks(plant, controller, y0, c0)
+    y0, c0, batch = _entry_checks(plant, controller, y0, c0, float(t0))
     if method not in METHODS:
         raise ScenarioError("method", f"must be one of {sorted(METHODS)}; got {method!r}.")
     hardware = _hardware(hardware, control, sensors, limits, geometry)
@@ -557,9 +415,10 @@ def simulate(
         what = f"the {plant.method} plant steps itself" if stepped else "sampled control uses 'rk4'"
         raise ScenarioError("method", f"{method!r} integrates continuous control only; {what}.")
     sample_dt = dt if sample_dt is None else sample_dt
-    steps, stride = sample_grid(duration, dt, sample_dt)
+    grid = TimeGrid(duration, dt, sample_dt, hardware.control.period if sampled else None)
+    steps, stride = grid.steps, grid.stride
     extra = plant.extra_bytes(steps, float(dt)) if stepped else (0, {})
-    _size(plant, controller, steps, stride, batch, sampled, hardware.control, float(dt), extra).check(max_memory)
+    _size(plant, controller, grid, batch, sampled, extra).check(max_memory)
     start = time.perf_counter()
     info: dict[str, Any] = {"sampled": sampled}
     if sampled:
@@ -567,8 +426,8 @@ def simulate(
 
         stepper = plant.stepper(y0, batch=batch, dt=float(dt)) if stepped else ModelStepper(plant, y0, batch)
         rec = run_sampled(
-            stepper, controller, c0, t0=float(t0), dt=float(dt), steps=steps, stride=stride, hardware=hardware,
-            model=model_of(plant), u0=None if u0 is None else np.asarray(u0, dtype=float),
+            stepper, controller, c0, t0=float(t0), grid=grid, hardware=hardware, model=model_of(plant),
+            u0=None if u0 is None else np.asarray(u0, dtype=float),
         )  # fmt: skip
         traj_y, traj_c, n_rhs = rec.y, rec.c, (rec.n_steps if stepped else 4 * steps)
         engine = plant.method if stepped else "numpy"  # the sampled loop runs in Python
@@ -627,7 +486,9 @@ def _hardware(hardware, control, sensors, limits, geometry) -> Hardware:
     return hardware
 
 
-def _entry_checks(plant: Plant, controller: Controller, y0: ArrayLike, c0: ArrayLike) -> tuple[Array, Array, tuple]:
+def _entry_checks(
+    plant: Plant, controller: Controller, y0: ArrayLike, c0: ArrayLike | None, t0: float = 0.0
+) -> tuple[Array, Array, tuple]:
     """``(y0, c0, batch)``: the initial states as float arrays and their batch shape, once the pair fits.
 
     :func:`simulate`'s checks of its arguments, before any work.
@@ -654,6 +515,8 @@ def _entry_checks(plant: Plant, controller: Controller, y0: ArrayLike, c0: Array
         )  # fmt: skip
     model = model_of(plant)
     y0 = finite_array(y0, "y0", plant.n_state, f"the {model} model" if model else type(plant).__name__)
+    if c0 is None:
+        c0 = controller.initial_state(y0, t0)
     c0 = finite_array(c0, "c0", controller.n_state, type(controller).__name__)
     try:
         batch = np.broadcast_shapes(y0.shape[:-1], c0.shape[:-1])

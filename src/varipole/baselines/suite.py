@@ -20,8 +20,8 @@ FlatnessController = KinematicFlatnessController | DynamicFlatnessController
 # --- the suite --------------------------------------------------------------------------------
 
 
-def baseline_suite(scenario: Scenario, *, rule: str = "initial") -> dict[str, tuple[Controller, Array]]:
-    """Every kernel baseline for a scenario, tuned by the documented rules, with its ``c0``.
+def baseline_suite(scenario: Scenario, *, rule: str = "initial") -> dict[str, Controller]:
+    """Every kernel baseline for a scenario, tuned by the documented rules.
 
     The constant poles follow ``rule`` over ``[0, duration]``
     (:func:`constant_pole_controller`); their :class:`Bandwidth` (of the
@@ -36,24 +36,24 @@ def baseline_suite(scenario: Scenario, *, rule: str = "initial") -> dict[str, tu
 
     Returns
     -------
-    dict of str to (Controller, ndarray)
+    dict of str to Controller
         ``"variable-poles"`` (the scenario's law), ``"constant-poles"``, and
         ``"kanayama"``, ``"ltv-lqr"`` (kinematic) or ``"fierro-lewis"``,
-        ``"ltv-lqr"`` (dynamic), each with its initial internal state.
+        ``"ltv-lqr"`` (dynamic). The two flatness laws start from the
+        scenario's ``[initial]`` internal state (``scenario.initial_state()``),
+        the others have none (``controller.initial_state(y0)`` is empty).
     """
     horizon = (0.0, scenario.duration)
     flat = cast(FlatnessController, scenario.controller())
-    _, c0 = scenario.initial_state()
     const = constant_pole_controller(flat, rule=rule, horizon=horizon)
     band = Bandwidth.of(const.poles_x, nominal_speed(scenario.trajectory, *horizon))  # type: ignore[arg-type]
-    none = np.zeros(0)
-    suite: dict[str, tuple[Controller, Array]] = {"variable-poles": (flat, c0), "constant-poles": (const, c0)}
+    suite: dict[str, Controller] = {"variable-poles": flat, "constant-poles": const}
     traj = scenario.trajectory
     if scenario.model == "kinematic":
-        suite["kanayama"] = (KanayamaController(traj, KanayamaGains.matched(band)), none)
-        suite["ltv-lqr"] = (KinematicLTVLQRController(traj, LQRWeights.matched("kinematic", band)), none)
+        suite["kanayama"] = KanayamaController(traj, KanayamaGains.matched(band))
+        suite["ltv-lqr"] = KinematicLTVLQRController(traj, LQRWeights.matched("kinematic", band))
     else:
         params = scenario.robot
-        suite["fierro-lewis"] = (FierroLewisController(traj, FierroLewisGains.matched(band), params=params), none)
-        suite["ltv-lqr"] = (DynamicLTVLQRController(traj, LQRWeights.matched("dynamic", band), params=params), none)
+        suite["fierro-lewis"] = FierroLewisController(traj, FierroLewisGains.matched(band), params=params)
+        suite["ltv-lqr"] = DynamicLTVLQRController(traj, LQRWeights.matched("dynamic", band), params=params)
     return suite

@@ -201,7 +201,7 @@ def _run_task(task: _Task) -> list[RunResult]:
 
 
 def _run_one(
-    task: _Task, base: Scenario, suite: Mapping[str, tuple[Controller, Array]], cond: Condition
+    task: _Task, base: Scenario, suite: Mapping[str, Controller], cond: Condition
 ) -> RunResult:
     key = (task.trajectory.name, task.model, cond.name, task.controller, task.rule)
     duration = base.duration
@@ -210,9 +210,9 @@ def _run_one(
     try:
         sc = cond.apply(task.trajectory, base, seed=task.seed)
         limits = asdict(sc.limits) if sc.limits.active else None
-        ctrl, c0 = _controller(base, suite, task.controller, limits)
+        ctrl = _controller(base, suite, task.controller, limits)
         y0, c_flat = sc.initial_state()
-        c0 = c_flat if ctrl.n_state else c0
+        c0 = c_flat if ctrl.n_state else ctrl.initial_state(y0)
         control, sample_dt = sc.control, sc.sample_dt
         if task.controller == "nmpc":
             control = replace(control, rate=MPC_RATE)

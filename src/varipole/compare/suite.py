@@ -362,9 +362,9 @@ def _bandwidth(base: Scenario, constant: Controller) -> Bandwidth:
 
 
 def _controller(
-    base: Scenario, suite: Mapping[str, tuple[Controller, Array]], key: str, limits: Mapping[str, float] | None
-) -> tuple[Controller, Array]:
-    """Controller ``key`` of ``suite`` (:func:`~varipole.baselines.baseline_suite` of ``base``), with its ``c0``.
+    base: Scenario, suite: Mapping[str, Controller], key: str, limits: Mapping[str, float] | None
+) -> Controller:
+    """Controller ``key`` of ``suite`` (:func:`~varipole.baselines.baseline_suite` of ``base``).
 
     The NMPC is tuned as the suite's LTV-LQR, and knows the actuator limits
     as a box on its inputs: ``|tau| <=`` the torque limit (dynamic);
@@ -373,7 +373,7 @@ def _controller(
     """
     if key != "nmpc":
         return suite[key]
-    band = _bandwidth(base, suite["constant-poles"][0])
+    band = _bandwidth(base, suite["constant-poles"])
     bounds = None
     if limits:
         if base.model == "dynamic":
@@ -382,19 +382,19 @@ def _controller(
             rim = base.robot.wheel_radius * limits["wheel_speed"]
             bounds = (rim, rim / base.robot.half_track)
     settings = MPCSettings(LQRWeights.matched(base.model, band), rate=MPC_RATE, max_input=bounds)
-    return NMPCController(base.trajectory, settings, params=base.robot), np.zeros(0)
+    return NMPCController(base.trajectory, settings, params=base.robot)
 
 
 def tuning(base: Scenario, rule: str) -> dict[str, Any]:
     """The tuning of every baseline for a nominal scenario and rule, for the record."""
     suite = baseline_suite(base, rule=rule)
-    const = suite["constant-poles"][0]
+    const = suite["constant-poles"]
     band = _bandwidth(base, const)
     out: dict[str, Any] = {
         "bandwidth": {"frequency": band.frequency, "speed": band.speed, "inner": band.inner},
         "constant_poles": [[z.real, z.imag] for z in const.poles_x.coeffs[:, 0]],  # type: ignore[attr-defined]
     }
-    for key, (ctrl, _) in suite.items():
+    for key, ctrl in suite.items():
         if hasattr(ctrl, "gains"):
             out[key] = asdict(ctrl.gains)  # type: ignore[attr-defined]
         elif hasattr(ctrl, "weights"):
