@@ -106,7 +106,7 @@ def test_the_hardware_bundle_is_the_four_keywords(kinematic_50hz):
     y0, c0 = sc.initial_state()
     a = simulate(sc.plant(), sc.controller(), y0, c0, duration=1.0, hardware=sc.hardware)
     b = simulate(sc.plant(), sc.controller(), y0, c0, duration=1.0, control=sc.control, sensors=sc.sensors,
-                 limits=sc.limits, geometry=sc.robot)
+                 limits=sc.limits)
     np.testing.assert_array_equal(a.y, b.y)
     np.testing.assert_array_equal(a.u, b.u)
 
@@ -145,3 +145,16 @@ def test_an_unknown_model_is_refused_naming_the_field():
         model_named("wheeled")
     with pytest.raises(ScenarioError, match=r"^`plant.model`: must be one of .*; got int 3\.$"):
         model_named(3, "plant.model")
+
+
+def test_limits_are_enforced_with_the_robot_the_controller_believes_in():
+    sc = scenarios.builtin("paper-dynamic-limits")
+    robot = replace(sc.robot, mass=1.3 * sc.robot.mass, inertia=1.2 * sc.robot.inertia)
+    ctrl = sc.controller().__class__(sc.trajectory, sc.poles_x, sc.poles_y, params=robot)
+    y0, c0 = sc.initial_state()
+    run = dict(duration=2.0, dt=sc.dt)
+    implied = simulate(sc.plant(), ctrl, y0, c0, control=sc.control, limits=sc.limits, **run)
+    named = simulate(sc.plant(), ctrl, y0, c0, hardware=Hardware(sc.control, limits=sc.limits, robot=robot), **run)
+    other = simulate(sc.plant(), ctrl, y0, c0, hardware=Hardware(sc.control, limits=sc.limits), **run)
+    np.testing.assert_array_equal(implied.u, named.u)
+    assert np.abs(implied.u - other.u).max() > 1e-6  # the robot used matters, so the default was the belief

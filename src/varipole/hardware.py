@@ -194,7 +194,7 @@ class Hardware:
         if self.robot is None:
             object.__setattr__(self, "robot", RobotParams())
         elif not isinstance(self.robot, RobotParams):
-            raise ScenarioError("geometry", f"must be a RobotParams; got {type(self.robot).__name__}.")
+            raise ScenarioError("robot", f"must be a RobotParams; got {type(self.robot).__name__}.")
 
     @property
     def sampled(self) -> bool:

@@ -324,7 +324,6 @@ def simulate(
     control: ControlSettings | None = None,
     sensors: SensorNoise | None = None,
     limits: Limits | None = None,
-    geometry: RobotParams | None = None,
     hardware: Hardware | None = None,
     u0: ArrayLike | None = None,
     max_memory: int | str | None = None,
@@ -369,12 +368,12 @@ def simulate(
         Measurement noise; the seed used is recorded in ``result.info["seed"]``.
     limits : Limits, optional
         Actuator limits.
-    geometry : RobotParams, optional
-        Wheel geometry (and the controller's model) used to enforce the
-        limits; default ``RobotParams()``.
     hardware : Hardware, optional
-        ``control``, ``sensors``, ``limits`` and ``geometry`` as one bundle
-        (:class:`~varipole.hardware.Hardware`), instead of those four.
+        ``control``, ``sensors`` and ``limits`` as one bundle
+        (:class:`~varipole.hardware.Hardware`), instead of those three, with
+        the robot whose wheel geometry (and, dynamic model, whose model)
+        the limits are enforced with: default the controller's ``params``
+        (the robot it believes in), else ``RobotParams()``.
     u0 : array_like, shape (..., n_input), optional
         Sampled runs: the command applied before the first sample, from
         which acceleration limits count (a robot already moving); default
@@ -408,7 +407,7 @@ def simulate(
     y0, c0, batch = _entry_checks(plant, controller, y0, c0, float(t0))
     if method not in METHODS:
         raise ScenarioError("method", f"must be one of {sorted(METHODS)}; got {method!r}.")
-    hardware = _hardware(hardware, control, sensors, limits, geometry)
+    hardware = _hardware(hardware, control, sensors, limits, controller)
     stepped = isinstance(plant, SteppedPlant)
     sampled = hardware.sampled or stepped
     if sampled and method != "rk4":
@@ -473,14 +472,18 @@ def simulate(
     )
 
 
-def _hardware(hardware, control, sensors, limits, geometry) -> Hardware:
-    """The one :class:`Hardware` bundle of a :func:`simulate` call, from ``hardware=`` or its four parts."""
+def _hardware(hardware, control, sensors, limits, controller) -> Hardware:
+    """The one :class:`Hardware` bundle of a :func:`simulate` call, from ``hardware=`` or its three parts.
+
+    The robot is the controller's belief (its ``params``) unless the bundle names one.
+    """
     if hardware is None:
-        return Hardware(control or ControlSettings(), sensors or SensorNoise(), limits or Limits(), geometry)
+        believed = getattr(controller, "params", None)
+        robot = believed if isinstance(believed, RobotParams) else None
+        return Hardware(control or ControlSettings(), sensors or SensorNoise(), limits or Limits(), robot)
     if not isinstance(hardware, Hardware):
         raise ScenarioError("hardware", f"must be a varipole.hardware.Hardware; got {describe(hardware)}.")
-    given = [k for k, v in (("control", control), ("sensors", sensors), ("limits", limits), ("geometry", geometry))
-             if v is not None]  # fmt: skip
+    given = [k for k, v in (("control", control), ("sensors", sensors), ("limits", limits)) if v is not None]
     if given:
         raise ScenarioError("hardware", f"give either `hardware` or {', '.join(f'`{k}`' for k in given)}, not both.")
     return hardware

@@ -132,8 +132,7 @@ def simulate_mujoco(
                         onboard=scenario.robot, initial_twist=twist, frames=frames)  # fmt: skip
     result = simulate(
         plant, controller, y0, c0, duration=scenario.duration, dt=scenario.dt, sample_dt=scenario.sample_dt,
-        control=scenario.control, sensors=scenario.sensors, limits=scenario.limits, geometry=scenario.robot,
-        max_memory=max_memory,
+        hardware=scenario.hardware, max_memory=max_memory,
     )  # fmt: skip
     if frames is not None:
         frames.write()
