@@ -369,6 +369,102 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+#: The identification API's argument names and the options that set them.
+_IDENTIFY_OPTIONS = {"window": "--window", "torque_limit": "--torque-limit", "wheel_torque": "--torque-limit",
+                     "wheel_radius": "--wheel-radius", "half_track": "--half-track", "floor.width": "--floor",
+                     "floor.depth": "--floor", "max_speed": "--max-speed", "wheel_speed": "--wheel-speed",
+                     "duration": "--duration", "rate": "--rate", "noise": "--noise",
+                     "condition_target": "--condition-target", "floor": "--floor"}  # fmt: skip
+
+
+def _as_options(message: str) -> str:
+    """A message of the identification API with its leading argument name spelled as the option."""
+    for name, option in _IDENTIFY_OPTIONS.items():
+        if message.startswith(f"`{name}`"):
+            return f"`{option}`" + message[len(name) + 2 :]
+    return message
+
+
+def _cmd_identify(args: argparse.Namespace) -> int:
+    """``varipole identify DATA`` (fit m, d, I) or ``varipole identify --plan`` (an excitation scenario)."""
+    from . import identify as ident
+
+    if args.plan:
+        return _cmd_identify_plan(args, ident)
+    if args.data is None:
+        raise _BadInput("`DATA`: give a finished run's folder or a CSV file to identify, or --plan for an excitation.")
+    try:
+        drive, known = ident.read_drive(args.data, torque_hold=args.torque_hold)
+        lengths = {}
+        for option, key in (("--wheel-radius", "wheel_radius"), ("--half-track", "half_track")):
+            value = getattr(args, key) if getattr(args, key) is not None else known.get(key)
+            if value is None:
+                raise _BadInput(f"`{option}`: is required for a CSV file (the fit takes r and b as measured), in m.")
+            lengths[key] = value
+        limit = args.torque_limit if args.torque_limit is not None else known.get("wheel_torque")
+        result = ident.identify(drive, **lengths, torque_limit=limit, window=args.window, friction=args.friction)
+    except VaripoleError as exc:  # bad data: one line naming the column or option
+        raise _BadInput(_as_options(str(exc))) from None
+    stem = Path(args.data.rstrip("/")).name
+    stem = stem[: -len(".csv")] if stem.endswith(".csv") else stem
+    out = _out_folder(args, Path("varipole-out") / f"identify-{stem or 'data'}", [args.data])
+    with out:
+        check_signals()
+        with _writing(out):
+            ident.write_identification(out, result, figures=not args.no_plots)
+    for text in result.warnings:
+        _warn(text)
+    rows = [(name, f"{e.value:.6g} ± {e.std_error:.2g} {e.unit}  (95 %: {e.low:.6g} .. {e.high:.6g})")
+            for name, e in (("mass m", result.mass), ("com offset d", result.com_offset), ("inertia I", result.inertia))]  # fmt: skip
+    rows += [
+        ("data", f"{drive.n} samples at {drive.rate:.4g} Hz, {drive.duration:.4g} s; window {result.window_s:.3g} s"
+                 f"; {result.saturated} saturated samples, {result.excluded} windows excluded"),
+        ("excitation", result.verdict),
+        ("consistency", f"chi-square {result.consistency[0]:.3g}, p = {result.consistency[1]:.2g}"),
+        ("written to", out.shown),
+    ]  # fmt: skip
+    _print_rows(rows)
+    print()
+    print(ident.robot_toml(result), end="")
+    return EXIT_OK
+
+
+def _cmd_identify_plan(args: argparse.Namespace, ident) -> int:  # noqa: ANN001
+    from .models import RobotParams
+
+    robot = _load(args.robot, "`--robot`").robot if args.robot else RobotParams()
+    if args.data is not None:
+        raise _BadInput(f"`--plan`: plans a drive; it takes no DATA (got {args.data!r}).")
+    try:
+        from dataclasses import replace
+
+        robot = replace(robot, **{k: getattr(args, k) for k in ("wheel_radius", "half_track") if getattr(args, k) is not None})
+        plan = ident.plan_excitation(
+            robot=robot, floor=tuple(args.floor), max_speed=args.max_speed, wheel_torque=args.torque_limit,
+            wheel_speed=args.wheel_speed, duration=args.duration, rate=args.rate, noise=args.noise,
+            condition_target=args.condition_target, name=args.name,
+        )  # fmt: skip
+    except VaripoleError as exc:
+        raise _BadInput(_as_options(str(exc))) from None
+    out = _out_folder(args, Path("varipole-out") / f"plan-{args.name}", [args.robot] if args.robot else [])
+    with out:
+        check_signals()
+        with _writing(out):
+            ident.write_plan(out, plan)
+    pred = plan.predicted
+    rows = [
+        ("scenario", f"{Path(out.shown) / (args.name + '.toml')} (drive it: `varipole run` it, or reference.csv)"),
+        ("drive", plan.scenario["description"]),
+        ("peaks", ", ".join(f"{k} {v:.3g}" for k, v in plan.peaks.items())),
+        ("condition number", f"{pred.condition_number:.3g} (target <= {args.condition_target:g})"),
+        ("predicted std errors", ", ".join(f"{e.name} {100 * e.std_error / abs(e.value):.2g} %" for e in pred.estimates)
+                                 + f" (noise {100 * args.noise:g} % of the RMS speeds)"),
+        ("written to", out.shown),
+    ]  # fmt: skip
+    _print_rows(rows)
+    return EXIT_OK
+
+
 _OUT_HELP = ("output folder (default ./varipole-out/{}); replaced whole if varipole wrote it, "
              "a non-empty folder it did not write is refused")  # fmt: skip
 _OVERWRITE_HELP = ("replace the --out folder even if varipole did not write it or it was changed since "
@@ -437,6 +533,41 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--jobs", metavar="N", help="worker processes (default: the number of CPUs)")
     c.add_argument("--no-plots", action="store_true", help="skip the figures")
     c.set_defaults(func=_cmd_compare)
+
+    i = sub.add_parser(
+        "identify", help="identify the robot's mass, inertia and centre-of-mass offset from a recorded drive",
+        description="Fit m, d, I (r and b given) to a finished run's folder or a CSV (t, v, omega, tau_r, tau_l); "
+        "write robot.toml (a [robot] table), identify.json and figures/accelerations.*. With --plan, write "
+        "an excitation scenario instead.",
+    )  # fmt: skip
+    i.add_argument("data", metavar="DATA", nargs="?", help="a `varipole run` output folder or a CSV file")
+    i.add_argument("--wheel-radius", type=float, metavar="R", help="r, m (default: the run's; required for a CSV)")
+    i.add_argument("--half-track", type=float, metavar="B", help="b, m (default: the run's; required for a CSV)")
+    i.add_argument("--torque-limit", type=float, metavar="T",
+                   help="wheel torque limit, N m: saturated samples are excluded (default: the run's [limits]); "
+                        "with --plan, the limit to plan within")  # fmt: skip
+    i.add_argument("--window", type=int, metavar="N", help="differentiator window, odd samples (default: chosen)")
+    i.add_argument("--friction", choices=("none", "contact"), default="none",
+                   help="also fit a dragging contact's friction (default none: the paper's model)")  # fmt: skip
+    i.add_argument("--torque-hold", choices=("zoh", "linear"),
+                   help="torques held between samples (zoh) or continuous (default: zoh, or the run's)")  # fmt: skip
+    i.add_argument("--plan", action="store_true", help="plan an excitation drive: write a scenario for `varipole run`")
+    i.add_argument("--floor", type=float, nargs=2, metavar=("W", "D"), default=(3.0, 3.0),
+                   help="--plan: free floor width and depth, m, centred on the start (default 3 3)")  # fmt: skip
+    i.add_argument("--max-speed", type=float, default=1.0, metavar="V", help="--plan: largest speed, m/s (default 1)")
+    i.add_argument("--wheel-speed", type=float, metavar="W", help="--plan: wheel speed limit, rad/s")
+    i.add_argument("--duration", type=float, default=30.0, metavar="T", help="--plan: drive length, s (default 30)")
+    i.add_argument("--rate", type=float, default=50.0, metavar="HZ", help="--plan: control and recording rate (default 50)")
+    i.add_argument("--noise", type=float, default=0.01, metavar="F",
+                   help="--plan: expected speed noise as a fraction of the RMS speeds (default 0.01)")  # fmt: skip
+    i.add_argument("--condition-target", type=float, default=20.0, metavar="C",
+                   help="--plan: largest acceptable condition number (default 20)")  # fmt: skip
+    i.add_argument("--robot", metavar="SCENARIO", help="--plan: take the nominal [robot] from this scenario")
+    i.add_argument("--name", default="excitation", help="--plan: the scenario's name (default excitation)")
+    i.add_argument("--out", metavar="DIR", help=_OUT_HELP.format("identify-<DATA>, or plan-<name> with --plan"))
+    i.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
+    i.add_argument("--no-plots", action="store_true", help="skip the figure")
+    i.set_defaults(func=_cmd_identify)
     return p
 
 

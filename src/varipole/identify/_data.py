@@ -1,0 +1,272 @@
+"""A recorded drive: the time series identification reads, checked once when built.
+
+A :class:`Drive` holds the samples ``t, v, omega, tau_r, tau_l`` of one
+robot (and, if recorded, the pose), evenly spaced in time. Building one
+checks every rule the fit relies on and names the column that breaks it:
+non-finite values, time that does not increase strictly or is not evenly
+spaced, too few samples. :func:`read_drive` reads a finished ``varipole run``
+folder (its ``trajectory.csv`` and ``summary.json``) or a CSV file.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .._errors import ScenarioError
+from .._numbers import real
+
+__all__ = ["Drive", "read_drive", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "MIN_SAMPLES", "MIN_DURATION", "TORQUE_HOLDS"]
+
+Array = NDArray[np.float64]
+
+#: Columns a drive must have, in SI units: s, m/s, rad/s, N m, N m.
+REQUIRED_COLUMNS = ("t", "v", "omega", "tau_r", "tau_l")
+#: Columns read when present (the pose, m, m, rad); not used by the fit.
+OPTIONAL_COLUMNS = ("x", "y", "theta")
+#: Fewest samples, and shortest duration (s), of a drive that can be identified.
+MIN_SAMPLES = 100
+MIN_DURATION = 5.0
+#: How the recorded torques relate to the applied ones between samples: ``"zoh"``
+#: (each value held until the next sample, as a digital controller does) or
+#: ``"linear"`` (a continuous signal, integrated by the trapezoid rule).
+TORQUE_HOLDS = ("zoh", "linear")
+#: Largest relative deviation of a time step from the median step.
+STEP_TOLERANCE = 1e-6
+#: Largest CSV read, bytes (a 30 s drive at 1 kHz is about 10 MB).
+MAX_CSV_SIZE = 200_000_000
+
+
+@dataclass(frozen=True, eq=False)
+class Drive:
+    """One recorded drive of a differential-drive robot, evenly sampled.
+
+    Parameters
+    ----------
+    t : array_like, shape (n,)
+        Sample times, s; strictly increasing with a constant step.
+    v, omega : array_like, shape (n,)
+        Measured forward speed of the axle centre (m/s) and turning rate
+        (rad/s, counter-clockwise positive).
+    tau_r, tau_l : array_like, shape (n,)
+        Wheel torques applied (right, left), N m; ``tau_r > tau_l`` turns
+        counter-clockwise.
+    pose : array_like, shape (n, 3), optional
+        ``(x, y, theta)`` if recorded.
+    torque_hold : {"zoh", "linear"}
+        See :data:`TORQUE_HOLDS`.
+    source : str
+        Where the data came from, for messages and the report.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the column: a wrong shape, a non-finite value (its row and
+        time), time not strictly increasing or not evenly spaced, fewer than
+        :data:`MIN_SAMPLES` samples or shorter than :data:`MIN_DURATION`.
+    """
+
+    t: Array
+    v: Array
+    omega: Array
+    tau_r: Array
+    tau_l: Array
+    pose: Array | None = None
+    torque_hold: str = "zoh"
+    source: str = "arrays"
+
+    def __post_init__(self) -> None:
+        columns = {name: getattr(self, name) for name in REQUIRED_COLUMNS}
+        n = None
+        for name, value in columns.items():
+            try:
+                arr = np.array(value, dtype=float)
+            except (TypeError, ValueError):
+                raise ScenarioError(name, "must be an array of numbers.") from None
+            if arr.ndim != 1:
+                raise ScenarioError(name, f"must be 1-D (one robot); got shape {arr.shape}.")
+            if n is not None and arr.size != n:
+                raise ScenarioError(name, f"must have as many samples as `t` ({n}); got {arr.size}.")
+            n = arr.size
+            object.__setattr__(self, name, arr)
+        if self.pose is not None:
+            pose = np.array(self.pose, dtype=float)
+            if pose.shape != (n, 3):
+                raise ScenarioError("pose", f"must have shape ({n}, 3): x, y, theta; got {pose.shape}.")
+            object.__setattr__(self, "pose", pose)
+        if self.torque_hold not in TORQUE_HOLDS:
+            raise ScenarioError("torque_hold", f"must be one of {', '.join(map(repr, TORQUE_HOLDS))}; "
+                                f"got {self.torque_hold!r}.")  # fmt: skip
+        t = self.t
+        for name in REQUIRED_COLUMNS:
+            bad = ~np.isfinite(getattr(self, name))
+            if bad.any():
+                i = int(np.argmax(bad))
+                when = f" (t = {t[i]:.6g} s)" if name != "t" and math.isfinite(t[i]) else ""
+                raise ScenarioError(name, f"must be finite; row {i}{when} is {getattr(self, name)[i]!r}.")
+        if n < MIN_SAMPLES:
+            raise ScenarioError("t", f"the drive is too short: at least {MIN_SAMPLES} samples are needed; got {n}.")
+        step = np.diff(t)
+        if not (step > 0).all():
+            i = int(np.argmax(~(step > 0)))
+            raise ScenarioError("t", f"must increase strictly; row {i + 1} (t = {t[i + 1]:.9g} s) does not come "
+                                f"after row {i} (t = {t[i]:.9g} s).")  # fmt: skip
+        dt = float(np.median(step))
+        off = np.abs(step - dt) > STEP_TOLERANCE * dt + 1e-12
+        if off.any():
+            i = int(np.argmax(off))
+            raise ScenarioError("t", f"must be evenly spaced (the differentiator needs a constant step); the median "
+                                f"step is {dt:.6g} s but row {i + 1} comes {step[i]:.6g} s after row {i}. "
+                                "Resample the recording to a constant rate first.")  # fmt: skip
+        if t[-1] - t[0] < MIN_DURATION:
+            raise ScenarioError("t", f"the drive is too short: at least {MIN_DURATION:g} s are needed; "
+                                f"got {t[-1] - t[0]:.6g} s.")  # fmt: skip
+
+    @property
+    def n(self) -> int:
+        """Number of samples."""
+        return int(self.t.size)
+
+    @property
+    def dt(self) -> float:
+        """The sample step, s."""
+        return float((self.t[-1] - self.t[0]) / (self.t.size - 1))
+
+    @property
+    def rate(self) -> float:
+        """Samples per second, Hz."""
+        return 1.0 / self.dt
+
+    @property
+    def duration(self) -> float:
+        """Time covered, s."""
+        return float(self.t[-1] - self.t[0])
+
+    def with_noise(self, *, v: float, omega: float, seed: int) -> Drive:
+        """A copy with seeded Gaussian noise of standard deviations ``v`` (m/s), ``omega`` (rad/s) added to the speeds."""
+        rng = np.random.default_rng(seed)
+        return Drive(self.t, self.v + v * rng.standard_normal(self.n), self.omega + omega * rng.standard_normal(self.n),
+                     self.tau_r, self.tau_l, pose=self.pose, torque_hold=self.torque_hold,
+                     source=f"{self.source} + noise (seed {seed})")  # fmt: skip
+
+
+def _read_bytes(path: Path, field: str) -> bytes:
+    try:
+        size = path.stat().st_size
+        if not path.is_file():
+            raise ScenarioError(field, f"{str(path)!r} is not a regular file.")
+        if size > MAX_CSV_SIZE:
+            raise ScenarioError(field, f"{str(path)!r} is {size} bytes; at most {MAX_CSV_SIZE} are read.")
+        return path.read_bytes()
+    except OSError as exc:
+        raise ScenarioError(field, f"cannot read {str(path)!r}: {exc.strerror or exc}.") from None
+
+
+def _read_table(path: Path, field: str) -> dict[str, Array]:
+    """The numeric columns of a CSV file with a header line, by name."""
+    try:
+        text = _read_bytes(path, field).decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise ScenarioError(field, f"{str(path)!r} is not UTF-8 text.") from None
+    rows = list(csv.reader(io.StringIO(text)))
+    rows = [r for r in rows if r and not (len(r) == 1 and not r[0].strip())]
+    if not rows:
+        raise ScenarioError(field, f"{str(path)!r} is empty; it needs a header line naming its columns.")
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise ScenarioError(field, f"{str(path)!r} has no column {missing[0]!r}; a drive needs the columns "
+                            f"{', '.join(REQUIRED_COLUMNS)} (header found: {', '.join(header)[:200]}).")  # fmt: skip
+    wanted = {c: header.index(c) for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS if c in header}
+    out = {c: np.empty(len(rows) - 1) for c in wanted}
+    for i, row in enumerate(rows[1:]):
+        if len(row) != len(header):
+            raise ScenarioError(field, f"{str(path)!r} line {i + 2} has {len(row)} fields; the header has {len(header)}.")
+        for c, j in wanted.items():
+            try:
+                out[c][i] = float(row[j])
+            except ValueError:
+                raise ScenarioError(c, f"must be a number; line {i + 2} of {str(path)!r} holds {row[j][:40]!r}.") from None
+    return out
+
+
+def read_drive(path: str | os.PathLike[str], *, torque_hold: str | None = None) -> tuple[Drive, Mapping[str, Any]]:
+    """Read a drive from a ``varipole run`` output folder or a CSV file.
+
+    Parameters
+    ----------
+    path : path-like
+        A folder holding ``trajectory.csv`` and ``summary.json`` of a finished
+        dynamic-model run, or a CSV file with a header line and the columns
+        ``t, v, omega, tau_r, tau_l`` (SI units), optionally ``x, y, theta``.
+    torque_hold : {"zoh", "linear"}, optional
+        Overrides what the run recorded (sampled control: ``"zoh"``,
+        continuous: ``"linear"``); a CSV defaults to ``"zoh"``.
+
+    Returns
+    -------
+    drive : Drive
+    known : mapping
+        What the run folder says about the robot: ``wheel_radius``,
+        ``half_track``, ``wheel_torque`` (the torque limit, or None), ``robot``
+        (the parameters the controller believed) and ``plant``; empty for a CSV.
+
+    Raises
+    ------
+    ScenarioError
+        ``DATA`` cannot be read or lacks a column (named), a kinematic run,
+        or a rule of :class:`Drive` is broken.
+    """
+    p = Path(path)
+    known: dict[str, Any] = {}
+    if p.is_dir():
+        csv_path, summary_path = p / "trajectory.csv", p / "summary.json"
+        if not csv_path.is_file() or not summary_path.is_file():
+            raise ScenarioError("DATA", f"{str(p)!r} is a folder but not a finished run's: it needs trajectory.csv "
+                                "and summary.json (the outputs of `varipole run`).")  # fmt: skip
+        try:
+            summary = json.loads(_read_bytes(summary_path, "DATA").decode("utf-8"))
+            params = summary["parameters"]
+            model = summary["model"]
+        except (ValueError, KeyError, TypeError):
+            raise ScenarioError("DATA", f"{str(summary_path)!r} is not a varipole run summary.") from None
+        if model != "dynamic":
+            raise ScenarioError("DATA", f"{str(p)!r} is a {model} run: it has no wheel torques; identify a "
+                                "dynamic-model run.")  # fmt: skip
+        robot = dict(params.get("robot") or {})
+        plant_robot = dict(params.get("plant_robot") or robot)
+        known = {
+            "wheel_radius": plant_robot.get("wheel_radius"),
+            "half_track": plant_robot.get("half_track"),
+            "wheel_torque": (params.get("limits") or {}).get("wheel_torque"),
+            "robot": robot,
+            "plant_robot": plant_robot,
+            "plant": params.get("plant", "model"),
+        }
+        sampled = bool((summary.get("run") or {}).get("sampled", False))
+        hold = torque_hold or ("zoh" if sampled else "linear")
+        table = _read_table(csv_path, "DATA")
+        source = str(p)
+    else:
+        if not p.exists():
+            raise ScenarioError("DATA", f"{str(p)!r} does not exist; give a run folder or a CSV file.")
+        table = _read_table(p, "DATA")
+        hold = torque_hold or "zoh"
+        source = str(p)
+    pose = np.stack([table[c] for c in OPTIONAL_COLUMNS], axis=-1) if all(c in table for c in OPTIONAL_COLUMNS) else None
+    drive = Drive(*(table[c] for c in REQUIRED_COLUMNS), pose=pose, torque_hold=hold, source=source)
+    return drive, known
+
+
+def positive_length(value: Any, field: str) -> float:
+    """A wheel radius or half track: positive and finite, m."""
+    return real(value, field, positive=True, unit=" m")

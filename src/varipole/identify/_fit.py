@@ -1,0 +1,545 @@
+"""Least-squares identification of the dynamic model's parameters from a recorded drive.
+
+The model (METHOD §2) with ``r`` and ``b`` known::
+
+    v'     =  θ1 ω² + θ2 (τr + τl)              [- c_v sign v]
+    ω'     = -θ3 ω v + θ4 (τr - τl)             [- c_ω sign ω]
+    θ = (d, 1/(m r), d m/(m d² + I), b/(r (m d² + I)))
+
+is linear in ``θ`` (the bracketed Coulomb terms are optional nuisance
+parameters: rolling resistance, a caster's drag). How the fit works:
+
+1. **Accelerations** come from the speeds by a Savitzky-Golay derivative
+   (:func:`savgol_derivative`: the coefficients of ``scipy.signal.savgol_coeffs``,
+   cubic, window ``N`` samples): the
+   measured ``v'`` and ``ω'`` at the window centres.
+2. **The same filter on both sides.** A derivative filter ``h`` applied to
+   samples of ``v`` equals ``Σ_i G_i (v_{i+1} - v_i)`` with the weights
+   ``G_i = Σ_{j>i} h_j``, and ``v_{i+1} - v_i`` is exactly the integral of
+   the right-hand side over one step. So each regressor is filtered as
+   ``Σ_i G_i ∫_step φ dt`` (held torques: exact; state products: trapezoid
+   rule). The regression then holds at every window whatever its length:
+   the window trades noise against nothing but the excitation it averages
+   out, and the smoothing biases nothing.
+3. **The window** is chosen from the rate and the noise: candidates of
+   0.1-2 s (odd, at least 7 samples, at most a fifth of the drive); the
+   noise of each speed is estimated from its second differences
+   (``σ = 1.4826 MAD(Δ²x) / √6``); each candidate's covariance of ``θ`` is
+   predicted from those noise levels (below) and the one of smallest
+   determinant (D-optimal) is used. ``ω² - σ_ω²`` removes the noise's bias
+   from the ``ω²`` regressor.
+4. **Uncertainty.** White measurement noise on the speeds gives the exact
+   covariance ``Cov θ = σ² (XᵀX)⁻¹ WᵀW (XᵀX)⁻¹`` of each equation, ``W`` the
+   regressors convolved with the derivative filter (the residuals of
+   overlapping windows are correlated; this accounts for it). ``σ`` is the
+   larger of the noise estimate and the one the residuals imply, so a model
+   that misses something widens its own intervals.
+5. **m, d, I** follow by minimum distance: ``(m, d, I)`` minimising
+   ``(θ̂ - g)ᵀ (Cov θ)⁻¹ (θ̂ - g)`` (Gauss-Newton), four equations for three
+   unknowns; their covariance is ``(Gᵀ (Cov θ)⁻¹ G)⁻¹`` (the delta method
+   through the map), ``G = ∂g/∂(m, d, I)``, and the minimum is a χ²(1)
+   test of the model (a wrong ``r`` or ``b`` shows there). Intervals are
+   ``±1.96`` standard errors (95 %).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .._errors import ScenarioError
+from .._numbers import real
+from ..models import RobotParams
+from ._data import Drive
+
+__all__ = ["Estimate", "Identification", "identify", "noise_level", "savgol_derivative", "CANDIDATE_WINDOWS", "POLYORDER", "Z95",
+           "VISIBLE", "CONDITION_TARGET"]  # fmt: skip
+
+Array = NDArray[np.float64]
+
+#: Candidate window lengths of the differentiator, s.
+CANDIDATE_WINDOWS = (0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.25, 1.5, 2.0)
+#: Polynomial order of the Savitzky-Golay fit.
+POLYORDER = 3
+#: Fewest samples in a window.
+MIN_WINDOW = 7
+#: The two-sided 95 % quantile of the normal distribution.
+Z95 = 1.959963984540054
+#: A parameter counts as seen when its standard error is at most this fraction of its scale.
+VISIBLE = 0.05
+#: The excitation is called good when the regression's condition number is at most this.
+CONDITION_TARGET = 20.0
+#: Above this condition number the regression is singular: refused.
+SINGULAR = 1e8
+#: Fewest rows (windows) left after excluding saturated ones.
+MIN_ROWS = 50
+#: Turning slower than this RMS (rad/s) is no excitation of the turning dynamics.
+MIN_TURNING = 0.02
+#: Friction models of :func:`identify`.
+FRICTIONS = ("none", "contact")
+#: Distances of the drag contact ahead of the axle tried, in half tracks ``b``.
+CONTACT_DISTANCES = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
+#: Names and units of θ, then of the nuisance parameters.
+THETA = (("d", "m"), ("1/(m r)", "1/(kg m)"), ("d m/(m d^2 + I)", "1/m"), ("b/(r (m d^2 + I))", "1/(kg m^2)"))
+FRICTION = (("c_v", "m/s^2"), ("c_omega", "rad/s^2"))
+PHYSICAL = (("mass", "kg"), ("com_offset", "m"), ("inertia", "kg m^2"))
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One estimated quantity with its standard error and 95 % interval (``value ± 1.96 std_error``)."""
+
+    name: str
+    value: float
+    std_error: float
+    unit: str = ""
+
+    @property
+    def low(self) -> float:
+        return self.value - Z95 * self.std_error
+
+    @property
+    def high(self) -> float:
+        return self.value + Z95 * self.std_error
+
+    def covers(self, truth: float) -> bool:
+        """Whether ``truth`` lies in the 95 % interval."""
+        return self.low <= truth <= self.high
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"value": self.value, "std_error": self.std_error, "ci95": [self.low, self.high], "unit": self.unit}
+
+
+@dataclass(frozen=True, eq=False)
+class Identification:
+    """The result of :func:`identify`.
+
+    Attributes
+    ----------
+    robot : RobotParams
+        The identified robot: ``mass``, ``inertia``, ``com_offset`` estimated,
+        ``wheel_radius`` and ``half_track`` as given.
+    mass, com_offset, inertia : Estimate
+        ``m`` (kg), ``d`` (m), ``I`` (kg m², about the centre of mass).
+    covariance : ndarray, shape (3, 3)
+        Of ``(m, d, I)``.
+    theta : tuple of Estimate
+        ``θ1..θ4`` then the friction terms ``c_v``, ``c_omega`` when fitted.
+    theta_covariance : ndarray, shape (p, p)
+    t : ndarray, shape (k,)
+        Times of the windows used (their centres), s.
+    measured, predicted : ndarray, shape (k, 2)
+        ``(v', ω')`` from the differentiator and from the fitted model (both
+        through the same filter), m/s², rad/s².
+    residuals : ndarray, shape (k, 2)
+        ``measured - predicted``.
+    window : int
+        Differentiator window, samples (``window_s`` in s).
+    noise : (float, float)
+        Estimated noise of ``v`` (m/s) and ``ω`` (rad/s).
+    condition_number : float
+        Of the regression with unit-norm columns (the larger of the two
+        equations'); ``condition_numbers`` per equation ``(v', ω')``.
+    unseen : tuple of str
+        Parameters the data cannot see: standard error above
+        :data:`VISIBLE` of their scale (``|value|``; for ``com_offset`` at
+        least 2 % of ``b``).
+    consistency : (float, float)
+        The minimum-distance statistic and its p-value (χ², 1 degree of freedom).
+    saturated, excluded : int
+        Samples at the torque limit, windows left out because they hold one.
+    warnings : tuple of str
+    """
+
+    robot: RobotParams
+    mass: Estimate
+    com_offset: Estimate
+    inertia: Estimate
+    covariance: Array
+    theta: tuple[Estimate, ...]
+    theta_covariance: Array
+    t: Array
+    measured: Array
+    predicted: Array
+    window: int
+    window_s: float
+    noise: tuple[float, float]
+    condition_number: float
+    condition_numbers: tuple[float, float]
+    unseen: tuple[str, ...]
+    consistency: tuple[float, float]
+    saturated: int
+    excluded: int
+    friction: str
+    contact_distance: float | None
+    torque_hold: str
+    warnings: tuple[str, ...] = ()
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def residuals(self) -> Array:
+        return self.measured - self.predicted
+
+    @property
+    def estimates(self) -> tuple[Estimate, Estimate, Estimate]:
+        """``(mass, com_offset, inertia)``."""
+        return self.mass, self.com_offset, self.inertia
+
+    @property
+    def verdict(self) -> str:
+        """One line on the excitation."""
+        c = self.condition_number
+        if self.unseen:
+            return (f"poorly excited: the data cannot see {', '.join(self.unseen)} (condition number {c:.3g}); "
+                    "drive a planned excitation (`varipole identify --plan`).")  # fmt: skip
+        good = "well" if c <= CONDITION_TARGET else "adequately"
+        return f"{good} excited: condition number {c:.3g} (target <= {CONDITION_TARGET:g}); every parameter is seen."
+
+
+def noise_level(x: Array) -> float:
+    """Robust standard deviation of white noise on a smooth signal, from its second differences.
+
+    ``1.4826 MAD(Δ²x) / √6``: the second difference of white noise of
+    standard deviation ``σ`` has variance ``6 σ²``; that of a smooth signal
+    sampled fast is negligible.
+    """
+    d2 = np.diff(np.asarray(x, float), 2)
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
+
+
+def _windows(drive: Drive) -> list[int]:
+    n_max = drive.n // 5
+    out = sorted({2 * int(round(s * drive.rate / 2)) + 1 for s in CANDIDATE_WINDOWS})
+    out = [w for w in out if MIN_WINDOW <= w <= n_max]
+    return out or [max(MIN_WINDOW, min(n_max, 2 * (n_max // 2) - 1))]
+
+
+def _step_integrals(phi: Array, dt: float, hold: str) -> Array:
+    """``∫ φ dt`` over each step ``[t_i, t_{i+1}]``: held (ZOH) or trapezoid, shape (n - 1,)."""
+    if hold == "zoh":
+        return phi[:-1] * dt
+    return 0.5 * (phi[:-1] + phi[1:]) * dt
+
+
+def savgol_derivative(window: int, polyorder: int, dt: float) -> Array:
+    """Savitzky-Golay coefficients of the first derivative at the window's centre, shape (window,).
+
+    The slope at 0 of the least-squares polynomial of degree ``polyorder``
+    through the samples at ``j dt``, ``j = -window//2 .. window//2``: the
+    coefficients ``scipy.signal.savgol_coeffs(window, polyorder, deriv=1,
+    delta=dt, use="dot")`` gives, computed here by the same fit (importing
+    ``scipy.signal`` takes seconds); ``h @ x[k - half : k + half + 1]`` is
+    the derivative at sample ``k``.
+    """
+    half = window // 2
+    x = np.arange(-half, half + 1, dtype=float)
+    vander = x[:, None] ** np.arange(polyorder + 1)
+    return np.linalg.pinv(vander)[1] / dt
+
+
+class _Filter:
+    """The Savitzky-Golay derivative of ``window`` samples and its step-weights ``G``."""
+
+    def __init__(self, window: int, dt: float) -> None:
+        self.window, self.half = window, window // 2
+        self.h = savgol_derivative(window, POLYORDER, dt)  # h[j] multiplies x[k - half + j]
+        self.G = np.cumsum(self.h[::-1])[::-1][1:]  # G[i] = sum_{j > i} h[j], i = 0 .. window - 2
+
+    def derivative(self, x: Array) -> Array:
+        return np.correlate(x, self.h, "valid")
+
+    def regressor(self, step_integrals: Array) -> Array:
+        return np.correlate(step_integrals, self.G, "valid")
+
+    def noise_map(self, X: Array) -> Array:
+        """``W``: ``Xᵀ y_noise = Wᵀ n`` for white noise ``n`` on the samples, shape (n, p)."""
+        return np.stack([np.convolve(X[:, c], self.h) for c in range(X.shape[1])], axis=-1)
+
+
+@dataclass
+class _Equation:
+    """One equation's regression on one window: rows X (k, p), left side y (k,), rows kept."""
+
+    X: Array
+    y: Array
+    W: Array
+    sigma: float
+
+    def solve(self) -> tuple[Array, Array, Array, float]:
+        scale = np.linalg.norm(self.X, axis=0)
+        scale[scale == 0] = 1.0
+        Xs = self.X / scale
+        coef, *_ = np.linalg.lstsq(Xs, self.y, rcond=None)
+        theta = coef / scale
+        resid = self.y - self.X @ theta
+        sv = np.linalg.svd(Xs, compute_uv=False)
+        cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+        return theta, resid, self.covariance(1.0), cond
+
+    def covariance(self, sigma: float) -> Array:
+        B = np.linalg.pinv(self.X.T @ self.X)
+        return sigma**2 * B @ (self.W.T @ self.W) @ B
+
+
+def _equations(drive: Drive, filt: _Filter, keep: Array, sig: tuple[float, float], friction: float | None) -> tuple[_Equation, _Equation, Array]:
+    dt, hold = drive.dt, drive.torque_hold
+    v, w = drive.v, drive.omega
+    s, d = drive.tau_r + drive.tau_l, drive.tau_r - drive.tau_l
+    cols_v = [_step_integrals(w**2 - sig[1] ** 2, dt, "linear"), _step_integrals(s, dt, hold)]
+    cols_w = [_step_integrals(-w * v, dt, "linear"), _step_integrals(d, dt, hold)]
+    if friction is not None:  # a dragging contact `friction` m ahead of the axle: force against its velocity (v, L ω)
+        speed = np.hypot(v, friction * w)
+        speed[speed == 0] = 1.0
+        cols_v.append(_step_integrals(-v / speed, dt, "linear"))
+        cols_w.append(_step_integrals(-friction * w / speed, dt, "linear"))
+    out = []
+    for cols, x, sigma in ((cols_v, v, sig[0]), (cols_w, w, sig[1])):
+        X = np.stack([filt.regressor(c) for c in cols], axis=-1)
+        y = filt.derivative(x)
+        Xk = np.where(keep[:, None], X, 0.0)
+        out.append(_Equation(X[keep], y[keep], filt.noise_map(Xk), sigma))
+    return out[0], out[1], np.stack([filt.derivative(v), filt.derivative(w)], axis=-1)
+
+
+def _g(phi: Array, r: float, b: float) -> Array:
+    m, d, i = phi
+    j = m * d * d + i
+    return np.array([d, 1 / (m * r), d * m / j, b / (r * j)])
+
+
+def _jacobian(phi: Array, r: float, b: float) -> Array:
+    m, d, i = phi
+    j = m * d * d + i
+    return np.array([
+        [0.0, 1.0, 0.0],
+        [-1 / (m * m * r), 0.0, 0.0],
+        [d * i / j**2, m * (i - m * d * d) / j**2, -d * m / j**2],
+        [-b * d * d / (r * j**2), -2 * b * m * d / (r * j**2), -b / (r * j**2)],
+    ])  # fmt: skip
+
+
+def _minimum_distance(theta: Array, cov: Array, r: float, b: float) -> tuple[Array, Array, float]:
+    """``(m, d, I)`` from ``θ`` by minimum distance; their covariance and the χ²(1) statistic."""
+    if not (theta[1] > 0 and theta[3] > 0):
+        raise ScenarioError("tau_r", f"the fit gives a non-positive {'1/(m r)' if not theta[1] > 0 else 'b/(r J)'} "
+                            f"({theta[1]:.3g}, {theta[3]:.3g}): the torques do not drive the recorded speeds "
+                            "(check the sign conventions: tau_r > tau_l turns counter-clockwise).")  # fmt: skip
+    m = 1 / (theta[1] * r)
+    j = b / (r * theta[3])
+    d = theta[0]
+    phi = np.array([m, d, max(j - m * d * d, 1e-3 * j)])
+    Winv = np.linalg.pinv(cov)
+    for _ in range(50):
+        G = _jacobian(phi, r, b)
+        res = theta - _g(phi, r, b)
+        step = np.linalg.solve(G.T @ Winv @ G, G.T @ Winv @ res)
+        new = phi + step
+        while new[0] <= 0 or new[2] <= 0:  # stay where the map is defined
+            step /= 2
+            new = phi + step
+        phi = new
+        if np.all(np.abs(step) <= 1e-12 * (np.abs(phi) + 1e-9)):
+            break
+    G = _jacobian(phi, r, b)
+    res = theta - _g(phi, r, b)
+    return phi, np.linalg.pinv(G.T @ Winv @ G), float(res @ Winv @ res)
+
+
+def identify(
+    drive: Drive,
+    *,
+    wheel_radius: float,
+    half_track: float,
+    torque_limit: float | None = None,
+    window: int | None = None,
+    friction: str = "none",
+    noise: tuple[float, float] | None = None,
+) -> Identification:
+    """Identify ``m, d, I`` from a recorded drive, ``r`` and ``b`` given.
+
+    Parameters
+    ----------
+    drive : Drive
+        Speeds and wheel torques, evenly sampled.
+    wheel_radius, half_track : float
+        ``r`` and ``b``, m (measured with a ruler).
+    torque_limit : float, optional
+        The actuators' torque limit, N m: samples with ``|τ|`` at it are
+        flagged and every window holding one is left out (a clipped command
+        is not the torque applied).
+    window : int, optional
+        Differentiator window in samples (odd, >= 7); default chosen as in
+        the module's notes.
+    friction : {"none", "contact"}
+        ``"none"`` (default) fits the paper's model alone; ``"contact"`` also fits the drag of a sliding contact (a
+        caster, a skid) at a distance ``L`` ahead of the axle, a force against
+        its velocity ``(v, L ω)``: the terms ``-c_v v/|(v, Lω)|`` and
+        ``-c_ω Lω/|(v, Lω)|``, with ``L`` the best of :data:`CONTACT_DISTANCES`
+        times ``b`` (``L = 0`` is Coulomb friction on ``v`` alone).
+
+    noise : (float, float), optional
+        Known standard deviations of the measured ``v`` (m/s) and ``omega``
+        (rad/s); default estimated from the data (:func:`noise_level`).
+
+    Returns
+    -------
+    Identification
+
+    Raises
+    ------
+    ScenarioError
+        Naming the column or option: no turning excitation (``omega``), no
+        differential or common torque (``tau_r``), too few windows left after
+        excluding saturated ones, a singular regression, a bad option.
+    """
+    r = real(wheel_radius, "wheel_radius", positive=True, unit=" m")
+    b = real(half_track, "half_track", positive=True, unit=" m")
+    if torque_limit is not None:
+        torque_limit = real(torque_limit, "torque_limit", positive=True, unit=" N m")
+    if friction not in FRICTIONS:
+        raise ScenarioError("friction", f"must be one of {', '.join(map(repr, FRICTIONS))}; got {friction!r}.")
+    contact = CONTACT_DISTANCES if friction == "contact" else None
+    contact_ratio = None
+    if noise is None:
+        sig = (noise_level(drive.v), noise_level(drive.omega))
+    else:
+        sig = (real(noise[0], "noise.v", nonnegative=True), real(noise[1], "noise.omega", nonnegative=True))
+    notes: list[str] = []
+    turning = float(np.sqrt(np.mean(drive.omega**2)))
+    if turning < max(MIN_TURNING, 5 * sig[1]):
+        raise ScenarioError("omega", f"the drive does not turn enough: RMS turning rate {turning:.3g} rad/s, below "
+                            f"{max(MIN_TURNING, 5 * sig[1]):.3g} rad/s (the larger of {MIN_TURNING:g} and 5 times its "
+                            "noise); the turning inertia and the centre-of-mass offset cannot be identified. "
+                            "Drive a planned excitation (`varipole identify --plan`).")  # fmt: skip
+    for name, x in (("tau_r - tau_l", drive.tau_r - drive.tau_l), ("tau_r + tau_l", drive.tau_r + drive.tau_l)):
+        if np.ptp(x) <= 1e-9 * max(1e-12, float(np.abs(drive.tau_r).max() + np.abs(drive.tau_l).max())):
+            raise ScenarioError("tau_r", f"{name} never changes ({x[0]:.6g} N m throughout): the drive does not "
+                                f"{'turn' if '-' in name else 'accelerate'} under torque, so "
+                                f"{'the turning inertia' if '-' in name else 'the mass'} cannot be identified.")  # fmt: skip
+
+    saturated = np.zeros(drive.n, bool)
+    if torque_limit is not None:
+        at = torque_limit * (1 - 1e-6)
+        saturated = (np.abs(drive.tau_r) >= at) | (np.abs(drive.tau_l) >= at)
+    else:
+        for name in ("tau_r", "tau_l"):
+            tau = np.abs(getattr(drive, name))
+            top = tau.max()
+            share = float(np.mean(tau >= top * (1 - 1e-9)))
+            if top > 0 and share >= 0.05:
+                notes.append(f"`{name}` sits at its largest magnitude {top:.4g} N m in {100 * share:.0f} % of the "
+                             "samples: saturated? Give the torque limit to exclude them.")  # fmt: skip
+
+    if window is None:
+        candidates = _windows(drive)
+    else:
+        w = int(window) if not isinstance(window, bool) and float(window) == int(window) else -1
+        if w < MIN_WINDOW or w % 2 == 0 or w > drive.n // 2:
+            raise ScenarioError("window", f"must be an odd number of samples in [{MIN_WINDOW}, {drive.n // 2}]; got {window!r}.")
+        candidates = [w]
+
+    best = None
+    for w in candidates:
+        filt = _Filter(w, drive.dt)
+        rows = drive.n - 2 * filt.half
+        keep = np.ones(rows, bool)
+        if saturated.any():
+            near = np.convolve(saturated.astype(float), np.ones(w), "valid") > 0
+            keep = ~near
+        if keep.sum() < MIN_ROWS:
+            if len(candidates) == 1 or w == candidates[0]:
+                lost = int(saturated.sum())
+                raise ScenarioError("tau_r", f"{lost} of {drive.n} samples ({100 * lost / drive.n:.0f} %) are at the "
+                                    f"torque limit {torque_limit:g} N m; after excluding every window that holds one, "
+                                    f"{int(keep.sum())} windows are left, fewer than {MIN_ROWS}. Drive within the "
+                                    "limits (`varipole identify --plan`).")  # fmt: skip
+            continue
+        eq_v, eq_w, raw = _equations(drive, filt, keep, sig, None if contact is None else half_track)
+        score = 0.0
+        for eq in (eq_v, eq_w):
+            c = eq.covariance(max(eq.sigma, 1e-300))[:2, :2]
+            sign, logdet = np.linalg.slogdet(c)
+            score += logdet if sign > 0 else math.inf
+        if best is None or score < best[0]:
+            best = (score, w, filt, keep, eq_v, eq_w, raw)
+    assert best is not None
+    _, w, filt, keep, eq_v, eq_w, raw = best
+    if contact is not None:  # the drag contact's distance: the grid point of least normalised residual
+        fits = []
+        for ratio in contact:
+            ev, ew, _ = _equations(drive, filt, keep, sig, ratio * b)
+            cost = sum(float(np.sum((e.y - e.X @ e.solve()[0]) ** 2)) / max(e.sigma, 1e-300) ** 2 for e in (ev, ew))
+            fits.append((cost, ratio, ev, ew))
+        _, contact_ratio, eq_v, eq_w = min(fits, key=lambda f: f[0])
+
+    thetas, covs, conds, fitted = [], [], [], []
+    for eq, unit_sig in ((eq_v, sig[0]), (eq_w, sig[1])):
+        theta, resid, cov1, cond = eq.solve()
+        if not cond < SINGULAR:
+            raise ScenarioError("omega" if eq is eq_w else "v", f"the regression of {'omega' if eq is eq_w else 'v'}' "
+                                f"is singular (condition number {cond:.3g}): the drive does not excite its terms "
+                                "independently. Drive a planned excitation (`varipole identify --plan`).")  # fmt: skip
+        h2 = float(np.sum(filt.h**2))
+        implied = math.sqrt(float(np.mean(resid**2)) / h2)
+        sigma = max(unit_sig, implied)
+        thetas.append(theta)
+        covs.append(cov1 * sigma**2)
+        conds.append(cond)
+        fitted.append(eq.X @ theta)
+        if implied > 1.5 * unit_sig and unit_sig > 0:
+            notes.append(f"the residuals of {'omega' if eq is eq_w else 'v'}' are {implied / unit_sig:.2g} times what "
+                         "the measurement noise explains: the model misses something (friction, slip, delay); "
+                         "the intervals are widened accordingly.")  # fmt: skip
+    pv, pw = len(thetas[0]), len(thetas[1])
+    core = np.array([thetas[0][0], thetas[0][1], thetas[1][0], thetas[1][1]])
+    cov_core = np.zeros((4, 4))
+    cov_core[:2, :2], cov_core[2:, 2:] = covs[0][:2, :2], covs[1][:2, :2]
+    phi, cov_phi, q = _minimum_distance(core, cov_core, r, b)
+    se = np.sqrt(np.maximum(np.diag(cov_phi), 0.0))
+    mass, com, inertia = (Estimate(n, float(v), float(s), u) for (n, u), v, s in zip(PHYSICAL, phi, se))
+    p_value = math.erfc(math.sqrt(max(q, 0.0) / 2))  # chi-square survival, 1 degree of freedom
+    misfit = float(np.max(np.abs(core - _g(phi, r, b)) / np.maximum(np.abs(core), 1e-12)))
+    if p_value < 1e-3 and misfit > 2e-3:
+        notes.append(f"the four fitted coefficients disagree with any (m, d, I) (chi-square {q:.3g}, p = {p_value:.2g}; "
+                     f"up to {100 * misfit:.2g} % apart): "
+                     "check wheel_radius and half_track, the sign conventions, and unmodelled forces (friction).")  # fmt: skip
+
+    # the full θ (with the friction terms) and its covariance, in θ1..θ4, c_v, c_ω order
+    order = [0, 1, pv, pv + 1] + ([2, pv + 2] if contact is not None else [])
+    flat = np.concatenate(thetas)
+    cov_all = np.zeros((pv + pw, pv + pw))
+    cov_all[:pv, :pv], cov_all[pv:, pv:] = covs
+    flat, cov_all = flat[order], cov_all[np.ix_(order, order)]
+    names = THETA + (FRICTION if contact is not None else ())
+    theta_est = tuple(Estimate(n, float(v), float(math.sqrt(max(c, 0.0))), u)
+                      for (n, u), v, c in zip(names, flat, np.diag(cov_all)))  # fmt: skip
+
+    scales = {"mass": abs(mass.value), "com_offset": max(abs(com.value), 0.02 * b), "inertia": abs(inertia.value)}
+    unseen = tuple(e.name for e in (mass, com, inertia) if not e.std_error <= VISIBLE * scales[e.name])
+    if inertia.value <= 0:
+        notes.append(f"the fitted inertia about the centre of mass is not positive ({inertia.value:.3g} kg m^2).")
+    try:
+        robot = RobotParams(mass=mass.value, inertia=max(inertia.value, 1e-6), com_offset=max(com.value, 0.0),
+                            wheel_radius=r, half_track=b)  # fmt: skip
+    except ScenarioError as exc:
+        raise ScenarioError(exc.field, f"the identified robot is outside the accepted range: {exc.message}") from None
+    if com.value < 0:
+        notes.append(f"the fitted centre-of-mass offset is negative ({com.value:.3g} m, behind the axle); the [robot] "
+                     "table, which takes d >= 0, gets 0.")  # fmt: skip
+
+    rows = np.arange(filt.half, drive.n - filt.half)[keep]
+    measured = raw[keep]
+    predicted = np.stack(fitted, axis=-1)
+    return Identification(
+        robot=robot, mass=mass, com_offset=com, inertia=inertia, covariance=cov_phi,
+        theta=theta_est, theta_covariance=cov_all, t=drive.t[rows], measured=measured, predicted=predicted,
+        window=w, window_s=w * drive.dt, noise=sig, condition_number=max(conds), condition_numbers=(conds[0], conds[1]),
+        unseen=unseen, consistency=(q, p_value), saturated=int(saturated.sum()), excluded=int((~keep).sum()),
+        friction=friction, contact_distance=None if contact_ratio is None else contact_ratio * b, torque_hold=drive.torque_hold, warnings=tuple(notes),
+        info={"candidate_windows": candidates, "rate_hz": drive.rate, "samples": drive.n, "duration_s": drive.duration,
+              "source": drive.source, "misfit": misfit, "wheel_radius": r, "half_track": b, "torque_limit": torque_limit},
+    )  # fmt: skip
