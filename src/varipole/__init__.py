@@ -8,7 +8,7 @@ importable from ``varipole`` itself, and each loads its module on first use
 (``from varipole import simulate, builtin``); the submodules (``models``,
 ``flatness``, ``spectral``, ``poles``, ``trajectories``, ``expressions``,
 ``controllers``, ``hardware``, ``simulation``, ``scenarios``, ``baselines``,
-``compare``, ``export``, ``plots``, ``cli``, ``mujoco_plant``) likewise.
+``compare``, ``export``, ``plots``, ``cli``, ``mujoco_plant``, ``identify``) likewise.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ __all__ = [
 
 _SUBMODULES = frozenset(
     {"models", "flatness", "spectral", "poles", "trajectories", "expressions", "controllers", "hardware",
-     "simulation", "scenarios", "baselines", "compare", "export", "plots", "cli", "mujoco_plant"}
+     "simulation", "scenarios", "baselines", "compare", "export", "plots", "cli", "mujoco_plant", "identify"}
 )  # fmt: skip
 
 #: The core names, importable from ``varipole`` itself; each module loads on first use.

@@ -374,7 +374,7 @@ _IDENTIFY_OPTIONS = {"window": "--window", "torque_limit": "--torque-limit", "wh
                      "wheel_radius": "--wheel-radius", "half_track": "--half-track", "floor.width": "--floor",
                      "floor.depth": "--floor", "max_speed": "--max-speed", "wheel_speed": "--wheel-speed",
                      "duration": "--duration", "rate": "--rate", "noise": "--noise",
-                     "condition_target": "--condition-target", "floor": "--floor"}  # fmt: skip
+                     "condition_target": "--condition-target", "floor": "--floor", "lateral": "--lateral"}  # fmt: skip
 
 
 def _as_options(message: str) -> str:
@@ -402,7 +402,8 @@ def _cmd_identify(args: argparse.Namespace) -> int:
                 raise _BadInput(f"`{option}`: is required for a CSV file (the fit takes r and b as measured), in m.")
             lengths[key] = value
         limit = args.torque_limit if args.torque_limit is not None else known.get("wheel_torque")
-        result = ident.identify(drive, **lengths, torque_limit=limit, window=args.window, friction=args.friction)
+        result = ident.identify(drive, **lengths, torque_limit=limit, window=args.window, friction=args.friction,
+                                 lateral=args.lateral)  # fmt: skip
     except VaripoleError as exc:  # bad data: one line naming the column or option
         raise _BadInput(_as_options(str(exc))) from None
     stem = Path(args.data.rstrip("/")).name
@@ -547,8 +548,12 @@ def _parser() -> argparse.ArgumentParser:
                    help="wheel torque limit, N m: saturated samples are excluded (default: the run's [limits]); "
                         "with --plan, the limit to plan within")  # fmt: skip
     i.add_argument("--window", type=int, metavar="N", help="differentiator window, odd samples (default: chosen)")
-    i.add_argument("--friction", choices=("none", "contact"), default="none",
-                   help="also fit a dragging contact's friction (default none: the paper's model)")  # fmt: skip
+    i.add_argument("--friction", choices=("contact", "none"), default="contact",
+                   help="contact (default): also fit the drag of a sliding contact (caster, skid); "
+                        "none: the paper's model alone")  # fmt: skip
+    i.add_argument("--lateral", choices=("auto", "pose", "none"), default="auto",
+                   help="account for the axle's sideways tyre slip from the recorded pose (x, y, theta): "
+                        "auto (default) when the pose is precise enough")  # fmt: skip
     i.add_argument("--torque-hold", choices=("zoh", "linear"),
                    help="torques held between samples (zoh) or continuous (default: zoh, or the run's)")  # fmt: skip
     i.add_argument("--plan", action="store_true", help="plan an excitation drive: write a scenario for `varipole run`")

@@ -112,7 +112,7 @@ class Drive:
             if bad.any():
                 i = int(np.argmax(bad))
                 when = f" (t = {t[i]:.6g} s)" if name != "t" and math.isfinite(t[i]) else ""
-                raise ScenarioError(name, f"must be finite; row {i}{when} is {getattr(self, name)[i]!r}.")
+                raise ScenarioError(name, f"must be finite; row {i}{when} is {float(getattr(self, name)[i])!r}.")
         if n < MIN_SAMPLES:
             raise ScenarioError("t", f"the drive is too short: at least {MIN_SAMPLES} samples are needed; got {n}.")
         step = np.diff(t)

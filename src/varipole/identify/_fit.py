@@ -56,7 +56,7 @@ from .._numbers import real
 from ..models import RobotParams
 from ._data import Drive
 
-__all__ = ["Estimate", "Identification", "identify", "noise_level", "savgol_derivative", "CANDIDATE_WINDOWS", "POLYORDER", "Z95",
+__all__ = ["Estimate", "Identification", "identify", "noise_level", "savgol_derivative", "lateral_speed", "CANDIDATE_WINDOWS", "POLYORDER", "Z95",
            "VISIBLE", "CONDITION_TARGET"]  # fmt: skip
 
 Array = NDArray[np.float64]
@@ -79,10 +79,14 @@ SINGULAR = 1e8
 MIN_ROWS = 50
 #: Turning slower than this RMS (rad/s) is no excitation of the turning dynamics.
 MIN_TURNING = 0.02
+#: Ways of :func:`identify` to treat the axle's sideways slip.
+LATERAL = ("auto", "pose", "none")
+#: ``lateral="auto"`` uses the pose when the noise of the sideways speed is at most this fraction of the RMS speed.
+SLIP_NOISE = 0.002
 #: Friction models of :func:`identify`.
-FRICTIONS = ("none", "contact")
+FRICTIONS = ("contact", "none")
 #: Distances of the drag contact ahead of the axle tried, in half tracks ``b``.
-CONTACT_DISTANCES = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
+CONTACT_DISTANCES = (0.1, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 #: Names and units of θ, then of the nuisance parameters.
 THETA = (("d", "m"), ("1/(m r)", "1/(kg m)"), ("d m/(m d^2 + I)", "1/m"), ("b/(r (m d^2 + I))", "1/(kg m^2)"))
 FRICTION = (("c_v", "m/s^2"), ("c_omega", "rad/s^2"))
@@ -150,6 +154,8 @@ class Identification:
         least 2 % of ``b``).
     consistency : (float, float)
         The minimum-distance statistic and its p-value (χ², 1 degree of freedom).
+    lateral_slip : bool
+        Whether the sideways slip from the pose was accounted for.
     saturated, excluded : int
         Samples at the torque limit, windows left out because they hold one.
     warnings : tuple of str
@@ -174,6 +180,7 @@ class Identification:
     consistency: tuple[float, float]
     saturated: int
     excluded: int
+    lateral_slip: bool
     friction: str
     contact_distance: float | None
     torque_hold: str
@@ -268,6 +275,7 @@ class _Equation:
     y: Array
     W: Array
     sigma: float
+    Xk: Array  # all rows, zeros where left out (aligned with the samples for the noise maps)
 
     def solve(self) -> tuple[Array, Array, Array, float]:
         scale = np.linalg.norm(self.X, axis=0)
@@ -285,12 +293,26 @@ class _Equation:
         return sigma**2 * B @ (self.W.T @ self.W) @ B
 
 
-def _equations(drive: Drive, filt: _Filter, keep: Array, sig: tuple[float, float], friction: float | None) -> tuple[_Equation, _Equation, Array]:
+def lateral_speed(drive: Drive) -> Array | None:
+    """The axle centre's sideways speed ``u = -sin θ x' + cos θ y'`` from the recorded pose (central differences), m/s."""
+    if drive.pose is None:
+        return None
+    x, y, theta = drive.pose.T
+    return -np.sin(theta) * np.gradient(x, drive.dt) + np.cos(theta) * np.gradient(y, drive.dt)
+
+
+def _equations(drive: Drive, filt: _Filter, keep: Array, sig: tuple[float, float], friction: float | None,
+               slip: Array | None = None) -> tuple[_Equation, _Equation, Array]:  # fmt: skip
     dt, hold = drive.dt, drive.torque_hold
     v, w = drive.v, drive.omega
     s, d = drive.tau_r + drive.tau_l, drive.tau_r - drive.tau_l
     cols_v = [_step_integrals(w**2 - sig[1] ** 2, dt, "linear"), _step_integrals(s, dt, hold)]
-    cols_w = [_step_integrals(-w * v, dt, "linear"), _step_integrals(d, dt, hold)]
+    turn = _step_integrals(-w * v, dt, "linear")
+    known_v = None
+    if slip is not None:  # sideways slip u: v' gains u ω (body-frame kinematics), the centre of mass u' (ω's θ3 term)
+        known_v = filt.regressor(_step_integrals(slip * w, dt, "linear"))
+        turn = turn - np.diff(slip)
+    cols_w = [turn, _step_integrals(d, dt, hold)]
     if friction is not None:  # a dragging contact `friction` m ahead of the axle: force against its velocity (v, L ω)
         speed = np.hypot(v, friction * w)
         speed[speed == 0] = 1.0
@@ -300,9 +322,64 @@ def _equations(drive: Drive, filt: _Filter, keep: Array, sig: tuple[float, float
     for cols, x, sigma in ((cols_v, v, sig[0]), (cols_w, w, sig[1])):
         X = np.stack([filt.regressor(c) for c in cols], axis=-1)
         y = filt.derivative(x)
+        if known_v is not None and x is v:
+            y = y - known_v
         Xk = np.where(keep[:, None], X, 0.0)
-        out.append(_Equation(X[keep], y[keep], filt.noise_map(Xk), sigma))
-    return out[0], out[1], np.stack([filt.derivative(v), filt.derivative(w)], axis=-1)
+        out.append(_Equation(X[keep], y[keep], filt.noise_map(Xk), sigma, Xk))
+    known = np.zeros((y.size, 2))
+    if known_v is not None:
+        known[:, 0] = known_v
+    return out[0], out[1], np.stack([filt.derivative(v), filt.derivative(w)], axis=-1), known[keep]
+
+
+def _regressor_noise(filt: _Filter, Xk: Array, weight: Array, dt: float) -> Array:
+    """``Xᵀ δ`` per unit white noise ``n_s`` when a trapezoid regressor ``φ`` gets ``δφ_s = weight_s n_s``, shape (n, p).
+
+    ``δ`` is ``G``-filtered ``∫ δφ``: ``Σ_m X_m Σ_j G_j (dt/2)(δφ_{m+j} + δφ_{m+j+1})``
+    ``= Σ_s n_s weight_s (dt/2)(C_s + C_{s-1})`` with ``C = X * G`` (a convolution).
+    """
+    C = np.stack([np.convolve(Xk[:, c], filt.G) for c in range(Xk.shape[1])], axis=-1)  # (n - 1, p)
+    pad = np.zeros((1, Xk.shape[1]))
+    both = np.concatenate([C, pad]) + np.concatenate([pad, C])  # C_s + C_{s-1}, (n, p)
+    return (0.5 * dt * weight)[:, None] * both
+
+
+def _covariance(drive: Drive, filt: _Filter, eqs: tuple[_Equation, _Equation], thetas: list[Array],
+                sig: tuple[float, float]) -> tuple[Array, tuple[float, float]]:  # fmt: skip
+    """Covariance of the stacked ``(θ_v, θ_ω)`` under white noise on the measured ``v`` and ``ω``.
+
+    The noise enters through the measured accelerations (the derivative
+    filter) and, to first order, through the regressors built from the
+    speeds (``ω²`` and ``ω v``); both, and the correlation they bring between
+    the two equations, are propagated exactly. Returns the covariance and,
+    per equation, the ratio of the residuals' mean square to the one this
+    noise predicts (the covariance is scaled up by it where it exceeds 1).
+    """
+    dt, v, w = drive.dt, drive.v, drive.omega
+    eq_v, eq_w = eqs
+    t1, t3 = thetas[0][0], thetas[1][0]
+    # rows: the score X_v' e_v (p_v) then X_w' e_w (p_w); per noise source n_v, n_w
+    by_v = np.concatenate([eq_v.W, _regressor_noise(filt, eq_w.Xk, t3 * w, dt)], axis=-1)
+    by_w = np.concatenate([_regressor_noise(filt, eq_v.Xk, -t1 * 2 * w, dt),
+                           eq_w.W + _regressor_noise(filt, eq_w.Xk, t3 * v, dt)], axis=-1)  # fmt: skip
+    score = sig[0] ** 2 * by_v.T @ by_v + sig[1] ** 2 * by_w.T @ by_w
+    pv = eq_v.X.shape[1]
+    B = np.zeros_like(score)
+    B[:pv, :pv] = np.linalg.pinv(eq_v.X.T @ eq_v.X)
+    B[pv:, pv:] = np.linalg.pinv(eq_w.X.T @ eq_w.X)
+    cov = B @ score @ B
+    # the noise's predicted mean square per row, against the residuals'
+    g2 = float(np.sum(((filt.G[1:] + filt.G[:-1]) / 2) ** 2)) * dt**2
+    h2 = float(np.sum(filt.h**2))
+    pred_v = sig[0] ** 2 * h2 + sig[1] ** 2 * t1**2 * g2 * float(np.mean(4 * w**2))
+    pred_w = sig[1] ** 2 * h2 + t3**2 * g2 * (sig[1] ** 2 * float(np.mean(v**2)) + sig[0] ** 2 * float(np.mean(w**2)))
+    ratios = []
+    for eq, theta, pred in ((eq_v, thetas[0], pred_v), (eq_w, thetas[1], pred_w)):
+        ms = float(np.mean((eq.y - eq.X @ theta) ** 2))
+        ratios.append(ms / pred if pred > 0 else math.inf)
+    scale = np.sqrt(np.concatenate([np.full(pv, max(1.0, ratios[0])), np.full(eq_w.X.shape[1], max(1.0, ratios[1]))]))
+    scale[~np.isfinite(scale)] = 1.0
+    return cov * np.outer(scale, scale), (ratios[0], ratios[1])
 
 
 def _g(phi: Array, r: float, b: float) -> Array:
@@ -356,8 +433,9 @@ def identify(
     half_track: float,
     torque_limit: float | None = None,
     window: int | None = None,
-    friction: str = "none",
+    friction: str = "contact",
     noise: tuple[float, float] | None = None,
+    lateral: str = "auto",
 ) -> Identification:
     """Identify ``m, d, I`` from a recorded drive, ``r`` and ``b`` given.
 
@@ -374,16 +452,24 @@ def identify(
     window : int, optional
         Differentiator window in samples (odd, >= 7); default chosen as in
         the module's notes.
-    friction : {"none", "contact"}
-        ``"none"`` (default) fits the paper's model alone; ``"contact"`` also fits the drag of a sliding contact (a
+    friction : {"contact", "none"}
+        ``"none"`` fits the paper's model alone; ``"contact"`` (default) also fits the drag of a sliding contact (a
         caster, a skid) at a distance ``L`` ahead of the axle, a force against
         its velocity ``(v, L ω)``: the terms ``-c_v v/|(v, Lω)|`` and
         ``-c_ω Lω/|(v, Lω)|``, with ``L`` the best of :data:`CONTACT_DISTANCES`
-        times ``b`` (``L = 0`` is Coulomb friction on ``v`` alone).
+        times ``b`` (a short ``L`` is nearly Coulomb friction on ``v`` alone).
 
     noise : (float, float), optional
         Known standard deviations of the measured ``v`` (m/s) and ``omega``
         (rad/s); default estimated from the data (:func:`noise_level`).
+    lateral : {"auto", "pose", "none"}
+        Account for the axle's sideways slip ``u`` (tyres are compliant; the
+        paper's model has ``u = 0``): ``v'`` gains ``u ω`` and ``ω'``'s
+        ``θ3`` term ``u'``, with ``u`` from the recorded pose
+        (:func:`lateral_speed`). ``"pose"`` requires a pose; ``"auto"``
+        (default) uses it when recorded and precise enough: the noise of
+        ``u`` at most :data:`SLIP_NOISE` of the RMS speed (a noisy pose
+        would add more noise than the slip removes bias).
 
     Returns
     -------
@@ -400,6 +486,13 @@ def identify(
     b = real(half_track, "half_track", positive=True, unit=" m")
     if torque_limit is not None:
         torque_limit = real(torque_limit, "torque_limit", positive=True, unit=" N m")
+    if lateral not in LATERAL:
+        raise ScenarioError("lateral", f"must be one of {', '.join(map(repr, LATERAL))}; got {lateral!r}.")
+    slip = lateral_speed(drive) if lateral != "none" else None
+    if lateral == "pose" and slip is None:
+        raise ScenarioError("lateral", "'pose' needs the recorded pose (columns x, y, theta); this drive has none.")
+    if lateral == "auto" and slip is not None and not noise_level(slip) <= SLIP_NOISE * float(np.sqrt(np.mean(drive.v**2))):
+        slip = None
     if friction not in FRICTIONS:
         raise ScenarioError("friction", f"must be one of {', '.join(map(repr, FRICTIONS))}; got {friction!r}.")
     contact = CONTACT_DISTANCES if friction == "contact" else None
@@ -458,46 +551,46 @@ def identify(
                                     f"{int(keep.sum())} windows are left, fewer than {MIN_ROWS}. Drive within the "
                                     "limits (`varipole identify --plan`).")  # fmt: skip
             continue
-        eq_v, eq_w, raw = _equations(drive, filt, keep, sig, None if contact is None else half_track)
+        eq_v, eq_w, raw, known = _equations(drive, filt, keep, sig, None if contact is None else half_track, slip)
         score = 0.0
         for eq in (eq_v, eq_w):
             c = eq.covariance(max(eq.sigma, 1e-300))[:2, :2]
             sign, logdet = np.linalg.slogdet(c)
             score += logdet if sign > 0 else math.inf
         if best is None or score < best[0]:
-            best = (score, w, filt, keep, eq_v, eq_w, raw)
+            best = (score, w, filt, keep, eq_v, eq_w, raw, known)
     assert best is not None
-    _, w, filt, keep, eq_v, eq_w, raw = best
+    _, w, filt, keep, eq_v, eq_w, raw, known = best
     if contact is not None:  # the drag contact's distance: the grid point of least normalised residual
         fits = []
         for ratio in contact:
-            ev, ew, _ = _equations(drive, filt, keep, sig, ratio * b)
+            ev, ew, *_ = _equations(drive, filt, keep, sig, ratio * b, slip)
             cost = sum(float(np.sum((e.y - e.X @ e.solve()[0]) ** 2)) / max(e.sigma, 1e-300) ** 2 for e in (ev, ew))
             fits.append((cost, ratio, ev, ew))
         _, contact_ratio, eq_v, eq_w = min(fits, key=lambda f: f[0])
 
-    thetas, covs, conds, fitted = [], [], [], []
-    for eq, unit_sig in ((eq_v, sig[0]), (eq_w, sig[1])):
-        theta, resid, cov1, cond = eq.solve()
+    thetas, conds, fitted = [], [], []
+    for eq in (eq_v, eq_w):
+        theta, _, _, cond = eq.solve()
         if not cond < SINGULAR:
             raise ScenarioError("omega" if eq is eq_w else "v", f"the regression of {'omega' if eq is eq_w else 'v'}' "
                                 f"is singular (condition number {cond:.3g}): the drive does not excite its terms "
                                 "independently. Drive a planned excitation (`varipole identify --plan`).")  # fmt: skip
-        h2 = float(np.sum(filt.h**2))
-        implied = math.sqrt(float(np.mean(resid**2)) / h2)
-        sigma = max(unit_sig, implied)
         thetas.append(theta)
-        covs.append(cov1 * sigma**2)
         conds.append(cond)
         fitted.append(eq.X @ theta)
-        if implied > 1.5 * unit_sig and unit_sig > 0:
-            notes.append(f"the residuals of {'omega' if eq is eq_w else 'v'}' are {implied / unit_sig:.2g} times what "
-                         "the measurement noise explains: the model misses something (friction, slip, delay); "
-                         "the intervals are widened accordingly.")  # fmt: skip
-    pv, pw = len(thetas[0]), len(thetas[1])
+    if not all(sig):  # noise-free data: the residuals alone set the scale
+        sig = tuple(x if x > 0 else 1e-12 for x in sig)
+    cov_stack, ratios = _covariance(drive, filt, (eq_v, eq_w), thetas, sig)
+    for name, ratio in zip(("v", "omega"), ratios):
+        if ratio > 2.25:
+            notes.append(f"the residuals of {name}' are {math.sqrt(ratio):.2g} times what the measurement noise "
+                         "explains: the model misses something (friction, slip, delay); the intervals are widened "
+                         "accordingly.")  # fmt: skip
+    pv = len(thetas[0])
+    core_index = [0, 1, pv, pv + 1]
     core = np.array([thetas[0][0], thetas[0][1], thetas[1][0], thetas[1][1]])
-    cov_core = np.zeros((4, 4))
-    cov_core[:2, :2], cov_core[2:, 2:] = covs[0][:2, :2], covs[1][:2, :2]
+    cov_core = cov_stack[np.ix_(core_index, core_index)]
     phi, cov_phi, q = _minimum_distance(core, cov_core, r, b)
     se = np.sqrt(np.maximum(np.diag(cov_phi), 0.0))
     mass, com, inertia = (Estimate(n, float(v), float(s), u) for (n, u), v, s in zip(PHYSICAL, phi, se))
@@ -510,10 +603,7 @@ def identify(
 
     # the full θ (with the friction terms) and its covariance, in θ1..θ4, c_v, c_ω order
     order = [0, 1, pv, pv + 1] + ([2, pv + 2] if contact is not None else [])
-    flat = np.concatenate(thetas)
-    cov_all = np.zeros((pv + pw, pv + pw))
-    cov_all[:pv, :pv], cov_all[pv:, pv:] = covs
-    flat, cov_all = flat[order], cov_all[np.ix_(order, order)]
+    flat, cov_all = np.concatenate(thetas)[order], cov_stack[np.ix_(order, order)]
     names = THETA + (FRICTION if contact is not None else ())
     theta_est = tuple(Estimate(n, float(v), float(math.sqrt(max(c, 0.0))), u)
                       for (n, u), v, c in zip(names, flat, np.diag(cov_all)))  # fmt: skip
@@ -533,13 +623,13 @@ def identify(
 
     rows = np.arange(filt.half, drive.n - filt.half)[keep]
     measured = raw[keep]
-    predicted = np.stack(fitted, axis=-1)
+    predicted = np.stack(fitted, axis=-1) + known
     return Identification(
         robot=robot, mass=mass, com_offset=com, inertia=inertia, covariance=cov_phi,
         theta=theta_est, theta_covariance=cov_all, t=drive.t[rows], measured=measured, predicted=predicted,
         window=w, window_s=w * drive.dt, noise=sig, condition_number=max(conds), condition_numbers=(conds[0], conds[1]),
         unseen=unseen, consistency=(q, p_value), saturated=int(saturated.sum()), excluded=int((~keep).sum()),
-        friction=friction, contact_distance=None if contact_ratio is None else contact_ratio * b, torque_hold=drive.torque_hold, warnings=tuple(notes),
+        lateral_slip=slip is not None, friction=friction, contact_distance=None if contact_ratio is None else contact_ratio * b, torque_hold=drive.torque_hold, warnings=tuple(notes),
         info={"candidate_windows": candidates, "rate_hz": drive.rate, "samples": drive.n, "duration_s": drive.duration,
               "source": drive.source, "misfit": misfit, "wheel_radius": r, "half_track": b, "torque_limit": torque_limit},
     )  # fmt: skip
