@@ -2,12 +2,12 @@
 
 The model (METHOD §2) with ``r`` and ``b`` known::
 
-    v'     =  θ1 ω² + θ2 (τr + τl)              [- c_v sign v]
-    ω'     = -θ3 ω v + θ4 (τr - τl)             [- c_ω sign ω]
+    v'     =  θ1 ω² + θ2 (τr + τl)              [- c_v v / |(v, L ω)|]
+    ω'     = -θ3 ω v + θ4 (τr - τl)             [- c_ω L ω / |(v, L ω)|]
     θ = (d, 1/(m r), d m/(m d² + I), b/(r (m d² + I)))
 
-is linear in ``θ`` (the bracketed Coulomb terms are optional nuisance
-parameters: rolling resistance, a caster's drag). How the fit works:
+is linear in ``θ`` (the bracketed terms, a sliding contact's drag, are
+optional nuisance parameters; see 6.). How the fit works:
 
 1. **Accelerations** come from the speeds by a Savitzky-Golay derivative
    (:func:`savgol_derivative`: the coefficients of ``scipy.signal.savgol_coeffs``,
@@ -24,22 +24,33 @@ parameters: rolling resistance, a caster's drag). How the fit works:
 3. **The window** is chosen from the rate and the noise: candidates of
    0.1-2 s (odd, at least 7 samples, at most a fifth of the drive); the
    noise of each speed is estimated from its second differences
-   (``σ = 1.4826 MAD(Δ²x) / √6``); each candidate's covariance of ``θ`` is
-   predicted from those noise levels (below) and the one of smallest
-   determinant (D-optimal) is used. ``ω² - σ_ω²`` removes the noise's bias
+   (``σ = 1.4826 MAD(Δ²x) / √6``); each candidate's covariance of ``θ1..θ4``
+   is predicted from those noise levels (through the measured accelerations,
+   as in 4.) and the one of smallest determinant (D-optimal) is used. ``ω² - σ_ω²`` removes the noise's bias
    from the ``ω²`` regressor.
-4. **Uncertainty.** White measurement noise on the speeds gives the exact
-   covariance ``Cov θ = σ² (XᵀX)⁻¹ WᵀW (XᵀX)⁻¹`` of each equation, ``W`` the
-   regressors convolved with the derivative filter (the residuals of
-   overlapping windows are correlated; this accounts for it). ``σ`` is the
-   larger of the noise estimate and the one the residuals imply, so a model
-   that misses something widens its own intervals.
+4. **Uncertainty.** White measurement noise on the speeds reaches the fit
+   twice: through the measured accelerations (the derivative filter) and,
+   to first order, through the regressors built from the speeds (``ω²``,
+   ``ω v``). Both paths are linear maps of the noise samples, so the
+   covariance of the scores ``Xᵀe`` of both equations together is exact,
+   ``Σ_x σ_x² W_xᵀ W_x`` (``W_x`` the regressors convolved with each path's
+   filter; overlapping windows and the correlation between the equations
+   are accounted for), and ``Cov θ = B⁻¹ (Σ_x σ_x² W_xᵀ W_x) B⁻¹`` with
+   ``B = blockdiag(XᵀX)``. Where the residuals exceed what this noise
+   predicts (a model that misses something), that equation's covariance is
+   scaled up by the ratio of mean squares.
 5. **m, d, I** follow by minimum distance: ``(m, d, I)`` minimising
-   ``(θ̂ - g)ᵀ (Cov θ)⁻¹ (θ̂ - g)`` (Gauss-Newton), four equations for three
-   unknowns; their covariance is ``(Gᵀ (Cov θ)⁻¹ G)⁻¹`` (the delta method
-   through the map), ``G = ∂g/∂(m, d, I)``, and the minimum is a χ²(1)
-   test of the model (a wrong ``r`` or ``b`` shows there). Intervals are
-   ``±1.96`` standard errors (95 %).
+   ``(θ̂ - g)ᵀ (Cov θ)⁻¹ (θ̂ - g)`` (Gauss-Newton from the closed-form
+   values), four equations for three unknowns; their covariance is
+   ``(Gᵀ (Cov θ)⁻¹ G)⁻¹`` (the delta method through the map),
+   ``G = ∂g/∂(m, d, I)``, and the minimum is a χ²(1) test of the model (a
+   wrong ``r`` or ``b`` shows there). Intervals are ``±1.96`` standard
+   errors (95 %).
+6. **What the paper's model leaves out**, optionally: the drag of a sliding
+   contact (a caster, a skid) at ``L`` ahead of the axle (``friction``),
+   and the sideways slip ``u`` of compliant tyres, measured from the
+   recorded pose (``lateral``): in body axes ``v' = u ω + ...`` and the
+   ``θ3`` term is ``ω v + u'``.
 """
 
 from __future__ import annotations
@@ -56,8 +67,8 @@ from .._numbers import real
 from ..models import RobotParams
 from ._data import Drive
 
-__all__ = ["Estimate", "Identification", "identify", "noise_level", "savgol_derivative", "lateral_speed", "CANDIDATE_WINDOWS", "POLYORDER", "Z95",
-           "VISIBLE", "CONDITION_TARGET"]  # fmt: skip
+__all__ = ["Estimate", "Identification", "identify", "noise_level", "savgol_derivative", "lateral_speed",
+           "CANDIDATE_WINDOWS", "POLYORDER", "Z95", "VISIBLE", "CONDITION_TARGET"]  # fmt: skip
 
 Array = NDArray[np.float64]
 
@@ -407,7 +418,11 @@ def _minimum_distance(theta: Array, cov: Array, r: float, b: float) -> tuple[Arr
                             "(check the sign conventions: tau_r > tau_l turns counter-clockwise).")  # fmt: skip
     m = 1 / (theta[1] * r)
     j = b / (r * theta[3])
-    d = theta[0]
+    # d is seen twice: θ1 directly and θ3 J/m; start from their precision-weighted mean
+    d1, d3 = theta[0], theta[2] * j / m
+    w1 = 1 / max(cov[0, 0], 1e-300)
+    w3 = 1 / max(cov[2, 2] * (j / m) ** 2, 1e-300)
+    d = (w1 * d1 + w3 * d3) / (w1 + w3)
     phi = np.array([m, d, max(j - m * d * d, 1e-3 * j)])
     Winv = np.linalg.pinv(cov)
     for _ in range(50):
