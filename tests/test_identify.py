@@ -320,7 +320,9 @@ def test_cli_identifies_a_csv_and_writes_its_outputs(tmp_path, clean, capsys):
     _write_csv(path, noisy(clean, seed=2))
     code = main(["identify", str(path), "--wheel-radius", "0.05", "--half-track", "0.2", "--out", str(out)])
     assert code == 0
-    assert {p.name for p in out.iterdir()} >= {"robot.toml", "identify.json", "figures"}
+    assert {p.name for p in out.iterdir()} >= {"robot.toml", "identify.json", "accelerations.csv", "figures"}
+    acc = np.loadtxt(out / "accelerations.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(acc[:, 1] - acc[:, 2], acc[:, 3], atol=1e-12)  # measured - predicted = residual
     assert (out / "figures" / "accelerations.png").stat().st_size > 0
     robot = tomllib.loads((out / "robot.toml").read_text())["robot"]
     assert robot["mass"] == pytest.approx(TRUTH["m"], rel=0.02)
@@ -414,3 +416,22 @@ def test_mujoco_body_is_identified_within_5_percent_of_its_equivalent_parameters
     eq = equivalent_params(robot)
     for name in ("mass", "com_offset", "inertia"):
         assert getattr(fitted, name).value == pytest.approx(getattr(eq, name), rel=0.05), name
+
+
+def test_cli_reads_the_torque_limit_and_geometry_of_a_run_folder(tmp_path, capsys):
+    import json
+
+    plan_dir, run_dir = tmp_path / "plan", tmp_path / "run"
+    assert main(["identify", "--plan", "--torque-limit", "0.25", "--duration", "20", "--out", str(plan_dir)]) == 0
+    assert main(["run", str(plan_dir / "excitation.toml"), "--out", str(run_dir), "--no-plots"]) == 0
+    assert main(["identify", str(run_dir), "--out", str(tmp_path / "id"), "--no-plots"]) == 0
+    data = json.loads((tmp_path / "id" / "identify.json").read_text())
+    assert data["data"]["torque_limit"] == 0.25 and data["data"]["torque_hold"] == "zoh"
+    assert data["robot"]["wheel_radius"] == 0.05 and data["robot"]["half_track"] == 0.2
+
+
+def test_cli_refuses_a_kinematic_run(tmp_path, capsys):
+    assert main(["run", "paper-kinematic", "--out", str(tmp_path / "k"), "--no-plots"]) == 0
+    capsys.readouterr()
+    assert main(["identify", str(tmp_path / "k"), "--out", str(tmp_path / "o")]) == 2
+    assert "is a kinematic run: it has no wheel torques" in capsys.readouterr().err

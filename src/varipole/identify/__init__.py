@@ -44,7 +44,10 @@ __all__ = [
 
 def write_identification(out, result: Identification, *, figures: bool = True, overwrite: bool = False,
                          truth: dict | None = None) -> dict:  # fmt: skip
-    """Write ``robot.toml``, ``identify.json`` and ``figures/accelerations.{png,svg}`` into ``out``, atomically.
+    """Write ``robot.toml``, ``identify.json``, ``accelerations.csv`` and ``figures/accelerations.{png,svg}``, atomically.
+
+    ``accelerations.csv`` holds, per window used, ``t`` and the measured,
+    predicted and residual ``v'`` (m/s²) and ``ω'`` (rad/s²).
 
     Parameters
     ----------
@@ -61,11 +64,17 @@ def write_identification(out, result: Identification, *, figures: bool = True, o
     """
     import json
 
-    from ..export import atomic_folder, json_ready
+    import numpy as np
+
+    from ..export import atomic_folder, json_ready, write_csv
 
     data = report(result, truth=truth)
+    table = np.column_stack([result.t, result.measured[:, 0], result.predicted[:, 0], result.residuals[:, 0],
+                             result.measured[:, 1], result.predicted[:, 1], result.residuals[:, 1]])  # fmt: skip
+    header = ("t", "v_dot", "v_dot_predicted", "v_dot_residual", "omega_dot", "omega_dot_predicted", "omega_dot_residual")
     with atomic_folder(out, overwrite=overwrite) as tmp:
         (tmp / "robot.toml").write_text(robot_toml(result), encoding="utf-8")
+        write_csv(tmp / "accelerations.csv", header, table)
         (tmp / "identify.json").write_text(json.dumps(json_ready(data), indent=2) + "\n", encoding="utf-8")
         if figures:
             (tmp / "figures").mkdir()
