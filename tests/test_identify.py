@@ -435,3 +435,67 @@ def test_cli_refuses_a_kinematic_run(tmp_path, capsys):
     capsys.readouterr()
     assert main(["identify", str(tmp_path / "k"), "--out", str(tmp_path / "o")]) == 2
     assert "is a kinematic run: it has no wheel torques" in capsys.readouterr().err
+
+
+# --- ROS 2 bags (written here by rosbags' own writer and serializer) ---------------------------------
+
+
+def _write_bag(path, drive, *, right_first=False, effort_topic="/effort_controller/commands"):
+    rosbags = pytest.importorskip("rosbags")
+    del rosbags
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        odom = writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=ts)
+        effort = writer.add_connection(effort_topic, "std_msgs/msg/Float64MultiArray", typestore=ts)
+        for i, t in enumerate(drive.t):
+            ns = int(round((100.0 + t) * 1e9))  # a bag starts at some clock time, not 0
+            stamp = T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+            x, y, th = drive.pose[i]
+            pose = T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(th / 2), w=math.cos(th / 2)))
+            twist = T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=drive.v[i], y=0.0, z=0.0),
+                                                 angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=drive.omega[i]))
+            msg = T["nav_msgs/msg/Odometry"](
+                header=T["std_msgs/msg/Header"](stamp=stamp, frame_id="odom"), child_frame_id="base_link",
+                pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36)),
+                twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=twist, covariance=np.zeros(36)))
+            writer.write(odom, ns, ts.serialize_cdr(msg, msg.__msgtype__))
+            pair = [drive.tau_r[i], drive.tau_l[i]] if right_first else [drive.tau_l[i], drive.tau_r[i]]
+            layout = T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
+            cmd = T["std_msgs/msg/Float64MultiArray"](layout=layout, data=np.array(pair))
+            writer.write(effort, ns, ts.serialize_cdr(cmd, cmd.__msgtype__))
+
+
+def test_a_ros2_bag_reads_back_to_the_drive_and_identifies(tmp_path, clean):
+    path = tmp_path / "drive_bag"
+    _write_bag(path, clean)
+    drive, _ = read_drive(path)
+    np.testing.assert_allclose(drive.t, clean.t, atol=1e-8)
+    np.testing.assert_allclose(drive.v, clean.v, atol=1e-9)
+    np.testing.assert_allclose(drive.tau_r, clean.tau_r, rtol=0, atol=0)  # held, not interpolated
+    np.testing.assert_allclose(drive.pose[:, 2], np.unwrap(clean.pose[:, 2]), atol=1e-9)
+    res = fit(drive)
+    assert res.mass.value == pytest.approx(TRUTH["m"], rel=1e-3)
+
+
+def test_cli_reads_a_bag_with_the_right_wheel_first(tmp_path, clean):
+    path = tmp_path / "drive_bag"
+    _write_bag(path, clean, right_first=True, effort_topic="/wheels")
+    out = tmp_path / "out"
+    assert main(["identify", str(path), "--wheel-radius", "0.05", "--half-track", "0.2", "--effort-topic", "/wheels",
+                 "--right-first", "--out", str(out), "--no-plots"]) == 0  # fmt: skip
+    robot = tomllib.loads((out / "robot.toml").read_text())["robot"]
+    assert robot["inertia"] == pytest.approx(TRUTH["I"], rel=1e-3)
+
+
+def test_a_bag_without_the_effort_topic_is_refused_naming_it(tmp_path, clean, capsys):
+    path = tmp_path / "drive_bag"
+    _write_bag(path, clean, effort_topic="/other")
+    assert main(["identify", str(path), "--wheel-radius", "0.05", "--half-track", "0.2"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("varipole: error: `--effort-topic`: the bag") and "'/effort_controller/commands'" in err

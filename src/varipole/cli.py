@@ -374,7 +374,8 @@ _IDENTIFY_OPTIONS = {"window": "--window", "torque_limit": "--torque-limit", "wh
                      "wheel_radius": "--wheel-radius", "half_track": "--half-track", "floor.width": "--floor",
                      "floor.depth": "--floor", "max_speed": "--max-speed", "wheel_speed": "--wheel-speed",
                      "duration": "--duration", "rate": "--rate", "noise": "--noise",
-                     "condition_target": "--condition-target", "floor": "--floor", "lateral": "--lateral"}  # fmt: skip
+                     "condition_target": "--condition-target", "floor": "--floor", "lateral": "--lateral",
+                     "odom_topic": "--odom-topic", "effort_topic": "--effort-topic"}  # fmt: skip
 
 
 def _as_options(message: str) -> str:
@@ -394,12 +395,13 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     if args.data is None:
         raise _BadInput("`DATA`: give a finished run's folder or a CSV file to identify, or --plan for an excitation.")
     try:
-        drive, known = ident.read_drive(args.data, torque_hold=args.torque_hold)
+        bag = {"odom_topic": args.odom_topic, "effort_topic": args.effort_topic, "right_first": args.right_first}
+        drive, known = ident.read_drive(args.data, torque_hold=args.torque_hold, bag=bag)
         lengths = {}
         for option, key in (("--wheel-radius", "wheel_radius"), ("--half-track", "half_track")):
             value = getattr(args, key) if getattr(args, key) is not None else known.get(key)
             if value is None:
-                raise _BadInput(f"`{option}`: is required for a CSV file (the fit takes r and b as measured), in m.")
+                raise _BadInput(f"`{option}`: is required for a CSV file or a bag (the fit takes r and b as measured), in m.")
             lengths[key] = value
         limit = args.torque_limit if args.torque_limit is not None else known.get("wheel_torque")
         result = ident.identify(drive, **lengths, torque_limit=limit, window=args.window, friction=args.friction,
@@ -541,7 +543,7 @@ def _parser() -> argparse.ArgumentParser:
         "write robot.toml (a [robot] table), identify.json and figures/accelerations.*. With --plan, write "
         "an excitation scenario instead.",
     )  # fmt: skip
-    i.add_argument("data", metavar="DATA", nargs="?", help="a `varipole run` output folder or a CSV file")
+    i.add_argument("data", metavar="DATA", nargs="?", help="a `varipole run` output folder, a CSV file or a ROS 2 bag")
     i.add_argument("--wheel-radius", type=float, metavar="R", help="r, m (default: the run's; required for a CSV)")
     i.add_argument("--half-track", type=float, metavar="B", help="b, m (default: the run's; required for a CSV)")
     i.add_argument("--torque-limit", type=float, metavar="T",
@@ -556,6 +558,12 @@ def _parser() -> argparse.ArgumentParser:
                         "auto (default) when the pose is precise enough")  # fmt: skip
     i.add_argument("--torque-hold", choices=("zoh", "linear"),
                    help="torques held between samples (zoh) or continuous (default: zoh, or the run's)")  # fmt: skip
+    i.add_argument("--odom-topic", default="/odom", metavar="TOPIC",
+                   help="a bag's nav_msgs/msg/Odometry topic (default /odom)")  # fmt: skip
+    i.add_argument("--effort-topic", default="/effort_controller/commands", metavar="TOPIC",
+                   help="a bag's std_msgs/msg/Float64MultiArray wheel efforts, left first "
+                        "(default /effort_controller/commands)")  # fmt: skip
+    i.add_argument("--right-first", action="store_true", help="the bag's efforts list the right wheel first")
     i.add_argument("--plan", action="store_true", help="plan an excitation drive: write a scenario for `varipole run`")
     i.add_argument("--floor", type=float, nargs=2, metavar=("W", "D"), default=(3.0, 3.0),
                    help="--plan: free floor width and depth, m, centred on the start (default 3 3)")  # fmt: skip

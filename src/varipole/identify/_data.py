@@ -199,18 +199,24 @@ def _read_table(path: Path, field: str) -> dict[str, Array]:
     return out
 
 
-def read_drive(path: str | os.PathLike[str], *, torque_hold: str | None = None) -> tuple[Drive, Mapping[str, Any]]:
-    """Read a drive from a ``varipole run`` output folder or a CSV file.
+def read_drive(path: str | os.PathLike[str], *, torque_hold: str | None = None,
+               bag: Mapping[str, Any] | None = None) -> tuple[Drive, Mapping[str, Any]]:  # fmt: skip
+    """Read a drive from a ``varipole run`` output folder, a CSV file or a ROS 2 bag.
 
     Parameters
     ----------
     path : path-like
         A folder holding ``trajectory.csv`` and ``summary.json`` of a finished
         dynamic-model run, or a CSV file with a header line and the columns
-        ``t, v, omega, tau_r, tau_l`` (SI units), optionally ``x, y, theta``.
+        ``t, v, omega, tau_r, tau_l`` (SI units), optionally ``x, y, theta``,
+        or a ROS 2 bag (a folder with ``metadata.yaml``, or a ``.mcap`` /
+        ``.db3`` file; see :func:`varipole.identify._bag.read_bag`).
     torque_hold : {"zoh", "linear"}, optional
         Overrides what the run recorded (sampled control: ``"zoh"``,
         continuous: ``"linear"``); a CSV defaults to ``"zoh"``.
+    bag : mapping, optional
+        Options of :func:`~varipole.identify._bag.read_bag` (``odom_topic``,
+        ``effort_topic``, ``right_first``).
 
     Returns
     -------
@@ -228,6 +234,10 @@ def read_drive(path: str | os.PathLike[str], *, torque_hold: str | None = None) 
     """
     p = Path(path)
     known: dict[str, Any] = {}
+    from ._bag import is_bag, read_bag
+
+    if is_bag(p):
+        return read_bag(p, **(bag or {})), known
     if p.is_dir():
         csv_path, summary_path = p / "trajectory.csv", p / "summary.json"
         if not csv_path.is_file() or not summary_path.is_file():
