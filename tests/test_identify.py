@@ -358,8 +358,23 @@ def test_cli_refuses_a_missing_file_and_an_option_out_of_range(tmp_path, clean, 
     path = tmp_path / "drive.csv"
     _write_csv(path, clean)
     assert main(["identify", str(path), "--wheel-radius", "0.05", "--half-track", "0.2", "--window", "8"]) == 2
+    assert main(["identify", str(path), "--wheel-radius", "0.05", "--half-track", "0.2", "--window", "5"]) == 2
     err = capsys.readouterr().err.splitlines()
-    assert "does not exist" in err[0] and err[1].startswith("varipole: error: `--window`: must be an odd number")
+    assert "does not exist" in err[0]
+    assert err[1] == "varipole: error: `--window`: must be an odd number of samples in [7, 750]; got 8."
+    assert err[2] == "varipole: error: `--window`: must be a number of samples >= 7 and <= 750; got 5."
+
+
+def test_cli_identify_without_data_or_plan_is_refused(capsys):
+    assert main(["identify"]) == 2
+    assert capsys.readouterr().err.startswith("varipole: error: `DATA`: give a finished run's folder")
+
+
+def test_a_non_finite_pose_is_refused_naming_the_column(clean):
+    pose = clean.pose.copy()
+    pose[3, 2] = np.nan
+    with pytest.raises(ScenarioError, match=r"^`theta`: must be finite; row 3"):
+        Drive(clean.t, clean.v, clean.omega, clean.tau_r, clean.tau_l, pose=pose)
 
 
 def test_cli_plan_writes_a_scenario_that_loads_within_its_limits(tmp_path, capsys):

@@ -107,6 +107,10 @@ class Drive:
             raise ScenarioError("torque_hold", f"must be one of {', '.join(map(repr, TORQUE_HOLDS))}; "
                                 f"got {self.torque_hold!r}.")  # fmt: skip
         t = self.t
+        if self.pose is not None and not np.isfinite(self.pose).all():
+            i, j = np.argwhere(~np.isfinite(self.pose))[0]
+            name = OPTIONAL_COLUMNS[j]
+            raise ScenarioError(name, f"must be finite; row {i} is {float(self.pose[i, j])!r}.")
         for name in REQUIRED_COLUMNS:
             bad = ~np.isfinite(getattr(self, name))
             if bad.any():

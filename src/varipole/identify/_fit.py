@@ -63,7 +63,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._errors import ScenarioError
-from .._numbers import real
+from .._numbers import real, whole
 from ..models import RobotParams
 from ._data import Drive
 
@@ -115,10 +115,12 @@ class Estimate:
 
     @property
     def low(self) -> float:
+        """Lower end of the 95 % interval."""
         return self.value - Z95 * self.std_error
 
     @property
     def high(self) -> float:
+        """Upper end of the 95 % interval."""
         return self.value + Z95 * self.std_error
 
     def covers(self, truth: float) -> bool:
@@ -143,13 +145,16 @@ class Identification:
     covariance : ndarray, shape (3, 3)
         Of ``(m, d, I)``.
     theta : tuple of Estimate
-        ``θ1..θ4`` then the friction terms ``c_v``, ``c_omega`` when fitted.
+        ``θ1..θ4`` then, with ``friction="contact"``, the drag terms ``c_v``
+        (m/s²) and ``c_omega`` (rad/s²).
     theta_covariance : ndarray, shape (p, p)
+        Of ``theta``, ``p`` = 4 or 6.
     t : ndarray, shape (k,)
         Times of the windows used (their centres), s.
     measured, predicted : ndarray, shape (k, 2)
         ``(v', ω')`` from the differentiator and from the fitted model (both
-        through the same filter), m/s², rad/s².
+        through the same filter; the prediction includes the slip term
+        ``u ω`` when used), m/s², rad/s².
     residuals : ndarray, shape (k, 2)
         ``measured - predicted``.
     window : int
@@ -169,7 +174,16 @@ class Identification:
         Whether the sideways slip from the pose was accounted for.
     saturated, excluded : int
         Samples at the torque limit, windows left out because they hold one.
+    friction : {"contact", "none"}
+    contact_distance : float or None
+        ``L`` of the drag contact chosen, m.
+    torque_hold : {"zoh", "linear"}
+        How the torques were integrated between samples.
     warnings : tuple of str
+        What the user should know: a likely saturation, residuals larger than
+        the noise, a failed consistency test, a non-physical estimate.
+    info : dict
+        The candidate windows, rate, samples, duration, source, options.
     """
 
     robot: RobotParams
@@ -200,6 +214,7 @@ class Identification:
 
     @property
     def residuals(self) -> Array:
+        """``measured - predicted``, shape (k, 2)."""
         return self.measured - self.predicted
 
     @property
@@ -545,9 +560,10 @@ def identify(
     if window is None:
         candidates = _windows(drive)
     else:
-        w = int(window) if not isinstance(window, bool) and float(window) == int(window) else -1
-        if w < MIN_WINDOW or w % 2 == 0 or w > drive.n // 2:
-            raise ScenarioError("window", f"must be an odd number of samples in [{MIN_WINDOW}, {drive.n // 2}]; got {window!r}.")
+        rule = f"must be an odd number of samples in [{MIN_WINDOW}, {drive.n // 2}]"
+        w = whole(window, "window", minimum=MIN_WINDOW, maximum=drive.n // 2, noun="number of samples")
+        if w % 2 == 0:
+            raise ScenarioError("window", f"{rule}; got {window!r}.")
         candidates = [w]
 
     best = None
