@@ -397,6 +397,12 @@ def test_cli_plan_refuses_an_impossible_request(tmp_path, capsys):
     assert capsys.readouterr().err.startswith("varipole: error: `--floor`: no figure-eight fits")
 
 
+def test_cli_plan_refuses_a_name_that_is_not_a_file_name(tmp_path, capsys):
+    assert main(["identify", "--plan", "--name", "../escape", "--out", str(tmp_path / "p")]) == 2
+    assert capsys.readouterr().err.startswith("varipole: error: `--name`: must be 1-100 characters")
+    assert not (tmp_path / "p").exists() and not (tmp_path / "escape.toml").exists()
+
+
 def test_cli_plan_refuses_data(tmp_path, capsys):
     assert main(["identify", "some.csv", "--plan"]) == 2
 

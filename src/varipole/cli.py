@@ -375,7 +375,8 @@ _IDENTIFY_OPTIONS = {"window": "--window", "torque_limit": "--torque-limit", "wh
                      "floor.depth": "--floor", "max_speed": "--max-speed", "wheel_speed": "--wheel-speed",
                      "duration": "--duration", "rate": "--rate", "noise": "--noise",
                      "condition_target": "--condition-target", "floor": "--floor", "lateral": "--lateral",
-                     "odom_topic": "--odom-topic", "effort_topic": "--effort-topic"}  # fmt: skip
+                     "odom_topic": "--odom-topic", "effort_topic": "--effort-topic", "name": "--name",
+                     "robot.wheel_radius": "--wheel-radius", "robot.half_track": "--half-track"}  # fmt: skip
 
 
 def _as_options(message: str) -> str:

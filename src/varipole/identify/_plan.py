@@ -156,6 +156,11 @@ def plan_excitation(
         A bad option (named), or no drive within the limits meets the
         condition-number target.
     """
+    from ..scenarios import NAME_RULE, from_dict
+
+    if not isinstance(name, str) or not NAME_RULE.fullmatch(name):
+        raise ScenarioError("name", "must be 1-100 characters of ASCII letters, digits, '-', '_' and '.', not "
+                            f"starting with '.' (it names the scenario and its file); got {name!r}.")  # fmt: skip
     width = real(floor[0], "floor.width", positive=True, high=1e3, unit=" m")
     depth = real(floor[1], "floor.depth", positive=True, high=1e3, unit=" m")
     vmax = real(max_speed, "max_speed", positive=True, unit=" m/s")
@@ -228,6 +233,7 @@ def plan_excitation(
     }
     if limits:
         scenario["limits"] = dict(limits)
+    from_dict(scenario)  # what `varipole run` will read: every rule checked now
     ref = np.stack([sig[k] for k in ("x", "y", "theta", "v", "omega", "tau_r", "tau_l")], axis=-1)
     return Plan(scenario=scenario, toml=to_toml(scenario), predicted=pred,
                 shape={"A": A, "B": B, "w": w, "epsilon": eps, "rho": rho}, peaks=_peaks(sig), t=t, reference=ref)  # fmt: skip
