@@ -15,7 +15,7 @@ The command line is ``varipole identify DATA`` and ``varipole identify --plan``.
 
 from __future__ import annotations
 
-from ._data import MIN_DURATION, MIN_SAMPLES, REQUIRED_COLUMNS, Drive, read_drive
+from ._data import MIN_DURATION, MIN_SAMPLES, REQUIRED_COLUMNS, Drive, read_bag, read_drive
 from ._fit import CONDITION_TARGET, Estimate, Identification, identify, noise_level
 from ._plan import Plan, plan_excitation, to_toml
 from ._report import report, robot_toml, save_figure
@@ -23,6 +23,7 @@ from ._report import report, robot_toml, save_figure
 __all__ = [
     "Drive",
     "read_drive",
+    "read_bag",
     "REQUIRED_COLUMNS",
     "MIN_SAMPLES",
     "MIN_DURATION",

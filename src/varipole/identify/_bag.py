@@ -25,19 +25,19 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import MissingDependency, ScenarioError
-from ._data import Drive
 
-__all__ = ["read_bag", "is_bag"]
-
-
-def is_bag(path: Path) -> bool:
-    """A ROS 2 bag folder (``metadata.yaml``) or a bag file (``.mcap``, ``.db3``)."""
-    return (path.is_dir() and (path / "metadata.yaml").is_file()) or path.suffix in (".mcap", ".db3")
+__all__ = ["bag_columns"]
 
 
-def read_bag(path: str | os.PathLike[str], *, odom_topic: str = "/odom",
-             effort_topic: str = "/effort_controller/commands", right_first: bool = False) -> Drive:  # fmt: skip
-    """The drive recorded in a ROS 2 bag (see the module's notes).
+def bag_columns(path: str | os.PathLike[str], *, odom_topic: str = "/odom",
+                effort_topic: str = "/effort_controller/commands", right_first: bool = False) -> dict[str, np.ndarray]:  # fmt: skip
+    """The drive recorded in a ROS 2 bag, as columns (see the module's notes).
+
+    Returns
+    -------
+    dict
+        ``t`` (from 0), ``v``, ``omega``, ``tau_r``, ``tau_l``, each (n,), and
+        ``pose`` (n, 3), for :class:`~varipole.identify.Drive`.
 
     Raises
     ------
@@ -99,5 +99,5 @@ def read_bag(path: str | os.PathLike[str], *, odom_topic: str = "/odom",
     cols[4] = np.interp(t, t_o, np.unwrap(o[:, 5]))
     held = np.searchsorted(t_e, t + 1e-9 * step, side="right") - 1  # the last command at or before t
     v, w, x, y, yaw = cols
-    return Drive(t - t[0] if t.size else t, v, w, e[held, 1], e[held, 2], pose=np.stack([x, y, yaw], axis=-1),
-                 torque_hold="zoh", source=str(p))  # fmt: skip
+    return {"t": t - t[0] if t.size else t, "v": v, "omega": w, "tau_r": e[held, 1], "tau_l": e[held, 2],
+            "pose": np.stack([x, y, yaw], axis=-1)}  # fmt: skip

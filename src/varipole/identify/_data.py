@@ -23,9 +23,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._errors import ScenarioError
-from .._numbers import real
 
-__all__ = ["Drive", "read_drive", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "MIN_SAMPLES", "MIN_DURATION", "TORQUE_HOLDS"]
+__all__ = ["Drive", "read_drive", "read_bag", "is_bag", "REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "MIN_SAMPLES", "MIN_DURATION",
+           "TORQUE_HOLDS"]
 
 Array = NDArray[np.float64]
 
@@ -214,12 +214,12 @@ def read_drive(path: str | os.PathLike[str], *, torque_hold: str | None = None,
         dynamic-model run, or a CSV file with a header line and the columns
         ``t, v, omega, tau_r, tau_l`` (SI units), optionally ``x, y, theta``,
         or a ROS 2 bag (a folder with ``metadata.yaml``, or a ``.mcap`` /
-        ``.db3`` file; see :func:`varipole.identify._bag.read_bag`).
+        ``.db3`` file; see :func:`read_bag`).
     torque_hold : {"zoh", "linear"}, optional
         Overrides what the run recorded (sampled control: ``"zoh"``,
         continuous: ``"linear"``); a CSV defaults to ``"zoh"``.
     bag : mapping, optional
-        Options of :func:`~varipole.identify._bag.read_bag` (``odom_topic``,
+        Options of :func:`read_bag` (``odom_topic``,
         ``effort_topic``, ``right_first``).
 
     Returns
@@ -238,8 +238,6 @@ def read_drive(path: str | os.PathLike[str], *, torque_hold: str | None = None,
     """
     p = Path(path)
     known: dict[str, Any] = {}
-    from ._bag import is_bag, read_bag
-
     if is_bag(p):
         return read_bag(p, **(bag or {})), known
     if p.is_dir():
@@ -281,6 +279,15 @@ def read_drive(path: str | os.PathLike[str], *, torque_hold: str | None = None,
     return drive, known
 
 
-def positive_length(value: Any, field: str) -> float:
-    """A wheel radius or half track: positive and finite, m."""
-    return real(value, field, positive=True, unit=" m")
+def is_bag(path: Path) -> bool:
+    """A ROS 2 bag folder (``metadata.yaml``) or a bag file (``.mcap``, ``.db3``)."""
+    return (path.is_dir() and (path / "metadata.yaml").is_file()) or path.suffix in (".mcap", ".db3")
+
+
+def read_bag(path: str | os.PathLike[str], *, odom_topic: str = "/odom",
+             effort_topic: str = "/effort_controller/commands", right_first: bool = False) -> Drive:  # fmt: skip
+    """The drive recorded in a ROS 2 bag: see :func:`varipole.identify._bag.bag_columns` (needs rosbags)."""
+    from ._bag import bag_columns
+
+    cols = bag_columns(path, odom_topic=odom_topic, effort_topic=effort_topic, right_first=right_first)
+    return Drive(**cols, torque_hold="zoh", source=str(path))

@@ -86,6 +86,8 @@ VISIBLE = 0.05
 CONDITION_TARGET = 20.0
 #: Above this condition number the regression is singular: refused.
 SINGULAR = 1e8
+#: Residuals beyond the noise are warned about when their RMS exceeds this fraction of the measured acceleration's.
+MATERIAL = 0.005
 #: Fewest rows (windows) left after excluding saturated ones.
 MIN_ROWS = 50
 #: Turning slower than this RMS (rad/s) is no excitation of the turning dynamics.
@@ -613,11 +615,12 @@ def identify(
     if not all(sig):  # noise-free data: the residuals alone set the scale
         sig = tuple(x if x > 0 else 1e-12 for x in sig)
     cov_stack, ratios = _covariance(drive, filt, (eq_v, eq_w), thetas, sig)
-    for name, ratio in zip(("v", "omega"), ratios):
-        if ratio > 2.25:
+    for name, ratio, eq, theta in zip(("v", "omega"), ratios, (eq_v, eq_w), thetas):
+        share = math.sqrt(float(np.mean((eq.y - eq.X @ theta) ** 2)) / max(float(np.mean(eq.y**2)), 1e-300))
+        if ratio > 2.25 and share > MATERIAL:  # said only when the misfit matters beside the signal
             notes.append(f"the residuals of {name}' are {math.sqrt(ratio):.2g} times what the measurement noise "
-                         "explains: the model misses something (friction, slip, delay); the intervals are widened "
-                         "accordingly.")  # fmt: skip
+                         f"explains ({100 * share:.2g} % of its RMS): the model misses something (friction, slip, "
+                         "delay); the intervals are widened accordingly.")  # fmt: skip
     pv = len(thetas[0])
     core_index = [0, 1, pv, pv + 1]
     core = np.array([thetas[0][0], thetas[0][1], thetas[1][0], thetas[1][1]])
