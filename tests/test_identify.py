@@ -520,3 +520,45 @@ def test_a_bag_without_the_effort_topic_is_refused_naming_it(tmp_path, clean, ca
     assert main(["identify", str(path), "--wheel-radius", "0.05", "--half-track", "0.2"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("varipole: error: `--effort-topic`: the bag") and "'/effort_controller/commands'" in err
+
+
+# --- r and b from the wheel speeds ---------------------------------------------------------------------
+
+
+def _with_wheels(drive, r, b, seed=None, noise=0.0):
+    wr, wl = (drive.v + b * drive.omega) / r, (drive.v - b * drive.omega) / r  # rolling without slip
+    if seed is not None:
+        rng = np.random.default_rng(seed)
+        wr, wl = wr + noise * rng.standard_normal(wr.size), wl + noise * rng.standard_normal(wl.size)
+    return Drive(drive.t, drive.v, drive.omega, drive.tau_r, drive.tau_l, wheel_speeds=np.stack([wr, wl], -1))
+
+
+def test_fit_geometry_recovers_r_and_b_of_rolling_wheels(clean):
+    from varipole.identify import fit_geometry
+
+    r, b = fit_geometry(_with_wheels(clean, 0.05, 0.2))
+    assert r.value == pytest.approx(0.05, rel=1e-12) and b.value == pytest.approx(0.2, rel=1e-12)
+    r, b = fit_geometry(_with_wheels(clean, 0.05, 0.2, seed=3, noise=0.1))
+    assert r.covers(0.05) and b.covers(0.2) and b.std_error > 0
+
+
+def test_fit_geometry_without_wheel_speeds_is_refused(clean):
+    from varipole.identify import fit_geometry
+
+    with pytest.raises(ScenarioError, match=r"^`wheel_speeds`: fitting r and b needs the wheels' spin rates"):
+        fit_geometry(clean)
+
+
+def test_cli_fit_geometry_from_csv_wheel_columns(tmp_path, clean):
+    drive = _with_wheels(clean, 0.05, 0.2)
+    path = tmp_path / "drive.csv"
+    cols = {"t": drive.t, "v": drive.v, "omega": drive.omega, "tau_r": drive.tau_r, "tau_l": drive.tau_l,
+            "wheel_speed_r": drive.wheel_speeds[:, 0], "wheel_speed_l": drive.wheel_speeds[:, 1]}  # fmt: skip
+    _write_csv(path, _Plain(cols), columns=tuple(cols))
+    out = tmp_path / "out"
+    assert main(["identify", str(path), "--fit-geometry", "--out", str(out), "--no-plots"]) == 0
+    robot = tomllib.loads((out / "robot.toml").read_text())["robot"]
+    assert robot["wheel_radius"] == pytest.approx(0.05, rel=1e-9) and robot["mass"] == pytest.approx(TRUTH["m"], rel=1e-3)
+    import json
+
+    assert json.loads((out / "identify.json").read_text())["geometry"]["half_track"]["value"] == pytest.approx(0.2)

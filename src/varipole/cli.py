@@ -376,7 +376,8 @@ _IDENTIFY_OPTIONS = {"window": "--window", "torque_limit": "--torque-limit", "wh
                      "duration": "--duration", "rate": "--rate", "noise": "--noise",
                      "condition_target": "--condition-target", "floor": "--floor", "lateral": "--lateral",
                      "odom_topic": "--odom-topic", "effort_topic": "--effort-topic", "name": "--name",
-                     "robot.wheel_radius": "--wheel-radius", "robot.half_track": "--half-track"}  # fmt: skip
+                     "robot.wheel_radius": "--wheel-radius", "robot.half_track": "--half-track",
+                     "wheel_speeds": "--fit-geometry"}  # fmt: skip
 
 
 def _as_options(message: str) -> str:
@@ -399,8 +400,11 @@ def _cmd_identify(args: argparse.Namespace) -> int:
         bag = {"odom_topic": args.odom_topic, "effort_topic": args.effort_topic, "right_first": args.right_first}
         drive, known = ident.read_drive(args.data, torque_hold=args.torque_hold, bag=bag)
         lengths = {}
+        geometry = ident.fit_geometry(drive) if args.fit_geometry else None
         for option, key in (("--wheel-radius", "wheel_radius"), ("--half-track", "half_track")):
             value = getattr(args, key) if getattr(args, key) is not None else known.get(key)
+            if geometry is not None:
+                value = (geometry[0] if key == "wheel_radius" else geometry[1]).value
             if value is None:
                 raise _BadInput(f"`{option}`: is required for a CSV file or a bag (the fit takes r and b as measured), in m.")
             lengths[key] = value
@@ -415,11 +419,14 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     with out:
         check_signals()
         with _writing(out):
-            ident.write_identification(out, result, figures=not args.no_plots)
+            ident.write_identification(out, result, figures=not args.no_plots, geometry=geometry)
     for text in result.warnings:
         _warn(text)
     rows = [(name, f"{e.value:.6g} ± {e.std_error:.2g} {e.unit}  (95 %: {e.low:.6g} .. {e.high:.6g})")
             for name, e in (("mass m", result.mass), ("com offset d", result.com_offset), ("inertia I", result.inertia))]  # fmt: skip
+    if geometry is not None:
+        rows += [(name, f"{e.value:.6g} ± {e.std_error:.2g} m (from the wheel speeds; not propagated)")
+                 for name, e in zip(("wheel radius r", "half track b"), geometry)]  # fmt: skip
     rows += [
         ("data", f"{drive.n} samples at {drive.rate:.4g} Hz, {drive.duration:.4g} s; window {result.window_s:.3g} s"
                  f"; {result.saturated} saturated samples, {result.excluded} windows excluded"),
@@ -550,6 +557,8 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("--torque-limit", type=float, metavar="T",
                    help="wheel torque limit, N m: saturated samples are excluded (default: the run's [limits]); "
                         "with --plan, the limit to plan within")  # fmt: skip
+    i.add_argument("--fit-geometry", action="store_true",
+                   help="estimate r and b from the wheels' spin rates (CSV columns wheel_speed_r, wheel_speed_l) first")  # fmt: skip
     i.add_argument("--window", type=int, metavar="N", help="differentiator window, odd samples (default: chosen)")
     i.add_argument("--friction", choices=("contact", "none"), default="contact",
                    help="contact (default): also fit the drag of a sliding contact (caster, skid); "

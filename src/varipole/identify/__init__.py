@@ -16,7 +16,7 @@ The command line is ``varipole identify DATA`` and ``varipole identify --plan``.
 from __future__ import annotations
 
 from ._data import MIN_DURATION, MIN_SAMPLES, REQUIRED_COLUMNS, Drive, read_bag, read_drive
-from ._fit import CONDITION_TARGET, Estimate, Identification, identify, noise_level
+from ._fit import CONDITION_TARGET, Estimate, Identification, fit_geometry, identify, noise_level
 from ._plan import Plan, plan_excitation, to_toml
 from ._report import report, robot_toml, save_figure
 
@@ -30,6 +30,7 @@ __all__ = [
     "Estimate",
     "Identification",
     "identify",
+    "fit_geometry",
     "noise_level",
     "CONDITION_TARGET",
     "Plan",
@@ -44,7 +45,7 @@ __all__ = [
 
 
 def write_identification(out, result: Identification, *, figures: bool = True, overwrite: bool = False,
-                         truth: dict | None = None) -> dict:  # fmt: skip
+                         truth: dict | None = None, geometry: tuple[Estimate, Estimate] | None = None) -> dict:  # fmt: skip
     """Write ``robot.toml``, ``identify.json``, ``accelerations.csv`` and ``figures/accelerations.{png,svg}``, atomically.
 
     ``accelerations.csv`` holds, per window used, ``t`` and the measured,
@@ -57,6 +58,8 @@ def write_identification(out, result: Identification, *, figures: bool = True, o
     result : Identification
     figures : bool
         Also draw the figure of measured against predicted accelerations.
+    geometry : (Estimate, Estimate), optional
+        ``r`` and ``b`` from :func:`fit_geometry`, recorded in the report.
 
     Returns
     -------
@@ -70,6 +73,9 @@ def write_identification(out, result: Identification, *, figures: bool = True, o
     from ..export import atomic_folder, json_ready, write_csv
 
     data = report(result, truth=truth)
+    if geometry is not None:
+        data["geometry"] = {e.name: e.as_dict() for e in geometry}
+        data["geometry"]["method"] = "wheel speeds: v = r (w_r + w_l)/2, omega = (r/b)(w_r - w_l)/2; not propagated"
     table = np.column_stack([result.t, result.measured[:, 0], result.predicted[:, 0], result.residuals[:, 0],
                              result.measured[:, 1], result.predicted[:, 1], result.residuals[:, 1]])  # fmt: skip
     header = ("t", "v_dot", "v_dot_predicted", "v_dot_residual", "omega_dot", "omega_dot_predicted", "omega_dot_residual")

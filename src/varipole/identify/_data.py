@@ -33,6 +33,8 @@ Array = NDArray[np.float64]
 REQUIRED_COLUMNS = ("t", "v", "omega", "tau_r", "tau_l")
 #: Columns read when present (the pose, m, m, rad); not used by the fit.
 OPTIONAL_COLUMNS = ("x", "y", "theta")
+#: Columns of the wheels' measured spin rates (rad/s, positive rolling forward), read when present.
+WHEEL_COLUMNS = ("wheel_speed_r", "wheel_speed_l")
 #: Fewest samples, and shortest duration (s), of a drive that can be identified.
 MIN_SAMPLES = 100
 MIN_DURATION = 5.0
@@ -62,6 +64,9 @@ class Drive:
         counter-clockwise.
     pose : array_like, shape (n, 3), optional
         ``(x, y, theta)`` if recorded.
+    wheel_speeds : array_like, shape (n, 2), optional
+        The wheels' spin rates ``(right, left)``, rad/s, if recorded (to
+        estimate ``r`` and ``b``, :func:`~varipole.identify.fit_geometry`).
     torque_hold : {"zoh", "linear"}
         See :data:`TORQUE_HOLDS`.
     source : str
@@ -83,6 +88,7 @@ class Drive:
     pose: Array | None = None
     torque_hold: str = "zoh"
     source: str = "arrays"
+    wheel_speeds: Array | None = None
 
     def __post_init__(self) -> None:
         columns = {name: getattr(self, name) for name in REQUIRED_COLUMNS}
@@ -98,19 +104,21 @@ class Drive:
                 raise ScenarioError(name, f"must have as many samples as `t` ({n}); got {arr.size}.")
             n = arr.size
             object.__setattr__(self, name, arr)
-        if self.pose is not None:
-            pose = np.array(self.pose, dtype=float)
-            if pose.shape != (n, 3):
-                raise ScenarioError("pose", f"must have shape ({n}, 3): x, y, theta; got {pose.shape}.")
-            object.__setattr__(self, "pose", pose)
+        for name, names in (("pose", OPTIONAL_COLUMNS), ("wheel_speeds", WHEEL_COLUMNS)):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            arr = np.array(value, dtype=float)
+            if arr.shape != (n, len(names)):
+                raise ScenarioError(name, f"must have shape ({n}, {len(names)}): {', '.join(names)}; got {arr.shape}.")
+            if not np.isfinite(arr).all():
+                i, j = np.argwhere(~np.isfinite(arr))[0]
+                raise ScenarioError(names[j], f"must be finite; row {i} is {float(arr[i, j])!r}.")
+            object.__setattr__(self, name, arr)
         if self.torque_hold not in TORQUE_HOLDS:
             raise ScenarioError("torque_hold", f"must be one of {', '.join(map(repr, TORQUE_HOLDS))}; "
                                 f"got {self.torque_hold!r}.")  # fmt: skip
         t = self.t
-        if self.pose is not None and not np.isfinite(self.pose).all():
-            i, j = np.argwhere(~np.isfinite(self.pose))[0]
-            name = OPTIONAL_COLUMNS[j]
-            raise ScenarioError(name, f"must be finite; row {i} is {float(self.pose[i, j])!r}.")
         for name in REQUIRED_COLUMNS:
             bad = ~np.isfinite(getattr(self, name))
             if bad.any():
@@ -160,7 +168,7 @@ class Drive:
         rng = np.random.default_rng(seed)
         return Drive(self.t, self.v + v * rng.standard_normal(self.n), self.omega + omega * rng.standard_normal(self.n),
                      self.tau_r, self.tau_l, pose=self.pose, torque_hold=self.torque_hold,
-                     source=f"{self.source} + noise (seed {seed})")  # fmt: skip
+                     source=f"{self.source} + noise (seed {seed})", wheel_speeds=self.wheel_speeds)  # fmt: skip
 
 
 def _read_bytes(path: Path, field: str) -> bytes:
@@ -190,7 +198,7 @@ def _read_table(path: Path, field: str) -> dict[str, Array]:
     if missing:
         raise ScenarioError(field, f"{str(path)!r} has no column {missing[0]!r}; a drive needs the columns "
                             f"{', '.join(REQUIRED_COLUMNS)} (header found: {', '.join(header)[:200]}).")  # fmt: skip
-    wanted = {c: header.index(c) for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS if c in header}
+    wanted = {c: header.index(c) for c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS + WHEEL_COLUMNS if c in header}
     out = {c: np.empty(len(rows) - 1) for c in wanted}
     for i, row in enumerate(rows[1:]):
         if len(row) != len(header):
@@ -212,7 +220,8 @@ def read_drive(path: str | os.PathLike[str], *, torque_hold: str | None = None,
     path : path-like
         A folder holding ``trajectory.csv`` and ``summary.json`` of a finished
         dynamic-model run, or a CSV file with a header line and the columns
-        ``t, v, omega, tau_r, tau_l`` (SI units), optionally ``x, y, theta``,
+        ``t, v, omega, tau_r, tau_l`` (SI units), optionally ``x, y, theta``
+        and ``wheel_speed_r, wheel_speed_l`` (rad/s),
         or a ROS 2 bag (a folder with ``metadata.yaml``, or a ``.mcap`` /
         ``.db3`` file; see :func:`read_bag`).
     torque_hold : {"zoh", "linear"}, optional
@@ -275,7 +284,8 @@ def read_drive(path: str | os.PathLike[str], *, torque_hold: str | None = None,
         hold = torque_hold or "zoh"
         source = str(p)
     pose = np.stack([table[c] for c in OPTIONAL_COLUMNS], axis=-1) if all(c in table for c in OPTIONAL_COLUMNS) else None
-    drive = Drive(*(table[c] for c in REQUIRED_COLUMNS), pose=pose, torque_hold=hold, source=source)
+    wheels = np.stack([table[c] for c in WHEEL_COLUMNS], axis=-1) if all(c in table for c in WHEEL_COLUMNS) else None
+    drive = Drive(*(table[c] for c in REQUIRED_COLUMNS), pose=pose, torque_hold=hold, source=source, wheel_speeds=wheels)
     return drive, known
 
 

@@ -67,7 +67,7 @@ from .._numbers import real, whole
 from ..models import RobotParams
 from ._data import Drive
 
-__all__ = ["Estimate", "Identification", "identify", "noise_level", "savgol_derivative", "lateral_speed",
+__all__ = ["Estimate", "Identification", "identify", "fit_geometry", "noise_level", "savgol_derivative", "lateral_speed",
            "CANDIDATE_WINDOWS", "POLYORDER", "Z95", "VISIBLE", "CONDITION_TARGET"]  # fmt: skip
 
 Array = NDArray[np.float64]
@@ -456,6 +456,48 @@ def _minimum_distance(theta: Array, cov: Array, r: float, b: float) -> tuple[Arr
     G = _jacobian(phi, r, b)
     res = theta - _g(phi, r, b)
     return phi, np.linalg.pinv(G.T @ Winv @ G), float(res @ Winv @ res)
+
+
+def fit_geometry(drive: Drive) -> tuple[Estimate, Estimate]:
+    """``r`` and ``b`` from the wheels' spin rates: ``v = r (ω_r + ω_l)/2``, ``ω = (r/b) (ω_r - ω_l)/2``.
+
+    Two least-squares slopes through the origin, each regressing the side
+    with the larger relative noise (estimated from second differences) on
+    the other, so that noise in the regressor does not bias the slope; the
+    standard errors are the ordinary ones of each slope (residuals taken as
+    white), through the delta method to ``r`` and ``b``. Tyre slip makes ``r`` an
+    effective rolling radius.
+
+    Returns
+    -------
+    (Estimate, Estimate)
+        ``wheel_radius`` and ``half_track``, m.
+
+    Raises
+    ------
+    ScenarioError
+        The drive has no wheel speeds, or they do not roll or turn.
+    """
+    if drive.wheel_speeds is None:
+        raise ScenarioError("wheel_speeds", "fitting r and b needs the wheels' spin rates (columns wheel_speed_r, "
+                            "wheel_speed_l, rad/s); this drive has none.")  # fmt: skip
+    wr, wl = drive.wheel_speeds.T
+    fits = []
+    for wheels, body, what in (((wr + wl) / 2, drive.v, "roll"), ((wr - wl) / 2, drive.omega, "turn")):
+        # the noisier side (relative noise, from second differences) is the one regressed: no attenuation bias
+        rel = [noise_level(x) / max(float(np.sqrt(np.mean(x**2))), 1e-300) for x in (wheels, body)]
+        x, y = (body, wheels) if rel[0] > rel[1] else (wheels, body)
+        xx = float(x @ x)
+        if not xx > 0 or not float(y @ y) > 0:
+            raise ScenarioError("wheel_speeds", f"the wheels never {what}: r and b cannot be fitted.")
+        k = float(x @ y) / xx
+        res = y - k * x
+        se = math.sqrt(float(res @ res) / max(x.size - 1, 1) / xx)
+        fits.append((k, se) if x is wheels else (1 / k, se / k**2))  # body = slope x wheels
+    (r, sr), (q, sq) = fits  # r, and q = r / b
+    b = r / q
+    sb = math.hypot(sr / q, r * sq / q**2)
+    return Estimate("wheel_radius", r, sr, "m"), Estimate("half_track", b, sb, "m")
 
 
 def identify(
