@@ -451,6 +451,29 @@ def test_cli_reads_the_torque_limit_and_geometry_of_a_run_folder(tmp_path, capsy
     assert data["robot"]["wheel_radius"] == 0.05 and data["robot"]["half_track"] == 0.2
 
 
+def test_cli_never_replaces_the_run_folder_it_reads(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert main(["identify", "--plan", "--duration", "20", "--out", str(tmp_path / "plan")]) == 0
+    assert main(["run", str(tmp_path / "plan" / "excitation.toml"), "--out", str(run_dir), "--no-plots"]) == 0
+    before = (run_dir / "trajectory.csv").read_bytes()
+    capsys.readouterr()
+    assert main(["identify", str(run_dir), "--out", str(run_dir), "--overwrite"]) == 2
+    assert "holds the input file" in capsys.readouterr().err
+    assert (run_dir / "trajectory.csv").read_bytes() == before
+
+
+@pytest.mark.parametrize("special", ["/dev/zero", "fifo"])
+def test_cli_refuses_data_that_is_not_a_regular_file(tmp_path, special, capsys):
+    import os
+
+    path = special
+    if special == "fifo":
+        path = str(tmp_path / "fifo.csv")
+        os.mkfifo(path)
+    assert main(["identify", path, "--wheel-radius", "0.05", "--half-track", "0.2", "--out", str(tmp_path / "o")]) == 2
+    assert "is not a regular file" in capsys.readouterr().err
+
+
 def test_cli_refuses_a_kinematic_run(tmp_path, capsys):
     assert main(["run", "paper-kinematic", "--out", str(tmp_path / "k"), "--no-plots"]) == 0
     capsys.readouterr()

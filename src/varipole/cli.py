@@ -415,7 +415,9 @@ def _cmd_identify(args: argparse.Namespace) -> int:
         raise _BadInput(_as_options(str(exc))) from None
     stem = Path(args.data.rstrip("/")).name
     stem = stem[: -len(".csv")] if stem.endswith(".csv") else stem
-    out = _out_folder(args, Path("varipole-out") / f"identify-{stem or 'data'}", [args.data])
+    data_path = Path(args.data)  # a folder's files too: the output may not replace the folder read
+    inputs = [str(f) for f in data_path.iterdir() if f.is_file()] if data_path.is_dir() else [args.data]
+    out = _out_folder(args, Path("varipole-out") / f"identify-{stem or 'data'}", inputs)
     with out:
         check_signals()
         with _writing(out):
