@@ -297,6 +297,27 @@ def test_a_csv_reads_back_to_the_same_drive(tmp_path, clean):
     assert known == {} and drive.torque_hold == "zoh"
 
 
+def test_a_csv_with_jittered_time_is_resampled_and_still_identifies(tmp_path, clean):
+    a = _arrays(clean)
+    a["t"] = a["t"] + 0.002 * np.random.default_rng(4).uniform(-1, 1, a["t"].size)  # a logger's 10 % jitter
+    path = tmp_path / "drive.csv"
+    _write_csv(path, _Plain(a))
+    drive, _ = read_drive(path)
+    assert np.allclose(np.diff(drive.t), np.median(np.diff(a["t"])))
+    assert drive.notes and "resampled at the median step" in drive.notes[0]
+    res = fit(drive)
+    assert res.mass.value == pytest.approx(TRUTH["m"], rel=0.02) and drive.notes[0] in res.warnings
+
+
+def test_a_csv_with_a_dropout_is_refused_naming_the_row(tmp_path, clean):
+    a = {k: np.delete(v, np.s_[300:310]) for k, v in _arrays(clean).items()}
+    a["t"][:5] += 1e-4  # uneven, so a resampling would be tried
+    path = tmp_path / "drive.csv"
+    _write_csv(path, _Plain(a))
+    with pytest.raises(ScenarioError, match=r"^`t`: has a gap of 0.22 s after row 299"):
+        read_drive(path)
+
+
 def test_a_csv_without_a_column_is_refused_naming_it(tmp_path, clean):
     path = tmp_path / "drive.csv"
     _write_csv(path, clean, columns=("t", "v", "omega", "tau_r"))

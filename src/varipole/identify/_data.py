@@ -44,6 +44,8 @@ MIN_DURATION = 5.0
 TORQUE_HOLDS = ("zoh", "linear")
 #: Largest relative deviation of a time step from the median step.
 STEP_TOLERANCE = 1e-6
+#: A file's uneven time steps are resampled to the median step unless one step exceeds this many median steps (a gap).
+MAX_GAP = 3.0
 #: Largest CSV read, bytes (a 30 s drive at 1 kHz is about 10 MB).
 MAX_CSV_SIZE = 200_000_000
 
@@ -67,6 +69,8 @@ class Drive:
     wheel_speeds : array_like, shape (n, 2), optional
         The wheels' spin rates ``(right, left)``, rad/s, if recorded (to
         estimate ``r`` and ``b``, :func:`~varipole.identify.fit_geometry`).
+    notes : tuple of str
+        What reading did to the data (a resampling), passed on as warnings.
     torque_hold : {"zoh", "linear"}
         See :data:`TORQUE_HOLDS`.
     source : str
@@ -89,6 +93,7 @@ class Drive:
     torque_hold: str = "zoh"
     source: str = "arrays"
     wheel_speeds: Array | None = None
+    notes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         columns = {name: getattr(self, name) for name in REQUIRED_COLUMNS}
@@ -283,10 +288,49 @@ def read_drive(path: str | os.PathLike[str], *, torque_hold: str | None = None,
         table = _read_table(p, "DATA")
         hold = torque_hold or "zoh"
         source = str(p)
+    table, notes = _evenly_sampled(table, source)
     pose = np.stack([table[c] for c in OPTIONAL_COLUMNS], axis=-1) if all(c in table for c in OPTIONAL_COLUMNS) else None
     wheels = np.stack([table[c] for c in WHEEL_COLUMNS], axis=-1) if all(c in table for c in WHEEL_COLUMNS) else None
-    drive = Drive(*(table[c] for c in REQUIRED_COLUMNS), pose=pose, torque_hold=hold, source=source, wheel_speeds=wheels)
+    drive = Drive(*(table[c] for c in REQUIRED_COLUMNS), pose=pose, torque_hold=hold, source=source, wheel_speeds=wheels,
+                  notes=notes)  # fmt: skip
     return drive, known
+
+
+def _evenly_sampled(table: dict[str, Array], source: str) -> tuple[dict[str, Array], tuple[str, ...]]:
+    """``table`` resampled at its median step if its time steps are uneven (jitter), with a note; else as it is.
+
+    Speeds, pose (heading unwrapped) and wheel speeds are interpolated
+    linearly, torques held from the last sample at or before each time (a
+    command applies until the next). Time that does not increase strictly,
+    or a step longer than :data:`MAX_GAP` median steps (a dropout: nothing
+    to interpolate), is left for :class:`Drive` to refuse, naming the row.
+    """
+    t = table["t"]
+    step = np.diff(t)
+    if t.size < 3 or not np.isfinite(t).all() or not (step > 0).all():
+        return table, ()
+    dt = float(np.median(step))
+    if not (np.abs(step - dt) > STEP_TOLERANCE * dt + 1e-12).any():
+        return table, ()
+    worst = int(np.argmax(step))
+    if step[worst] > MAX_GAP * dt:
+        raise ScenarioError("t", f"has a gap of {step[worst]:.6g} s after row {worst} (t = {t[worst]:.9g} s), more than "
+                            f"{MAX_GAP:g} times the median step {dt:.6g} s: a dropout; cut the recording there.")  # fmt: skip
+    grid = t[0] + dt * np.arange(int(np.floor((t[-1] - t[0]) / dt + 1e-9)) + 1)
+    held = np.searchsorted(t, grid + 1e-9 * dt, side="right") - 1
+    out = {}
+    for name, col in table.items():
+        if name in ("tau_r", "tau_l"):
+            out[name] = col[held]
+        elif name == "theta":
+            out[name] = np.interp(grid, t, np.unwrap(col))
+        else:
+            out[name] = np.interp(grid, t, col)
+    out["t"] = grid
+    jitter = float(np.abs(step - dt).max() / dt)
+    note = (f"{source}: the time steps vary (by up to {100 * jitter:.3g} % of the median {dt:.6g} s); resampled at "
+            "the median step (speeds interpolated, torques held).")  # fmt: skip
+    return out, (note,)
 
 
 def is_bag(path: Path) -> bool:

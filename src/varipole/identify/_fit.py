@@ -575,7 +575,7 @@ def identify(
         sig = (noise_level(drive.v), noise_level(drive.omega))
     else:
         sig = (real(noise[0], "noise.v", nonnegative=True), real(noise[1], "noise.omega", nonnegative=True))
-    notes: list[str] = []
+    notes: list[str] = list(drive.notes)
     turning = float(np.sqrt(np.mean(drive.omega**2)))
     if turning < max(MIN_TURNING, 5 * sig[1]):
         raise ScenarioError("omega", f"the drive does not turn enough: RMS turning rate {turning:.3g} rad/s, below "
