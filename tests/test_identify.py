@@ -20,7 +20,7 @@ import pytest
 from varipole import ScenarioError
 from varipole.cli import main
 from varipole.identify import CONDITION_TARGET, Drive, identify, noise_level, plan_excitation, read_drive, robot_toml
-from varipole.identify._fit import lateral_speed, savgol_derivative
+from varipole.identify._regression import lateral_speed, savgol_derivative
 from varipole.models import RobotParams
 
 if sys.version_info >= (3, 11):

@@ -16,7 +16,9 @@ The command line is ``varipole identify DATA`` and ``varipole identify --plan``.
 from __future__ import annotations
 
 from ._data import MIN_DURATION, MIN_SAMPLES, REQUIRED_COLUMNS, Drive, read_bag, read_drive
-from ._fit import CONDITION_TARGET, Estimate, Identification, fit_geometry, identify, noise_level
+from ._fit import fit_geometry, identify
+from ._regression import noise_level
+from ._result import CONDITION_TARGET, Estimate, Identification
 from ._plan import Plan, plan_excitation, to_toml
 from ._report import report, robot_toml, save_figure
 

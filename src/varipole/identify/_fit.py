@@ -10,7 +10,7 @@ is linear in ``θ`` (the bracketed terms, a sliding contact's drag, are
 optional nuisance parameters; see 6.). How the fit works:
 
 1. **Accelerations** come from the speeds by a Savitzky-Golay derivative
-   (:func:`savgol_derivative`: the coefficients of ``scipy.signal.savgol_coeffs``,
+   (:func:`~varipole.identify._regression.savgol_derivative`: the coefficients of ``scipy.signal.savgol_coeffs``,
    cubic, window ``N`` samples): the
    measured ``v'`` and ``ω'`` at the window centres.
 2. **The same filter on both sides.** A derivative filter ``h`` applied to
@@ -56,8 +56,6 @@ optional nuisance parameters; see 6.). How the fit works:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -66,28 +64,19 @@ from .._errors import ScenarioError
 from .._numbers import real, whole
 from ..models import RobotParams
 from ._data import Drive
+from ._regression import MIN_WINDOW, _covariance, _Equation, _equations, _Filter, _windows, lateral_speed, noise_level
+from ._result import VISIBLE, Estimate, Identification
 
-__all__ = ["Estimate", "Identification", "identify", "fit_geometry", "noise_level", "savgol_derivative", "lateral_speed",
-           "CANDIDATE_WINDOWS", "POLYORDER", "Z95", "VISIBLE", "CONDITION_TARGET"]  # fmt: skip
+__all__ = ["identify", "fit_geometry"]
 
 Array = NDArray[np.float64]
 
-#: Candidate window lengths of the differentiator, s.
-CANDIDATE_WINDOWS = (0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0, 1.25, 1.5, 2.0)
-#: Polynomial order of the Savitzky-Golay fit.
-POLYORDER = 3
-#: Fewest samples in a window.
-MIN_WINDOW = 7
-#: The two-sided 95 % quantile of the normal distribution.
-Z95 = 1.959963984540054
-#: A parameter counts as seen when its standard error is at most this fraction of its scale.
-VISIBLE = 0.05
-#: The excitation is called good when the regression's condition number is at most this.
-CONDITION_TARGET = 20.0
 #: Above this condition number the regression is singular: refused.
 SINGULAR = 1e8
 #: Residuals beyond the noise are warned about when their RMS exceeds this fraction of the measured acceleration's.
 MATERIAL = 0.005
+#: Noise level used where the estimate is 0 (exact data): only the ratios of the two equations matter then.
+TINY = 1e-12
 #: Fewest rows (windows) left after excluding saturated ones.
 MIN_ROWS = 50
 #: Turning slower than this RMS (rad/s) is no excitation of the turning dynamics.
@@ -104,310 +93,6 @@ CONTACT_DISTANCES = (0.1, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 THETA = (("d", "m"), ("1/(m r)", "1/(kg m)"), ("d m/(m d^2 + I)", "1/m"), ("b/(r (m d^2 + I))", "1/(kg m^2)"))
 FRICTION = (("c_v", "m/s^2"), ("c_omega", "rad/s^2"))
 PHYSICAL = (("mass", "kg"), ("com_offset", "m"), ("inertia", "kg m^2"))
-
-
-@dataclass(frozen=True)
-class Estimate:
-    """One estimated quantity with its standard error and 95 % interval (``value ± 1.96 std_error``)."""
-
-    name: str
-    value: float
-    std_error: float
-    unit: str = ""
-
-    @property
-    def low(self) -> float:
-        """Lower end of the 95 % interval."""
-        return self.value - Z95 * self.std_error
-
-    @property
-    def high(self) -> float:
-        """Upper end of the 95 % interval."""
-        return self.value + Z95 * self.std_error
-
-    def covers(self, truth: float) -> bool:
-        """Whether ``truth`` lies in the 95 % interval."""
-        return self.low <= truth <= self.high
-
-    def as_dict(self) -> dict[str, Any]:
-        return {"value": self.value, "std_error": self.std_error, "ci95": [self.low, self.high], "unit": self.unit}
-
-
-@dataclass(frozen=True, eq=False)
-class Identification:
-    """The result of :func:`identify`.
-
-    Attributes
-    ----------
-    robot : RobotParams
-        The identified robot: ``mass``, ``inertia``, ``com_offset`` estimated,
-        ``wheel_radius`` and ``half_track`` as given.
-    mass, com_offset, inertia : Estimate
-        ``m`` (kg), ``d`` (m), ``I`` (kg m², about the centre of mass).
-    covariance : ndarray, shape (3, 3)
-        Of ``(m, d, I)``.
-    theta : tuple of Estimate
-        ``θ1..θ4`` then, with ``friction="contact"``, the drag terms ``c_v``
-        (m/s²) and ``c_omega`` (rad/s²).
-    theta_covariance : ndarray, shape (p, p)
-        Of ``theta``, ``p`` = 4 or 6.
-    t : ndarray, shape (k,)
-        Times of the windows used (their centres), s.
-    measured, predicted : ndarray, shape (k, 2)
-        ``(v', ω')`` from the differentiator and from the fitted model (both
-        through the same filter; the prediction includes the slip term
-        ``u ω`` when used), m/s², rad/s².
-    residuals : ndarray, shape (k, 2)
-        ``measured - predicted``.
-    window : int
-        Differentiator window, samples (``window_s`` in s).
-    noise : (float, float)
-        Estimated noise of ``v`` (m/s) and ``ω`` (rad/s).
-    condition_number : float
-        Of the regression with unit-norm columns (the larger of the two
-        equations'); ``condition_numbers`` per equation ``(v', ω')``.
-    unseen : tuple of str
-        Parameters the data cannot see: standard error above
-        :data:`VISIBLE` of their scale (``|value|``; for ``com_offset`` at
-        least 2 % of ``b``).
-    consistency : (float, float)
-        The minimum-distance statistic and its p-value (χ², 1 degree of freedom).
-    lateral_slip : bool
-        Whether the sideways slip from the pose was accounted for.
-    saturated, excluded : int
-        Samples at the torque limit, windows left out because they hold one.
-    friction : {"contact", "none"}
-    contact_distance : float or None
-        ``L`` of the drag contact chosen, m.
-    torque_hold : {"zoh", "linear"}
-        How the torques were integrated between samples.
-    warnings : tuple of str
-        What the user should know: a likely saturation, residuals larger than
-        the noise, a failed consistency test, a non-physical estimate.
-    info : dict
-        The candidate windows, rate, samples, duration, source, options.
-    """
-
-    robot: RobotParams
-    mass: Estimate
-    com_offset: Estimate
-    inertia: Estimate
-    covariance: Array
-    theta: tuple[Estimate, ...]
-    theta_covariance: Array
-    t: Array
-    measured: Array
-    predicted: Array
-    window: int
-    window_s: float
-    noise: tuple[float, float]
-    condition_number: float
-    condition_numbers: tuple[float, float]
-    unseen: tuple[str, ...]
-    consistency: tuple[float, float]
-    saturated: int
-    excluded: int
-    lateral_slip: bool
-    friction: str
-    contact_distance: float | None
-    torque_hold: str
-    warnings: tuple[str, ...] = ()
-    info: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def residuals(self) -> Array:
-        """``measured - predicted``, shape (k, 2)."""
-        return self.measured - self.predicted
-
-    @property
-    def estimates(self) -> tuple[Estimate, Estimate, Estimate]:
-        """``(mass, com_offset, inertia)``."""
-        return self.mass, self.com_offset, self.inertia
-
-    @property
-    def verdict(self) -> str:
-        """One line on the excitation."""
-        c = self.condition_number
-        if self.unseen:
-            return (f"poorly excited: the data cannot see {', '.join(self.unseen)} (condition number {c:.3g}); "
-                    "drive a planned excitation (`varipole identify --plan`).")  # fmt: skip
-        good = "well" if c <= CONDITION_TARGET else "adequately"
-        return f"{good} excited: condition number {c:.3g} (target <= {CONDITION_TARGET:g}); every parameter is seen."
-
-
-def noise_level(x: Array) -> float:
-    """Robust standard deviation of white noise on a smooth signal, from its second differences.
-
-    ``1.4826 MAD(Δ²x) / √6``: the second difference of white noise of
-    standard deviation ``σ`` has variance ``6 σ²``; that of a smooth signal
-    sampled fast is negligible.
-    """
-    d2 = np.diff(np.asarray(x, float), 2)
-    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
-
-
-def _windows(drive: Drive) -> list[int]:
-    n_max = drive.n // 5
-    out = sorted({2 * int(round(s * drive.rate / 2)) + 1 for s in CANDIDATE_WINDOWS})
-    out = [w for w in out if MIN_WINDOW <= w <= n_max]
-    return out or [max(MIN_WINDOW, min(n_max, 2 * (n_max // 2) - 1))]
-
-
-def _step_integrals(phi: Array, dt: float, hold: str) -> Array:
-    """``∫ φ dt`` over each step ``[t_i, t_{i+1}]``: held (ZOH) or trapezoid, shape (n - 1,)."""
-    if hold == "zoh":
-        return phi[:-1] * dt
-    return 0.5 * (phi[:-1] + phi[1:]) * dt
-
-
-def savgol_derivative(window: int, polyorder: int, dt: float) -> Array:
-    """Savitzky-Golay coefficients of the first derivative at the window's centre, shape (window,).
-
-    The slope at 0 of the least-squares polynomial of degree ``polyorder``
-    through the samples at ``j dt``, ``j = -window//2 .. window//2``: the
-    coefficients ``scipy.signal.savgol_coeffs(window, polyorder, deriv=1,
-    delta=dt, use="dot")`` gives, computed here by the same fit (importing
-    ``scipy.signal`` takes seconds); ``h @ x[k - half : k + half + 1]`` is
-    the derivative at sample ``k``.
-    """
-    half = window // 2
-    x = np.arange(-half, half + 1, dtype=float)
-    vander = x[:, None] ** np.arange(polyorder + 1)
-    return np.linalg.pinv(vander)[1] / dt
-
-
-class _Filter:
-    """The Savitzky-Golay derivative of ``window`` samples and its step-weights ``G``."""
-
-    def __init__(self, window: int, dt: float) -> None:
-        self.window, self.half = window, window // 2
-        self.h = savgol_derivative(window, POLYORDER, dt)  # h[j] multiplies x[k - half + j]
-        self.G = np.cumsum(self.h[::-1])[::-1][1:]  # G[i] = sum_{j > i} h[j], i = 0 .. window - 2
-
-    def derivative(self, x: Array) -> Array:
-        return np.correlate(x, self.h, "valid")
-
-    def regressor(self, step_integrals: Array) -> Array:
-        return np.correlate(step_integrals, self.G, "valid")
-
-    def noise_map(self, X: Array) -> Array:
-        """``W``: ``Xᵀ y_noise = Wᵀ n`` for white noise ``n`` on the samples, shape (n, p)."""
-        return np.stack([np.convolve(X[:, c], self.h) for c in range(X.shape[1])], axis=-1)
-
-
-@dataclass
-class _Equation:
-    """One equation's regression on one window: rows X (k, p), left side y (k,), rows kept."""
-
-    X: Array
-    y: Array
-    W: Array
-    sigma: float
-    Xk: Array  # all rows, zeros where left out (aligned with the samples for the noise maps)
-
-    def solve(self) -> tuple[Array, Array, Array, float]:
-        scale = np.linalg.norm(self.X, axis=0)
-        scale[scale == 0] = 1.0
-        Xs = self.X / scale
-        coef, *_ = np.linalg.lstsq(Xs, self.y, rcond=None)
-        theta = coef / scale
-        resid = self.y - self.X @ theta
-        sv = np.linalg.svd(Xs, compute_uv=False)
-        cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
-        return theta, resid, self.covariance(1.0), cond
-
-    def covariance(self, sigma: float) -> Array:
-        B = np.linalg.pinv(self.X.T @ self.X)
-        return sigma**2 * B @ (self.W.T @ self.W) @ B
-
-
-def lateral_speed(drive: Drive) -> Array | None:
-    """The axle centre's sideways speed ``u = -sin θ x' + cos θ y'`` from the recorded pose (central differences), m/s."""
-    if drive.pose is None:
-        return None
-    x, y, theta = drive.pose.T
-    return -np.sin(theta) * np.gradient(x, drive.dt) + np.cos(theta) * np.gradient(y, drive.dt)
-
-
-def _equations(drive: Drive, filt: _Filter, keep: Array, sig: tuple[float, float], friction: float | None,
-               slip: Array | None = None) -> tuple[_Equation, _Equation, Array]:  # fmt: skip
-    dt, hold = drive.dt, drive.torque_hold
-    v, w = drive.v, drive.omega
-    s, d = drive.tau_r + drive.tau_l, drive.tau_r - drive.tau_l
-    cols_v = [_step_integrals(w**2 - sig[1] ** 2, dt, "linear"), _step_integrals(s, dt, hold)]
-    turn = _step_integrals(-w * v, dt, "linear")
-    known_v = None
-    if slip is not None:  # sideways slip u: v' gains u ω (body-frame kinematics), the centre of mass u' (ω's θ3 term)
-        known_v = filt.regressor(_step_integrals(slip * w, dt, "linear"))
-        turn = turn - np.diff(slip)
-    cols_w = [turn, _step_integrals(d, dt, hold)]
-    if friction is not None:  # a dragging contact `friction` m ahead of the axle: force against its velocity (v, L ω)
-        speed = np.hypot(v, friction * w)
-        speed[speed == 0] = 1.0
-        cols_v.append(_step_integrals(-v / speed, dt, "linear"))
-        cols_w.append(_step_integrals(-friction * w / speed, dt, "linear"))
-    out = []
-    for cols, x, sigma in ((cols_v, v, sig[0]), (cols_w, w, sig[1])):
-        X = np.stack([filt.regressor(c) for c in cols], axis=-1)
-        y = filt.derivative(x)
-        if known_v is not None and x is v:
-            y = y - known_v
-        Xk = np.where(keep[:, None], X, 0.0)
-        out.append(_Equation(X[keep], y[keep], filt.noise_map(Xk), sigma, Xk))
-    known = np.zeros((y.size, 2))
-    if known_v is not None:
-        known[:, 0] = known_v
-    return out[0], out[1], np.stack([filt.derivative(v), filt.derivative(w)], axis=-1), known[keep]
-
-
-def _regressor_noise(filt: _Filter, Xk: Array, weight: Array, dt: float) -> Array:
-    """``Xᵀ δ`` per unit white noise ``n_s`` when a trapezoid regressor ``φ`` gets ``δφ_s = weight_s n_s``, shape (n, p).
-
-    ``δ`` is ``G``-filtered ``∫ δφ``: ``Σ_m X_m Σ_j G_j (dt/2)(δφ_{m+j} + δφ_{m+j+1})``
-    ``= Σ_s n_s weight_s (dt/2)(C_s + C_{s-1})`` with ``C = X * G`` (a convolution).
-    """
-    C = np.stack([np.convolve(Xk[:, c], filt.G) for c in range(Xk.shape[1])], axis=-1)  # (n - 1, p)
-    pad = np.zeros((1, Xk.shape[1]))
-    both = np.concatenate([C, pad]) + np.concatenate([pad, C])  # C_s + C_{s-1}, (n, p)
-    return (0.5 * dt * weight)[:, None] * both
-
-
-def _covariance(drive: Drive, filt: _Filter, eqs: tuple[_Equation, _Equation], thetas: list[Array],
-                sig: tuple[float, float]) -> tuple[Array, tuple[float, float]]:  # fmt: skip
-    """Covariance of the stacked ``(θ_v, θ_ω)`` under white noise on the measured ``v`` and ``ω``.
-
-    The noise enters through the measured accelerations (the derivative
-    filter) and, to first order, through the regressors built from the
-    speeds (``ω²`` and ``ω v``); both, and the correlation they bring between
-    the two equations, are propagated exactly. Returns the covariance and,
-    per equation, the ratio of the residuals' mean square to the one this
-    noise predicts (the covariance is scaled up by it where it exceeds 1).
-    """
-    dt, v, w = drive.dt, drive.v, drive.omega
-    eq_v, eq_w = eqs
-    t1, t3 = thetas[0][0], thetas[1][0]
-    # rows: the score X_v' e_v (p_v) then X_w' e_w (p_w); per noise source n_v, n_w
-    by_v = np.concatenate([eq_v.W, _regressor_noise(filt, eq_w.Xk, t3 * w, dt)], axis=-1)
-    by_w = np.concatenate([_regressor_noise(filt, eq_v.Xk, -t1 * 2 * w, dt),
-                           eq_w.W + _regressor_noise(filt, eq_w.Xk, t3 * v, dt)], axis=-1)  # fmt: skip
-    score = sig[0] ** 2 * by_v.T @ by_v + sig[1] ** 2 * by_w.T @ by_w
-    pv = eq_v.X.shape[1]
-    B = np.zeros_like(score)
-    B[:pv, :pv] = np.linalg.pinv(eq_v.X.T @ eq_v.X)
-    B[pv:, pv:] = np.linalg.pinv(eq_w.X.T @ eq_w.X)
-    cov = B @ score @ B
-    # the noise's predicted mean square per row, against the residuals'
-    g2 = float(np.sum(((filt.G[1:] + filt.G[:-1]) / 2) ** 2)) * dt**2
-    h2 = float(np.sum(filt.h**2))
-    pred_v = sig[0] ** 2 * h2 + sig[1] ** 2 * t1**2 * g2 * float(np.mean(4 * w**2))
-    pred_w = sig[1] ** 2 * h2 + t3**2 * g2 * (sig[1] ** 2 * float(np.mean(v**2)) + sig[0] ** 2 * float(np.mean(w**2)))
-    ratios = []
-    for eq, theta, pred in ((eq_v, thetas[0], pred_v), (eq_w, thetas[1], pred_w)):
-        ms = float(np.mean((eq.y - eq.X @ theta) ** 2))
-        ratios.append(ms / pred if pred > 0 else math.inf)
-    scale = np.sqrt(np.concatenate([np.full(pv, max(1.0, ratios[0])), np.full(eq_w.X.shape[1], max(1.0, ratios[1]))]))
-    scale[~np.isfinite(scale)] = 1.0
-    return cov * np.outer(scale, scale), (ratios[0], ratios[1])
 
 
 def _g(phi: Array, r: float, b: float) -> Array:
@@ -500,6 +185,81 @@ def fit_geometry(drive: Drive) -> tuple[Estimate, Estimate]:
     return Estimate("wheel_radius", r, sr, "m"), Estimate("half_track", b, sb, "m")
 
 
+def _refuse_unexcited(drive: Drive, sig: tuple[float, float]) -> None:
+    """Refuse a drive that does not turn, or whose torques never differ or never change together."""
+    turning = float(np.sqrt(np.mean(drive.omega**2)))
+    if turning < max(MIN_TURNING, 5 * sig[1]):
+        raise ScenarioError("omega", f"the drive does not turn enough: RMS turning rate {turning:.3g} rad/s, below "
+                            f"{max(MIN_TURNING, 5 * sig[1]):.3g} rad/s (the larger of {MIN_TURNING:g} and 5 times its "
+                            "noise); the turning inertia and the centre-of-mass offset cannot be identified. "
+                            "Drive a planned excitation (`varipole identify --plan`).")  # fmt: skip
+    for name, x in (("tau_r - tau_l", drive.tau_r - drive.tau_l), ("tau_r + tau_l", drive.tau_r + drive.tau_l)):
+        if np.ptp(x) <= 1e-9 * max(1e-12, float(np.abs(drive.tau_r).max() + np.abs(drive.tau_l).max())):
+            raise ScenarioError("tau_r", f"{name} never changes ({x[0]:.6g} N m throughout): the drive does not "
+                                f"{'turn' if '-' in name else 'accelerate'} under torque, so "
+                                f"{'the turning inertia' if '-' in name else 'the mass'} cannot be identified.")  # fmt: skip
+
+
+def _saturated(drive: Drive, torque_limit: float | None, notes: list[str]) -> Array:
+    """Samples at the torque limit, shape (n,) bool; without a limit, a note where a torque sits at a plateau."""
+    saturated = np.zeros(drive.n, bool)
+    if torque_limit is not None:
+        at = torque_limit * (1 - 1e-6)
+        saturated = (np.abs(drive.tau_r) >= at) | (np.abs(drive.tau_l) >= at)
+    else:
+        for name in ("tau_r", "tau_l"):
+            tau = np.abs(getattr(drive, name))
+            top = tau.max()
+            share = float(np.mean(tau >= top * (1 - 1e-9)))
+            if top > 0 and share >= 0.05:
+                notes.append(f"`{name}` sits at its largest magnitude {top:.4g} N m in {100 * share:.0f} % of the "
+                             "samples: saturated? Give the torque limit to exclude them.")  # fmt: skip
+    return saturated
+
+
+def _best_window(drive: Drive, candidates: list[int], saturated: Array, torque_limit: float | None,
+                 sig: tuple[float, float], contact: tuple[float, ...] | None, b: float, slip: Array | None):  # fmt: skip
+    """The D-optimal window of ``candidates`` and its regression (the windows holding a saturated sample left out)."""
+    best = None
+    for w in candidates:
+        filt = _Filter(w, drive.dt)
+        rows = drive.n - 2 * filt.half
+        keep = np.ones(rows, bool)
+        if saturated.any():
+            near = np.convolve(saturated.astype(float), np.ones(w), "valid") > 0
+            keep = ~near
+        if keep.sum() < MIN_ROWS:
+            if len(candidates) == 1 or w == candidates[0]:
+                lost = int(saturated.sum())
+                raise ScenarioError("tau_r", f"{lost} of {drive.n} samples ({100 * lost / drive.n:.0f} %) are at the "
+                                    f"torque limit {torque_limit:g} N m; after excluding every window that holds one, "
+                                    f"{int(keep.sum())} windows are left, fewer than {MIN_ROWS}. Drive within the "
+                                    "limits (`varipole identify --plan`).")  # fmt: skip
+            continue
+        eq_v, eq_w, raw, known = _equations(drive, filt, keep, sig, None if contact is None else b, slip)
+        score = 0.0
+        for eq in (eq_v, eq_w):
+            c = eq.covariance(max(eq.sigma, TINY))[:2, :2]
+            sign, logdet = np.linalg.slogdet(c)
+            score += logdet if sign > 0 else math.inf
+        if best is None or score < best[0]:
+            best = (score, w, filt, keep, eq_v, eq_w, raw, known)
+    assert best is not None  # the first candidate either fits or raises
+    return best[1:]
+
+
+def _best_contact(drive: Drive, filt: _Filter, keep: Array, sig: tuple[float, float], contact: tuple[float, ...],
+                  b: float, slip: Array | None) -> tuple[float, _Equation, _Equation]:  # fmt: skip
+    """The drag contact's distance (in ``b``) of least noise-normalised residual, and its two equations."""
+    fits = []
+    for ratio in contact:
+        ev, ew, *_ = _equations(drive, filt, keep, sig, ratio * b, slip)
+        cost = sum(float(np.sum((e.y - e.X @ e.solve()[0]) ** 2)) / max(e.sigma, TINY) ** 2 for e in (ev, ew))
+        fits.append((cost, ratio, ev, ew))
+    _, ratio, eq_v, eq_w = min(fits, key=lambda f: f[0])
+    return ratio, eq_v, eq_w
+
+
 def identify(
     drive: Drive,
     *,
@@ -535,12 +295,12 @@ def identify(
 
     noise : (float, float), optional
         Known standard deviations of the measured ``v`` (m/s) and ``omega``
-        (rad/s); default estimated from the data (:func:`noise_level`).
+        (rad/s); default estimated from the data (:func:`~varipole.identify.noise_level`).
     lateral : {"auto", "pose", "none"}
         Account for the axle's sideways slip ``u`` (tyres are compliant; the
         paper's model has ``u = 0``): ``v'`` gains ``u ω`` and ``ω'``'s
         ``θ3`` term ``u'``, with ``u`` from the recorded pose
-        (:func:`lateral_speed`). ``"pose"`` requires a pose; ``"auto"``
+        (:func:`~varipole.identify._regression.lateral_speed`). ``"pose"`` requires a pose; ``"auto"``
         (default) uses it when recorded and precise enough: the noise of
         ``u`` at most :data:`SLIP_NOISE` of the RMS speed (a noisy pose
         would add more noise than the slip removes bias).
@@ -576,30 +336,9 @@ def identify(
     else:
         sig = (real(noise[0], "noise.v", nonnegative=True), real(noise[1], "noise.omega", nonnegative=True))
     notes: list[str] = list(drive.notes)
-    turning = float(np.sqrt(np.mean(drive.omega**2)))
-    if turning < max(MIN_TURNING, 5 * sig[1]):
-        raise ScenarioError("omega", f"the drive does not turn enough: RMS turning rate {turning:.3g} rad/s, below "
-                            f"{max(MIN_TURNING, 5 * sig[1]):.3g} rad/s (the larger of {MIN_TURNING:g} and 5 times its "
-                            "noise); the turning inertia and the centre-of-mass offset cannot be identified. "
-                            "Drive a planned excitation (`varipole identify --plan`).")  # fmt: skip
-    for name, x in (("tau_r - tau_l", drive.tau_r - drive.tau_l), ("tau_r + tau_l", drive.tau_r + drive.tau_l)):
-        if np.ptp(x) <= 1e-9 * max(1e-12, float(np.abs(drive.tau_r).max() + np.abs(drive.tau_l).max())):
-            raise ScenarioError("tau_r", f"{name} never changes ({x[0]:.6g} N m throughout): the drive does not "
-                                f"{'turn' if '-' in name else 'accelerate'} under torque, so "
-                                f"{'the turning inertia' if '-' in name else 'the mass'} cannot be identified.")  # fmt: skip
+    _refuse_unexcited(drive, sig)
 
-    saturated = np.zeros(drive.n, bool)
-    if torque_limit is not None:
-        at = torque_limit * (1 - 1e-6)
-        saturated = (np.abs(drive.tau_r) >= at) | (np.abs(drive.tau_l) >= at)
-    else:
-        for name in ("tau_r", "tau_l"):
-            tau = np.abs(getattr(drive, name))
-            top = tau.max()
-            share = float(np.mean(tau >= top * (1 - 1e-9)))
-            if top > 0 and share >= 0.05:
-                notes.append(f"`{name}` sits at its largest magnitude {top:.4g} N m in {100 * share:.0f} % of the "
-                             "samples: saturated? Give the torque limit to exclude them.")  # fmt: skip
+    saturated = _saturated(drive, torque_limit, notes)
 
     if window is None:
         candidates = _windows(drive)
@@ -610,39 +349,10 @@ def identify(
             raise ScenarioError("window", f"{rule}; got {window!r}.")
         candidates = [w]
 
-    best = None
-    for w in candidates:
-        filt = _Filter(w, drive.dt)
-        rows = drive.n - 2 * filt.half
-        keep = np.ones(rows, bool)
-        if saturated.any():
-            near = np.convolve(saturated.astype(float), np.ones(w), "valid") > 0
-            keep = ~near
-        if keep.sum() < MIN_ROWS:
-            if len(candidates) == 1 or w == candidates[0]:
-                lost = int(saturated.sum())
-                raise ScenarioError("tau_r", f"{lost} of {drive.n} samples ({100 * lost / drive.n:.0f} %) are at the "
-                                    f"torque limit {torque_limit:g} N m; after excluding every window that holds one, "
-                                    f"{int(keep.sum())} windows are left, fewer than {MIN_ROWS}. Drive within the "
-                                    "limits (`varipole identify --plan`).")  # fmt: skip
-            continue
-        eq_v, eq_w, raw, known = _equations(drive, filt, keep, sig, None if contact is None else half_track, slip)
-        score = 0.0
-        for eq in (eq_v, eq_w):
-            c = eq.covariance(max(eq.sigma, 1e-300))[:2, :2]
-            sign, logdet = np.linalg.slogdet(c)
-            score += logdet if sign > 0 else math.inf
-        if best is None or score < best[0]:
-            best = (score, w, filt, keep, eq_v, eq_w, raw, known)
-    assert best is not None
-    _, w, filt, keep, eq_v, eq_w, raw, known = best
-    if contact is not None:  # the drag contact's distance: the grid point of least normalised residual
-        fits = []
-        for ratio in contact:
-            ev, ew, *_ = _equations(drive, filt, keep, sig, ratio * b, slip)
-            cost = sum(float(np.sum((e.y - e.X @ e.solve()[0]) ** 2)) / max(e.sigma, 1e-300) ** 2 for e in (ev, ew))
-            fits.append((cost, ratio, ev, ew))
-        _, contact_ratio, eq_v, eq_w = min(fits, key=lambda f: f[0])
+    w, filt, keep, eq_v, eq_w, raw, known = _best_window(drive, candidates, saturated, torque_limit, sig, contact, b,
+                                                         slip)  # fmt: skip
+    if contact is not None:
+        contact_ratio, eq_v, eq_w = _best_contact(drive, filt, keep, sig, contact, b, slip)
 
     thetas, conds, fitted = [], [], []
     for eq in (eq_v, eq_w):
@@ -655,7 +365,7 @@ def identify(
         conds.append(cond)
         fitted.append(eq.X @ theta)
     if not all(sig):  # noise-free data: the residuals alone set the scale
-        sig = tuple(x if x > 0 else 1e-12 for x in sig)
+        sig = tuple(x if x > 0 else TINY for x in sig)
     cov_stack, ratios = _covariance(drive, filt, (eq_v, eq_w), thetas, sig)
     for name, ratio, eq, theta in zip(("v", "omega"), ratios, (eq_v, eq_w), thetas):
         share = math.sqrt(float(np.mean((eq.y - eq.X @ theta) ** 2)) / max(float(np.mean(eq.y**2)), 1e-300))
@@ -705,7 +415,9 @@ def identify(
         theta=theta_est, theta_covariance=cov_all, t=drive.t[rows], measured=measured, predicted=predicted,
         window=w, window_s=w * drive.dt, noise=sig, condition_number=max(conds), condition_numbers=(conds[0], conds[1]),
         unseen=unseen, consistency=(q, p_value), saturated=int(saturated.sum()), excluded=int((~keep).sum()),
-        lateral_slip=slip is not None, friction=friction, contact_distance=None if contact_ratio is None else contact_ratio * b, torque_hold=drive.torque_hold, warnings=tuple(notes),
+        lateral_slip=slip is not None, friction=friction,
+        contact_distance=None if contact_ratio is None else contact_ratio * b, torque_hold=drive.torque_hold,
+        warnings=tuple(notes),
         info={"candidate_windows": candidates, "rate_hz": drive.rate, "samples": drive.n, "duration_s": drive.duration,
               "source": drive.source, "misfit": misfit, "wheel_radius": r, "half_track": b, "torque_limit": torque_limit},
     )  # fmt: skip

@@ -33,7 +33,8 @@ from .._numbers import real
 from ..models import RobotParams
 from ..trajectories import ExpressionTrajectory
 from ._data import Drive
-from ._fit import CONDITION_TARGET, Identification, identify
+from ._fit import identify
+from ._result import CONDITION_TARGET, Identification
 
 __all__ = ["Plan", "plan_excitation", "MARGIN", "SHAPES"]
 

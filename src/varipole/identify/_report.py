@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ._fit import CONDITION_TARGET, VISIBLE, Z95, Identification
+from ._result import CONDITION_TARGET, VISIBLE, Z95, Identification
 
 __all__ = ["robot_toml", "report", "save_figure"]
 
