@@ -168,7 +168,8 @@ def main() -> None:
 
     print("\ntargets")
     print(f"   model plant: m, I, d within 2 % in every trial: {'PASS' if ok_acc else 'FAIL'}")
-    print(f"   model plant: truth inside the 95 % interval in >= 90 % of trials, each parameter: {'PASS' if ok_cov else 'FAIL'}")
+    print(f"   model plant: truth inside the 95 % interval in >= 90 % of trials, each parameter: {'PASS' if ok_cov else 'FAIL'}"
+          + ("" if trials >= 100 else f" (on {trials} trials; the target is stated for 100)"))
     print(f"   MuJoCo: within 5 % of the equivalent parameters: {'PASS' if ok_mj else 'FAIL'}")
     print(f"   paper-dynamic-mujoco tracks at least as well with the identified robot: {'PASS' if ok_track else 'FAIL'}")
     print(f"total {time.perf_counter() - started:.0f} s")
