@@ -606,3 +606,20 @@ def test_cli_fit_geometry_from_csv_wheel_columns(tmp_path, clean):
     import json
 
     assert json.loads((out / "identify.json").read_text())["geometry"]["half_track"]["value"] == pytest.approx(0.2)
+
+
+def test_cli_a_failure_while_writing_exits_1_in_one_line(tmp_path, clean, capsys, monkeypatch):
+    import errno
+
+    import varipole.identify as ident
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(ident, "write_identification", full)
+    path = tmp_path / "drive.csv"
+    _write_csv(path, clean)
+    assert main(["identify", str(path), "--wheel-radius", "0.05", "--half-track", "0.2", "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("varipole: run failed: could not write") and "No space left on device" in err
+    assert err.count("\n") == 1
