@@ -8,7 +8,8 @@ importable from ``varipole`` itself, and each loads its module on first use
 (``from varipole import simulate, builtin``); the submodules (``models``,
 ``flatness``, ``spectral``, ``poles``, ``trajectories``, ``expressions``,
 ``controllers``, ``hardware``, ``simulation``, ``scenarios``, ``baselines``,
-``compare``, ``export``, ``plots``, ``cli``, ``mujoco_plant``, ``registry``) likewise.
+``compare``, ``export``, ``plots``, ``cli``, ``mujoco_plant``, ``registry``,
+``identify``) likewise.
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ __all__ = [
 
 _SUBMODULES = frozenset(
     {"models", "flatness", "spectral", "poles", "trajectories", "expressions", "controllers", "hardware",
-     "simulation", "scenarios", "baselines", "compare", "export", "plots", "cli", "mujoco_plant", "registry"}
+     "simulation", "scenarios", "baselines", "compare", "export", "plots", "cli", "mujoco_plant", "registry",
+     "identify"}
 )  # fmt: skip
 
 #: The core names, importable from ``varipole`` itself; each module loads on first use.
