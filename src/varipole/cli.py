@@ -375,6 +375,18 @@ _OVERWRITE_HELP = ("replace the --out folder even if varipole did not write it o
                    "(never the current folder, its parents, or the scenario's folder)")  # fmt: skip
 
 
+def _cmd_ros(args: argparse.Namespace) -> int:
+    from ._errors import ScenarioError
+    from .ros import _cli
+
+    scenario = _load(args.scenario)
+    try:
+        node = _cli.build(args, scenario)
+    except ScenarioError as exc:
+        raise _BadInput(str(exc)) from None
+    return _cli.run(node)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="varipole",
@@ -437,6 +449,10 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--jobs", metavar="N", help="worker processes (default: the number of CPUs)")
     c.add_argument("--no-plots", action="store_true", help="skip the figures")
     c.set_defaults(func=_cmd_compare)
+
+    from .ros._cli import add_parsers
+
+    add_parsers(sub, _cmd_ros)
     return p
 
 

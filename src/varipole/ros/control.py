@@ -1,0 +1,314 @@
+"""``varipole ros control``: the scenario's controller as a ROS 2 node over DDS.
+
+For each odometry message (``nav_msgs/msg/Odometry``) the node computes one
+command at the message's header stamp and publishes it at once: a
+``Twist`` (or ``TwistStamped``) for the kinematic law, the wheel efforts as
+``Float64MultiArray`` for the dynamic law. The command is what varipole's
+sampled-data loop (:class:`varipole._sampled.DigitalController`, the one
+``simulate`` runs) computes from the same measurement: the scenario's law,
+poles, low-speed policy and actuator limits, the internal state integrated
+between samples and synced to the applied command. So a robot that integrates
+the commands like ``simulate`` does tracks exactly as ``simulate`` says
+(``varipole ros sim --lockstep``).
+
+It also publishes the desired path once (``/plan``, transient local), and each
+cycle the desired pose (``/varipole/reference``) and the tracking error
+(``/varipole/error``: ``x - x_d``, ``y - y_d``, distance). A watchdog sends
+one zero command when odometry stops for ``timeout``; non-finite and
+out-of-order odometry is dropped and counted; at the end of the scenario, on
+SIGINT or SIGTERM the node sends a zero command and returns its summary.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, replace
+from typing import Any, Callable
+
+import numpy as np
+
+from .._errors import SimulationError, VaripoleError
+from .._numbers import real
+from .._sampled import DigitalController
+from ..hardware import SensorNoise
+from . import messages as msg
+from ._node import NodeOptions, Wire, percentiles_ms, scenario_for, stop_on_signals
+from .wire import Participant
+
+__all__ = ["LiveLaw", "ControlSummary", "ControllerNode"]
+
+#: Reference rows computed ahead on the control grid at most (beyond, each sample computes its own).
+MAX_GRID_ROWS = 1_000_000
+#: A stamp within this of a grid time uses the grid's precomputed reference row, s.
+ON_GRID = 1e-9
+
+
+class _GridReference:
+    """A controller whose time-only part is looked up on the control grid, computed ahead in one call.
+
+    Every other attribute is the wrapped controller's. Times off the grid
+    are computed as they come.
+    """
+
+    def __init__(self, inner: Any, t0: float, period: float, count: int) -> None:
+        self.inner, self.t0, self.period = inner, t0, period
+        self.rows = inner.reference(t0 + np.arange(count) * period)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    def reference(self, t: Any) -> np.ndarray:
+        if np.ndim(t):
+            return self.inner.reference(t)
+        k = round((float(t) - self.t0) / self.period)
+        if 0 <= k < len(self.rows) and abs(self.t0 + k * self.period - float(t)) <= ON_GRID:
+            return self.rows[k]
+        return self.inner.reference(t)
+
+
+class LiveLaw:
+    """The scenario's sampled-data controller, one sample at a time at the times the samples come.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        With ``control.rate`` set (see :func:`varipole.ros._node.scenario_for`).
+    t0 : float
+        Time of the first sample, s.
+
+    Notes
+    -----
+    The measurement is the odometry as received: delay and noise are the
+    robot's (or the simulated robot's), so the loop is built without them.
+    """
+
+    def __init__(self, scenario: Any, *, t0: float = 0.0) -> None:
+        controller = scenario.controller()
+        period = scenario.control.period
+        if controller.adaptation is None:  # the time-only part does not depend on the run: ahead, on the grid
+            count = min(MAX_GRID_ROWS, int(math.ceil(scenario.duration / period)) + 1)
+            controller = _GridReference(controller, t0, period, count)
+        _, c0 = scenario.initial_state()
+        self.digital = DigitalController(
+            controller, c0, batch=(), state_names=scenario.plant().state_names, n_ctrl=1, t0=t0, period=period,
+            control=replace(scenario.control, delay=0), sensors=SensorNoise(), limits=scenario.limits,
+            geometry=scenario.robot, model=scenario.model,
+        )  # fmt: skip
+        self.digital._law = None  # each sample computes its reference at its own time (the stateful path)
+        self.time = float(t0)
+        self.model = scenario.model
+
+    def step(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(u, reference row)``: the command applied from time ``t`` for measurement ``y``.
+
+        ``t`` must not precede the previous sample. Raises
+        :class:`~varipole.SimulationError` as ``simulate`` would (speed below
+        ``control.v_min`` under the ``error`` policy, a non-finite command).
+        """
+        d = self.digital
+        d.advance(t - self.time)
+        d.t_ctrl[0] = t
+        d.refs.clear()
+        u = d.sample(0, y)
+        self.time = t
+        return u, d.refs[-1]
+
+
+@dataclass(frozen=True)
+class ControlSummary:
+    """What a controller node did.
+
+    Attributes
+    ----------
+    cycles : int
+        Commands computed from odometry.
+    dropped : int
+        Odometry messages dropped (non-finite, out of order).
+    max_error, rms_error : float
+        Of the distance to the desired point over the cycles, m.
+    latency_median_ms, latency_p99_ms : float
+        From the odometry's source timestamp to the command written, ms.
+    watchdog : int
+        Zero commands sent by the watchdog.
+    reason : str
+        Why it stopped: ``"end of scenario"``, ``"SIGINT"``, ``"SIGTERM"``, an error.
+    """
+
+    cycles: int
+    dropped: int
+    max_error: float
+    rms_error: float
+    latency_median_ms: float
+    latency_p99_ms: float
+    watchdog: int
+    reason: str
+
+    def line(self) -> str:
+        """The one-line summary the command prints."""
+        return (f"varipole ros control: {self.reason}: {self.cycles} cycles, {self.dropped} dropped, "
+                f"watchdog {self.watchdog}, max |e| {self.max_error:.6e} m, rms |e| {self.rms_error:.6e} m, "
+                f"latency median {self.latency_median_ms:.3f} ms p99 {self.latency_p99_ms:.3f} ms")  # fmt: skip
+
+
+class ControllerNode:
+    """The controller node (see the module's description).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    options : NodeOptions
+    start_time : float
+        Time of the first odometry message, s (the scenario's clock).
+    log : callable
+        Where notices go (one line each); default standard error.
+    """
+
+    def __init__(self, scenario: Any, options: NodeOptions = NodeOptions(), *, start_time: float = 0.0,
+                 log: Callable[[str], None] | None = None) -> None:  # fmt: skip
+        self.scenario, self.period = scenario_for(scenario, options)
+        self.options = options
+        self.start_time = real(start_time, "--start-time")
+        self.log = log or (lambda text: print(f"varipole: {text}", file=sys.stderr, flush=True))
+        self.law = LiveLaw(self.scenario, t0=self.start_time)
+        self.wire = Wire(self.scenario.model, options)
+        topics = options.topics
+        self.node = Participant(options.domain)
+        self.odom = self.node.reader(topics.odom, msg.Odometry, "odometry", field="--odom-topic")
+        self.cmd = self.node.writer(self.wire.topic, self.wire.cls, field="--cmd-topic")
+        self.plan = self.node.writer(topics.plan, msg.Path, "latched")
+        self.reference = self.node.writer(topics.reference, msg.PoseStamped)
+        self.error = self.node.writer(topics.error, msg.Vector3Stamped)
+        self._first_ns: int | None = None
+        self._last_ns: int | None = None
+        self._errors: list[float] = []
+        self._latency: list[int] = []
+        self.dropped = self.watchdog = 0
+
+    # --- the cycle --------------------------------------------------------------
+
+    def _measurement(self, odom: Any) -> np.ndarray:
+        p = odom.pose.pose
+        pose = [p.position.x, p.position.y, msg.yaw(p.orientation)]
+        if self.scenario.model == "dynamic":
+            pose += [odom.twist.twist.linear.x, odom.twist.twist.angular.z]
+        return np.array(pose, dtype=float)
+
+    def _take(self, odom: Any, source_ns: int) -> bool:
+        """One odometry message: publish its command; ``True`` once the scenario is over."""
+        ns = msg.stamp_ns(odom.header.stamp)
+        y = self._measurement(odom)
+        if not np.all(np.isfinite(y)) or (self._last_ns is not None and ns <= self._last_ns):
+            self.dropped += 1
+            return False
+        if self._first_ns is None:
+            self._first_ns = ns
+        t = self.start_time + (ns - self._first_ns) * 1e-9
+        if t >= self.start_time + self.scenario.duration - ON_GRID:
+            return True
+        self._last_ns = ns
+        u, ref = self.law.step(t, y)
+        self.cmd.write(self.wire.encode(u, ns))
+        self._latency.append(time.time_ns() - source_ns)
+        self._publish_reference(ns, y, ref)
+        return False
+
+    def _publish_reference(self, ns: int, y: np.ndarray, ref: np.ndarray) -> None:
+        xd, yd, dxd, dyd = (float(v) for v in ref[:4])
+        e1, e2 = float(y[0]) - xd, float(y[1]) - yd
+        distance = math.hypot(e1, e2)
+        self._errors.append(distance)
+        header = msg.Header(stamp=msg.to_stamp(ns), frame_id=self.options.frame)
+        self.reference.write(msg.PoseStamped(header=header, pose=msg.pose(xd, yd, math.atan2(dyd, dxd))))
+        self.error.write(msg.Vector3Stamped(header=header, vector=msg.Vector3(e1, e2, distance)))
+
+    def zero(self) -> None:
+        """Publish a zero command (stamped now, for ``TwistStamped``)."""
+        self.cmd.write(self.wire.encode((0.0, 0.0), time.time_ns()))
+
+    def publish_plan(self, points: int = 1001) -> None:
+        """The desired path, once (transient local: late subscribers get it too)."""
+        sc = self.scenario
+        t = self.start_time + np.linspace(0.0, sc.duration, points)
+        z, dz = sc.trajectory(t), sc.trajectory(t, order=1)
+        base = time.time_ns()
+        header = msg.Header(stamp=msg.to_stamp(base), frame_id=self.options.frame)
+        poses = [msg.PoseStamped(header=msg.Header(stamp=msg.to_stamp(base + round((ti - t[0]) * 1e9)),
+                                                   frame_id=self.options.frame),
+                                 pose=msg.pose(p[0], p[1], math.atan2(d[1], d[0])))
+                 for ti, p, d in zip(t.tolist(), z.tolist(), dz.tolist())]  # fmt: skip
+        self.plan.write(msg.Path(header=header, poses=poses))
+
+    # --- the loop ---------------------------------------------------------------
+
+    def run(self, *, max_wall: float | None = None) -> ControlSummary:
+        """Serve odometry until the scenario ends, a signal or an error; return the summary.
+
+        A zero command is published on the way out, whatever the cause.
+        ``max_wall`` bounds the wall time, s (tests).
+
+        Raises
+        ------
+        SimulationError
+            The law failed (speed below ``v_min`` under the ``error`` policy,
+            a non-finite command); the zero command was sent.
+        """
+        self.publish_plan()
+        self.log(f"controller node on domain {self.options.domain}: {self.scenario.name} "
+                 f"({self.scenario.model}), odometry on {self.options.topics.odom}, commands on {self.wire.topic}")  # fmt: skip
+        reason, failure = "end of scenario", None
+        end = None if max_wall is None else time.monotonic() + max_wall
+        last_seen = None  # monotonic time of the last odometry; the watchdog is armed by the first
+        zeroed = False
+        try:
+            with stop_on_signals() as stop:
+                done = False
+                while not done:
+                    now = time.monotonic()
+                    if stop.is_set():
+                        reason = stop.signum  # type: ignore[attr-defined]
+                        break
+                    if end is not None and now > end:
+                        reason = "wall-time limit"
+                        break
+                    wait = 0.1 if last_seen is None or zeroed else min(0.1, last_seen + self.options.timeout - now)
+                    self.node.wait(wait)
+                    for sample in self.odom.take(64):
+                        if not sample.sample_info.valid_data:
+                            continue
+                        last_seen, zeroed = time.monotonic(), False
+                        if self._take(sample, sample.sample_info.source_timestamp):
+                            done = True
+                            break
+                    if last_seen is not None and not zeroed and time.monotonic() - last_seen > self.options.timeout:
+                        self.zero()
+                        self.watchdog += 1
+                        zeroed = True
+                        self.log(f"watchdog: no odometry on {self.options.topics.odom} for "
+                                 f"{self.options.timeout:g} s; published a zero command")  # fmt: skip
+        except VaripoleError as exc:
+            failure, reason = exc, "failed"
+        finally:
+            self.zero()
+            self.cmd.wait_for_acks(_acks())
+        summary = self._summary(reason)
+        if failure is not None:
+            raise SimulationError(f"{failure} ({summary.line()})") from failure
+        return summary
+
+    def _summary(self, reason: str) -> ControlSummary:
+        errors = np.asarray(self._errors)
+        median, p99 = percentiles_ms(self._latency)
+        return ControlSummary(
+            cycles=len(self._errors), dropped=self.dropped,
+            max_error=float(errors.max()) if errors.size else math.nan,
+            rms_error=float(np.sqrt(np.mean(errors**2))) if errors.size else math.nan,
+            latency_median_ms=median, latency_p99_ms=p99, watchdog=self.watchdog, reason=reason,
+        )  # fmt: skip
+
+
+def _acks():
+    from cyclonedds.util import duration
+
+    return duration(seconds=1)

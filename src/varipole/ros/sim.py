@@ -1,0 +1,231 @@
+"""``varipole ros sim``: the scenario's robot as a ROS 2 node, for tests and trying a scenario without hardware.
+
+The node integrates the scenario's plant (the kinematic or dynamic model, with
+the ``[plant]`` mismatch) exactly as ``simulate``'s sampled-data loop does
+(fixed-step RK4 at ``dt``, the command held over each control period), and at
+every control instant publishes the measurement (``[sensors]`` noise from the
+scenario's seed, ``control.delay`` samples old) as ``nav_msgs/msg/Odometry``
+(frames ``odom`` -> ``base_link``, REP-105; the covariance from
+``[sensors]``) and the same pose on ``/tf``.
+
+It applies the last command received, and zero when none came for its own
+``timeout``. In real time it ticks at the control rate; with ``lockstep`` it
+steps only when the command for the last odometry has arrived, so a run is
+deterministic and as fast as the two processes can talk. At the end it
+publishes the final odometry (which ends the controller node) and returns
+what it recorded.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .._errors import SimulationError
+from .._grid import control_grid, sample_grid
+from .._sampled import _plant_step, resolve_seed
+from . import messages as msg
+from ._node import NodeOptions, Wire, percentiles_ms, scenario_for, stop_on_signals
+from .wire import Participant, matched
+
+__all__ = ["SimResult", "SimNode"]
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """What the simulated robot did.
+
+    Attributes
+    ----------
+    t : ndarray, shape (K + 1,)
+        Control instants and the end time, s (the scenario's clock).
+    y : ndarray, shape (K + 1, n_plant_state)
+        True plant state at those times.
+    u : ndarray, shape (K, n_input)
+        Command applied over each period.
+    error : ndarray, shape (K + 1, 2)
+        True tracking error ``(x - x_d, y - y_d)``, m.
+    missed : int
+        Periods without a new command (lockstep: none within ``timeout``).
+    late : int
+        Real time only: ticks that started more than a period late.
+    latency_ns : tuple of int
+        Odometry written -> its command received, per cycle, ns.
+    seed : int or None
+        Seed of the measurement noise.
+    reason : str
+        ``"end of scenario"``, ``"SIGINT"`` or ``"SIGTERM"``.
+    """
+
+    t: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    error: np.ndarray
+    missed: int
+    late: int
+    latency_ns: tuple[int, ...]
+    seed: int | None
+    reason: str
+
+    def line(self) -> str:
+        """The one-line summary the command prints."""
+        d = np.hypot(self.error[:, 0], self.error[:, 1])
+        median, p99 = percentiles_ms(list(self.latency_ns))
+        return (f"varipole ros sim: {self.reason}: {len(self.u)} cycles, {self.missed} missed, {self.late} late, "
+                f"max |e| {d.max():.6e} m, rms |e| {np.sqrt(np.mean(d**2)):.6e} m, "
+                f"round trip median {median:.3f} ms p99 {p99:.3f} ms, seed {self.seed}")  # fmt: skip
+
+
+class SimNode:
+    """The simulated robot node (see the module's description).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    options : NodeOptions
+    lockstep : bool
+        Step when the command for the last odometry arrived, not by the clock.
+    wait : float
+        How long to wait for the controller (a reader of the odometry and a
+        writer of the commands) before the first tick, s.
+    """
+
+    def __init__(self, scenario: Any, options: NodeOptions = NodeOptions(), *, lockstep: bool = False,
+                 wait: float = 30.0) -> None:  # fmt: skip
+        self.scenario, self.period = scenario_for(scenario, options)
+        self.options, self.lockstep, self.wait = options, lockstep, wait
+        sc = self.scenario
+        self.plant = sc.plant()
+        _, self.sub = control_grid(self.period, sc.dt)
+        self.steps, _ = sample_grid(sc.duration, sc.dt, sc.dt)
+        self.n_ctrl = -(-self.steps // self.sub)
+        self.seed = resolve_seed(sc.sensors)
+        self._rng = np.random.default_rng(self.seed) if sc.sensors.active else None
+        self._sigma = sc.sensors.sigma(self.plant.state_names)
+        self.wire = Wire(sc.model, options)
+        self.node = Participant(options.domain)
+        self.odom = self.node.writer(options.topics.odom, msg.Odometry, field="--odom-topic")
+        self.tf = self.node.writer(options.topics.tf, msg.TFMessage)
+        self.cmd = self.node.reader(self.wire.topic, self.wire.cls, "odometry", field="--cmd-topic")
+        self._step = _plant_step(self.plant, True)
+
+    # --- the robot --------------------------------------------------------------
+
+    def _measure(self, history: list[np.ndarray]) -> np.ndarray:
+        meas = history[max(0, len(history) - 1 - self.scenario.control.delay)]
+        if self._rng is not None:
+            meas = meas + self._rng.normal(size=meas.shape) * self._sigma
+        return meas
+
+    def _covariance(self, a: str, b: str) -> list[float]:
+        cov = [0.0] * 36
+        cov[0], cov[35] = getattr(self.scenario.sensors, a) ** 2, getattr(self.scenario.sensors, b) ** 2
+        if a == "x":
+            cov[7] = self.scenario.sensors.y ** 2
+        return cov
+
+    def _publish(self, ns: int, meas: np.ndarray, u: tuple[float, float]) -> None:
+        x, y, theta = (float(v) for v in meas[:3])
+        v, w = (float(meas[3]), float(meas[4])) if len(meas) > 3 else u
+        header = msg.Header(stamp=msg.to_stamp(ns), frame_id=self.options.frame)
+        pose = msg.pose(x, y, theta)
+        self.odom.write(msg.Odometry(
+            header=header, child_frame_id=self.options.child_frame,
+            pose=msg.PoseWithCovariance(pose=pose, covariance=self._covariance("x", "theta")),
+            twist=msg.TwistWithCovariance(twist=msg.Twist(linear=msg.Vector3(v, 0.0, 0.0),
+                                                          angular=msg.Vector3(0.0, 0.0, w)),
+                                          covariance=self._covariance("v", "omega")),
+        ))  # fmt: skip
+        transform = msg.Transform(translation=msg.Vector3(x, y, 0.0), rotation=pose.orientation)
+        self.tf.write(msg.TFMessage(transforms=[
+            msg.TransformStamped(header=header, child_frame_id=self.options.child_frame, transform=transform)]))
+
+    def _commands(self) -> list[tuple[float, float]]:
+        out = []
+        for sample in self.cmd.take(64):
+            if sample.sample_info.valid_data:
+                u = self.wire.decode(sample)
+                if u is not None:
+                    out.append(u)
+        return out
+
+    def _integrate(self, y: np.ndarray, u: tuple[float, float], steps: int) -> np.ndarray:
+        yc = tuple(y.tolist())
+        for _ in range(steps):
+            yc = self._step(yc, u, self.scenario.dt)
+        return np.array(yc)
+
+    def _await_controller(self, stop: Any) -> None:
+        end = time.monotonic() + self.wait
+        while not (matched(self.odom) and matched(self.cmd)):
+            if stop.is_set():
+                return
+            if time.monotonic() > end:
+                raise SimulationError(f"no controller appeared within {self.wait:g} s: nobody reads "
+                                      f"{self.options.topics.odom} and writes {self.wire.topic} on domain "
+                                      f"{self.options.domain}")  # fmt: skip
+            time.sleep(0.01)
+        time.sleep(0.05)  # let the controller's side match too
+
+    # --- the loop ---------------------------------------------------------------
+
+    def run(self) -> SimResult:
+        """Run the scenario; return the record (also on SIGINT or SIGTERM, cut there)."""
+        sc, period_ns = self.scenario, round(self.period * 1e9)
+        y0, _ = sc.initial_state()
+        y, u, last_cmd = y0.astype(float), (0.0, 0.0), None
+        history, ts, ys, us, latency = [], [], [], [], []
+        missed = late = 0
+        reason = "end of scenario"
+        with stop_on_signals() as stop:
+            self._await_controller(stop)
+            base_ns, start = time.time_ns(), time.monotonic()
+            self._commands()  # nothing before the first odometry counts
+            for k in range(self.n_ctrl):
+                if stop.is_set():
+                    reason = stop.signum  # type: ignore[attr-defined]
+                    break
+                history.append(y)
+                del history[: -sc.control.delay - 1]
+                ts.append(k * self.period)
+                ys.append(y)
+                sent = time.perf_counter_ns()
+                self._publish(base_ns + k * period_ns, self._measure(history), u)
+                got, tick_end = [], start + (k + 1) * self.period
+                deadline = time.monotonic() + self.options.timeout if self.lockstep else tick_end
+                while (not got or not self.lockstep) and time.monotonic() < deadline and not stop.is_set():
+                    self.node.wait(deadline - time.monotonic())
+                    new = self._commands()
+                    if new and not got:
+                        latency.append(time.perf_counter_ns() - sent)
+                    got += new
+                if got:
+                    u, last_cmd = got[-1], time.monotonic()
+                else:
+                    missed += 1
+                    if last_cmd is None or time.monotonic() - last_cmd > self.options.timeout:
+                        u = (0.0, 0.0)
+                if not self.lockstep and time.monotonic() > tick_end + self.period:
+                    late += 1
+                us.append(u)
+                y = self._integrate(y, u, min(self.sub, self.steps - k * self.sub))
+            else:
+                ts.append(sc.duration)
+                ys.append(y)
+                history.append(y)
+                self._publish(base_ns + round(sc.duration * 1e9), self._measure(history), u)
+                self.odom.wait_for_acks(_acks())
+        t, yy = np.array(ts), np.array(ys)
+        error = yy[:, :2] - sc.trajectory(t)
+        return SimResult(t=t, y=yy, u=np.array(us).reshape(-1, 2), error=error, missed=missed, late=late,
+                         latency_ns=tuple(latency), seed=self.seed, reason=reason)  # fmt: skip
+
+
+def _acks():
+    from cyclonedds.util import duration
+
+    return duration(seconds=1)
