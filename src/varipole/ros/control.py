@@ -188,18 +188,21 @@ class ControllerNode:
 
     # --- the cycle --------------------------------------------------------------
 
-    def _measurement(self, odom: Any) -> np.ndarray:
-        p = odom.pose.pose
-        pose = [p.position.x, p.position.y, msg.yaw(p.orientation)]
+    def _measurement(self, odom: Any) -> np.ndarray | None:
+        """The plant state the message gives, or ``None`` when a field it is read from is not finite."""
+        p, q = odom.pose.pose, odom.pose.pose.orientation
+        fields = [p.position.x, p.position.y, q.x, q.y, q.z, q.w]
         if self.scenario.model == "dynamic":
-            pose += [odom.twist.twist.linear.x, odom.twist.twist.angular.z]
-        return np.array(pose, dtype=float)
+            fields += [odom.twist.twist.linear.x, odom.twist.twist.angular.z]
+        if not all(math.isfinite(v) for v in fields) or q.z * q.z + q.w * q.w == 0.0:
+            return None
+        return np.array(fields[:2] + [msg.yaw(q)] + fields[6:], dtype=float)
 
     def _take(self, odom: Any, source_ns: int) -> bool:
         """One odometry message: publish its command; ``True`` once the scenario is over."""
         ns = msg.stamp_ns(odom.header.stamp)
         y = self._measurement(odom)
-        if not np.all(np.isfinite(y)) or (self._last_ns is not None and ns <= self._last_ns):
+        if y is None or (self._last_ns is not None and ns <= self._last_ns):
             self.dropped += 1
             return False
         if self._first_ns is None:
