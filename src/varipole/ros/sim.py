@@ -18,7 +18,6 @@ what it recorded.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 from typing import Any
