@@ -116,3 +116,32 @@ def test_stamp_round_trip():
     stamp = m.to_stamp(ns)
     assert (stamp.sec, stamp.nanosec) == (1_765_000_123, 987_654_321)
     assert m.stamp_ns(stamp) == ns
+
+
+@pytest.mark.parametrize("frame, child", [("", ""), ("o", "base_link"), ("odom", "b"), ("abcdefg", "robot_1/base")])
+def test_odometry_fast_reader_equals_generic_on_rosbags_bytes(frame, child):
+    """The struct fast path of Odometry.deserialize reads rosbags' bytes as Cyclone DDS's own deserializer does."""
+    msg = SAMPLES["Odometry"]
+    msg = m.Odometry(header=m.Header(stamp=msg.header.stamp, frame_id=frame), child_frame_id=child,
+                     pose=msg.pose, twist=msg.twist)
+    data = bytes(STORE.serialize_cdr(to_rosbags(msg), "nav_msgs/msg/Odometry"))
+    assert m.Odometry.deserialize(data) == m.Odometry.__idl__.deserialize(data) == msg
+
+
+def test_odometry_big_endian_goes_the_generic_way():
+    msg = SAMPLES["Odometry"]
+    data = bytes(STORE.serialize_cdr(to_rosbags(msg), "nav_msgs/msg/Odometry", little_endian=False))
+    assert data[:2] == b"\x00\x00"
+    assert m.Odometry.deserialize(data) == msg
+
+
+@pytest.mark.parametrize("msg", [
+    m.Float64MultiArray(),
+    m.Float64MultiArray(layout=m.MultiArrayLayout(dim=[m.MultiArrayDimension("wheels", 2, 2)]), data=[0.5, -0.25]),
+    m.Float64MultiArray(layout=m.MultiArrayLayout(dim=[m.MultiArrayDimension("abc", 2, 2),
+                                                       m.MultiArrayDimension("", 1, 1)], data_offset=3), data=[1.0]),
+    m.Twist(linear=m.Vector3(-0.0, 1e-300, math.inf), angular=m.Vector3(2.0, -3.0, 4.0)),
+])  # fmt: skip
+def test_fast_command_serializers_equal_rosbags(msg):
+    """Twist and Float64MultiArray write themselves with struct; the bytes are still rosbags'."""
+    assert msg.serialize() == bytes(STORE.serialize_cdr(to_rosbags(msg), m.ros_name(type(msg))))

@@ -30,6 +30,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .._errors import SimulationError, VaripoleError
+from .._kernels import heading
 from .._numbers import real
 from .._sampled import DigitalController
 from ..hardware import SensorNoise
@@ -45,27 +46,39 @@ MAX_GRID_ROWS = 1_000_000
 ON_GRID = 1e-9
 
 
-class _GridReference:
-    """A controller whose time-only part is looked up on the control grid, computed ahead in one call.
+class _OneRobot:
+    """The controller for one robot, quick per sample; every other attribute is the wrapped controller's.
 
-    Every other attribute is the wrapped controller's. Times off the grid
-    are computed as they come.
+    The time-only part is looked up on the control grid, computed ahead in
+    one call (``count`` rows; 0 for a stateful reference such as limit-aware
+    poles, computed as the samples come, like times off the grid). The law
+    runs the controller's component kernel on Python floats, as ``simulate``'s
+    loop does for one robot (numpy's per-call overhead is most of a sample's
+    cost otherwise).
     """
 
     def __init__(self, inner: Any, t0: float, period: float, count: int) -> None:
         self.inner, self.t0, self.period = inner, t0, period
-        self.rows = inner.reference(t0 + np.arange(count) * period)
+        self.rows = inner.reference(t0 + np.arange(count) * period).tolist() if count else []
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.inner, name)
 
-    def reference(self, t: Any) -> np.ndarray:
-        if np.ndim(t):
-            return self.inner.reference(t)
-        k = round((float(t) - self.t0) / self.period)
-        if 0 <= k < len(self.rows) and abs(self.t0 + k * self.period - float(t)) <= ON_GRID:
-            return self.rows[k]
+    def reference(self, t: Any) -> Any:
+        if np.ndim(t) == 0 and self.rows:
+            k = round((float(t) - self.t0) / self.period)
+            if 0 <= k < len(self.rows) and abs(self.t0 + k * self.period - float(t)) <= ON_GRID:
+                return np.array(self.rows[k])
         return self.inner.reference(t)
+
+    def law(self, ref: np.ndarray, y: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        kernel = self.inner.kernel
+        if kernel is None or np.ndim(y) != 1:
+            return self.inner.law(ref, y, c)
+        yc = tuple(y.tolist())
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u, c_dot, _ = kernel(self.inner.kernel_params, tuple(ref.tolist()), yc, tuple(c.tolist()), heading(yc))
+        return np.array(u, dtype=float), np.array(c_dot, dtype=float)
 
 
 class LiveLaw:
@@ -87,9 +100,10 @@ class LiveLaw:
     def __init__(self, scenario: Any, *, t0: float = 0.0) -> None:
         controller = scenario.controller()
         period = scenario.control.period
-        if controller.adaptation is None:  # the time-only part does not depend on the run: ahead, on the grid
+        count = 0  # a stateful reference (limit-aware poles) depends on the run
+        if controller.adaptation is None:  # the time-only part does not: ahead, on the grid
             count = min(MAX_GRID_ROWS, int(math.ceil(scenario.duration / period)) + 1)
-            controller = _GridReference(controller, t0, period, count)
+        controller = _OneRobot(controller, t0, period, count)
         _, c0 = scenario.initial_state()
         self.digital = DigitalController(
             controller, c0, batch=(), state_names=scenario.plant().state_names, n_ctrl=1, t0=t0, period=period,

@@ -12,6 +12,7 @@ heading and quaternion, and the message a pose becomes.
 # no ``from __future__ import annotations``: Cyclone DDS reads the field types from the annotations
 
 import math
+import struct
 from dataclasses import dataclass, field
 
 from .._errors import MissingDependency
@@ -28,6 +29,11 @@ __all__ = [
     "TransformStamped", "TFMessage", "Float64", "MultiArrayDimension", "MultiArrayLayout", "Float64MultiArray",
     "TYPES", "ros_name", "to_stamp", "stamp_ns", "yaw", "quaternion", "pose",
 ]  # fmt: skip
+
+
+_U32, _TIME, _POSE, _COV, _TWIST = (struct.Struct(f) for f in ("<I", "<iI", "<7d", "<36d", "<6d"))
+#: The encapsulation header of little-endian plain CDR, what ROS 2 writes.
+_CDR_LE = b"\x00\x01\x00\x00"
 
 
 def _zeros(n: int):
@@ -97,6 +103,13 @@ class Twist(IdlStruct, typename="geometry_msgs::msg::dds_::Twist_"):
     linear: Vector3 = field(default_factory=Vector3)
     angular: Vector3 = field(default_factory=Vector3)
 
+    def serialize(self, buffer=None, endianness=None, use_version_2: bool | None = None) -> bytes:
+        """Cyclone DDS's serializer, with a fast path for plain CDR (the command a controller sends each cycle)."""
+        if buffer is None and endianness is None and not use_version_2:
+            a, b = self.linear, self.angular
+            return _CDR_LE + _TWIST.pack(a.x, a.y, a.z, b.x, b.y, b.z)
+        return super().serialize(buffer, endianness, use_version_2)
+
 
 @dataclass
 class TwistStamped(IdlStruct, typename="geometry_msgs::msg::dds_::TwistStamped_"):
@@ -116,6 +129,21 @@ class Odometry(IdlStruct, typename="nav_msgs::msg::dds_::Odometry_"):
     child_frame_id: str = ""
     pose: PoseWithCovariance = field(default_factory=PoseWithCovariance)
     twist: TwistWithCovariance = field(default_factory=TwistWithCovariance)
+
+    @classmethod
+    def deserialize(cls, data: bytes, has_header: bool = True, use_version_2: bool | None = None) -> "Odometry":
+        """Cyclone DDS's deserializer, with a fast path for little-endian plain CDR (what ROS 2 writes).
+
+        The generic deserializer takes about 0.15 ms for an odometry message,
+        a third of the controller's latency budget; this reads the same fields
+        with :mod:`struct` (tested equal on rosbags' bytes).
+        """
+        if has_header and use_version_2 is None and bytes(data[:2]) == b"\x00\x01":
+            try:
+                return _odometry_le(memoryview(data)[4:])
+            except (struct.error, UnicodeDecodeError, ValueError):
+                pass  # malformed: let the generic deserializer say so
+        return cls.__idl__.deserialize(data, has_header=has_header, use_version_2=use_version_2)
 
 
 @dataclass
@@ -164,6 +192,49 @@ class MultiArrayLayout(IdlStruct, typename="std_msgs::msg::dds_::MultiArrayLayou
 class Float64MultiArray(IdlStruct, typename="std_msgs::msg::dds_::Float64MultiArray_"):
     layout: MultiArrayLayout = field(default_factory=MultiArrayLayout)
     data: sequence[float64] = field(default_factory=list)
+
+    def serialize(self, buffer=None, endianness=None, use_version_2: bool | None = None) -> bytes:
+        """Cyclone DDS's serializer, with a fast path for plain CDR (the efforts a controller sends each cycle)."""
+        if buffer is None and endianness is None and not use_version_2:
+            out = bytearray(_U32.pack(len(self.layout.dim)))
+            for d in self.layout.dim:
+                text = d.label.encode("utf-8") + b"\x00"
+                out += _U32.pack(len(text)) + text + b"\x00" * (-len(text) % 4) + struct.pack("<II", d.size, d.stride)
+            out += struct.pack("<II", self.layout.data_offset, len(self.data))
+            if self.data:
+                out += b"\x00" * (-len(out) % 8) + struct.pack(f"<{len(self.data)}d", *self.data)
+            return _CDR_LE + bytes(out)
+        return super().serialize(buffer, endianness, use_version_2)
+
+
+
+
+def _string(body: memoryview, pos: int) -> tuple[str, int]:
+    """A CDR string at ``pos`` (aligned to 4): ``(text, end)``."""
+    pos += -pos % 4
+    (n,) = _U32.unpack_from(body, pos)
+    if n == 0 or pos + 4 + n > len(body):
+        raise ValueError("bad string length")
+    return bytes(body[pos + 4 : pos + 3 + n]).decode("utf-8"), pos + 4 + n
+
+
+def _odometry_le(body: memoryview) -> Odometry:
+    """An :class:`Odometry` from its little-endian plain-CDR body (after the 4-byte encapsulation header)."""
+    sec, nanosec = _TIME.unpack_from(body, 0)
+    frame, pos = _string(body, 8)
+    child, pos = _string(body, pos)
+    pos += -pos % 8
+    x, y, z, qx, qy, qz, qw = _POSE.unpack_from(body, pos)
+    pose_cov = list(_COV.unpack_from(body, pos + 56))
+    lx, ly, lz, ax, ay, az = _TWIST.unpack_from(body, pos + 344)
+    twist_cov = list(_COV.unpack_from(body, pos + 392))
+    return Odometry(
+        header=Header(stamp=Time(sec=sec, nanosec=nanosec), frame_id=frame), child_frame_id=child,
+        pose=PoseWithCovariance(pose=Pose(position=Point(x, y, z), orientation=Quaternion(qx, qy, qz, qw)),
+                                covariance=pose_cov),
+        twist=TwistWithCovariance(twist=Twist(linear=Vector3(lx, ly, lz), angular=Vector3(ax, ay, az)),
+                                  covariance=twist_cov),
+    )  # fmt: skip
 
 
 def ros_name(cls: type) -> str:
