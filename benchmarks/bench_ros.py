@@ -16,6 +16,10 @@ Run from the repository root (not part of the test suite; needs the ``ros`` extr
    the sim's round trip. Targets: no missed cycle, median under 0.5 ms, p99
    under 2 ms.
 
+3. The wire's floor: the same round trip (Odometry out, Twist back, 100 Hz)
+   against a bare echo process that computes nothing, so the figures of 2.
+   can be read against what DDS and the scheduler cost on this machine.
+
 Everything runs on a random DDS domain with Cyclone DDS restricted to ``lo``.
 """
 
@@ -95,11 +99,58 @@ def real_time(name: str, seconds: float) -> dict[str, float]:
             "median": float(c[3]), "p99": float(c[4]), "rt_median": float(s[4]), "rt_p99": float(s[5])}  # fmt: skip
 
 
+def echo(domain: int, seconds: float) -> None:
+    """The bare echo process: each Odometry taken is answered by a zero Twist."""
+    from varipole.ros import messages as m
+    from varipole.ros.wire import Participant
+
+    p = Participant(domain)
+    reader, writer = p.reader("/odom", m.Odometry, "odometry"), p.writer("/cmd_vel", m.Twist)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        p.wait(0.1)
+        for _ in reader.take(8):
+            writer.write(m.Twist())
+
+
+def floor(seconds: float) -> tuple[float, float]:
+    """Round trip median and p99 (ms) against the bare echo process, at 100 Hz."""
+    from varipole.ros import messages as m
+    from varipole.ros.wire import Participant, matched
+
+    domain = random.SystemRandom().randrange(1, 233)
+    proc = subprocess.Popen([sys.executable, __file__, "--echo", str(domain), "--seconds", str(seconds + 30)],
+                            env=ENV)  # fmt: skip
+    try:
+        p = Participant(domain)
+        writer, reader = p.writer("/odom", m.Odometry), p.reader("/cmd_vel", m.Twist)
+        end = time.monotonic() + 30
+        while not (matched(writer) and matched(reader)) and time.monotonic() < end:
+            time.sleep(0.01)
+        time.sleep(0.2)
+        trips, start = [], time.monotonic()
+        for k in range(int(seconds * 100)):
+            time.sleep(max(0.0, start + 0.01 * k - time.monotonic()))
+            sent = time.perf_counter_ns()
+            writer.write(m.Odometry())
+            while not reader.take(8):
+                p.wait(1.0)
+            trips.append(time.perf_counter_ns() - sent)
+    finally:
+        proc.kill()
+        proc.wait()
+    arr = np.array(trips) * 1e-6
+    return float(np.median(arr)), float(np.percentile(arr, 99))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seconds", type=float, default=60.0, help="length of each real-time run (default 60)")
     p.add_argument("--scenarios", default="paper-kinematic,paper-dynamic")
+    p.add_argument("--echo", type=int, metavar="DOMAIN", help=argparse.SUPPRESS)  # the bare echo process of 3.
     args = p.parse_args()
+    if args.echo is not None:
+        return echo(args.echo, args.seconds)
     names = args.scenarios.split(",")
     print(describe())
     print("1. lockstep at 50 Hz, control and sim as two processes (target max |de| <= 1e-9 m)")
@@ -114,6 +165,10 @@ def main() -> None:
         print(f"   {name:<16} {r['cycles']} cycles, missed {r['missed']}, late {r['late']}, dropped {r['dropped']}; "
               f"odometry -> command median {r['median']:.3f} ms, p99 {r['p99']:.3f} ms; "
               f"round trip median {r['rt_median']:.3f} ms, p99 {r['rt_p99']:.3f} ms ({'holds' if ok else 'MISSED'})")
+        rt_median = r["rt_median"]
+    median, p99 = floor(min(args.seconds, 20.0))
+    print(f"3. the wire's floor, a bare echo at 100 Hz: round trip median {median:.3f} ms, p99 {p99:.3f} ms; "
+          f"the nodes' round trip is {rt_median / median:.2f} x the floor (median, last scenario)")
 
 
 if __name__ == "__main__":

@@ -387,6 +387,22 @@ def _cmd_ros(args: argparse.Namespace) -> int:
     return _cli.run(node)
 
 
+def _cmd_bag(args: argparse.Namespace) -> int:
+    from ._errors import ScenarioError
+    from .ros.bag import read_run, write_bag
+
+    try:
+        read_run(args.run_dir)
+    except ScenarioError as exc:
+        raise _BadInput(str(exc)) from None
+    run_dir = Path(args.run_dir)
+    out = _out_folder(args, run_dir.with_name(run_dir.resolve().name + "-bag"), [str(run_dir / "summary.json")])
+    with out, _writing(out):
+        counts = write_bag(run_dir, out, storage=args.storage)
+    print(f"bag {out.shown} ({args.storage}): " + ", ".join(f"{k} {n}" for k, n in counts.items()))
+    return EXIT_OK
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="varipole",
@@ -450,9 +466,11 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--no-plots", action="store_true", help="skip the figures")
     c.set_defaults(func=_cmd_compare)
 
-    from .ros._cli import add_parsers
+    from .ros._cli import add_bag_parser, add_parsers
 
     add_parsers(sub, _cmd_ros)
+    add_bag_parser(sub, _cmd_bag, "bag folder (default DIR-bag beside DIR); replaced whole if varipole wrote it, "
+                   "a non-empty folder it did not write is refused", _OVERWRITE_HELP)
     return p
 
 

@@ -6,7 +6,7 @@ import argparse
 import sys
 from typing import Any
 
-__all__ = ["add_parsers", "build", "run"]
+__all__ = ["add_parsers", "add_bag_parser", "build", "run"]
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -48,6 +48,18 @@ def add_parsers(sub: Any, func: Any) -> None:
     s.add_argument("--wait", type=float, default=30.0, metavar="S",
                    help="wait this long for the controller before starting (default 30 s)")  # fmt: skip
     s.set_defaults(func=func)
+
+
+def add_bag_parser(sub: Any, func: Any, out_help: str, overwrite_help: str) -> None:
+    """Add ``bag`` to the ``varipole`` sub-command parsers; ``func`` runs it."""
+    b = sub.add_parser("bag", help="write a finished run as a ROS 2 bag (MCAP or SQLite 3)",
+                       description="Write the run folder DIR (from `varipole run`) as a ROS 2 bag: /odom, /tf, "
+                       "the commands, /plan, /varipole/reference and /varipole/error, stamped in run time.")  # fmt: skip
+    b.add_argument("run_dir", metavar="DIR", help="a folder `varipole run` wrote")
+    b.add_argument("--out", metavar="BAG", help=out_help)
+    b.add_argument("--overwrite", action="store_true", help=overwrite_help)
+    b.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="bag storage (default mcap)")
+    b.set_defaults(func=func)
 
 
 def build(args: argparse.Namespace, scenario: Any) -> Any:
