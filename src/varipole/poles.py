@@ -188,11 +188,18 @@ class PoleScale:
 
     def observe(self, ratio: ArrayLike, period: float) -> None:
         """Take the command-over-limit ratio of the sample just sent; advance one period."""
+        self.follow(self.target(ratio), period)
+
+    def target(self, ratio: ArrayLike) -> NDArray[np.float64]:
+        """The factor to head for after a sample whose command-over-limit ratio was ``ratio``, shape ``batch``."""
         ratio = np.asarray(ratio, dtype=float)
-        sigma, d1, d2 = self.state[..., 0], self.state[..., 1], self.state[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             shrink = np.where(ratio > self.margin, np.sqrt(self.margin / ratio), np.inf)
-        target = np.clip(sigma * shrink, self.min_scale, 1.0)
+        return np.clip(self.state[..., 0] * shrink, self.min_scale, 1.0)
+
+    def follow(self, target: ArrayLike, period: float) -> None:
+        """Advance the filter one period towards ``target`` (shape ``batch``): ``σ``, ``σ'``, ``σ''`` stay continuous."""
+        sigma, d1, d2 = self.state[..., 0], self.state[..., 1], self.state[..., 2]
         k = min(self.bandwidth, 0.5 / period)
         jerk = k**3 * (target - sigma) - 3 * k**2 * d1 - 3 * k * d2  # (s + k)^3 = s^3 + 3k s^2 + 3k^2 s + k^3
         T = period

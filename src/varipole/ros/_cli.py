@@ -38,6 +38,8 @@ def add_parsers(sub: Any, func: Any) -> None:
     _common(c)
     c.add_argument("--start-time", type=float, default=0.0, metavar="S",
                    help="scenario time of the first odometry message (default 0)")  # fmt: skip
+    c.add_argument("--live-poles", action="store_true",
+                   help="rescale the PD-eigenvalues live from /varipole/pole_scale (std_msgs/msg/Float64)")  # fmt: skip
     c.set_defaults(func=func)
     s = nodes.add_parser("sim", help="a simulated robot node: commands in, odometry and /tf out",
                          description="Simulate the scenario's robot (noise, delay, mismatch) and publish "
@@ -75,7 +77,7 @@ def build(args: argparse.Namespace, scenario: Any) -> Any:
     if args.node == "control":
         from .control import ControllerNode
 
-        return ControllerNode(scenario, options, start_time=args.start_time)
+        return ControllerNode(scenario, options, start_time=args.start_time, live_poles=args.live_poles)
     from .._numbers import real
     from .sim import SimNode
 

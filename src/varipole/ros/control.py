@@ -34,11 +34,13 @@ from .._kernels import heading
 from .._numbers import real
 from .._sampled import DigitalController
 from ..hardware import SensorNoise
+from ..poles import LimitAwarePoles, PoleScale
+from ..spectral import check_stability
 from . import messages as msg
 from ._node import NodeOptions, Wire, percentiles_ms, scenario_for, stop_on_signals
 from .wire import Participant
 
-__all__ = ["LiveLaw", "ControlSummary", "ControllerNode"]
+__all__ = ["LivePoleScale", "with_live_poles", "LiveLaw", "ControlSummary", "ControllerNode"]
 
 #: Reference rows computed ahead on the control grid at most (beyond, each sample computes its own).
 MAX_GRID_ROWS = 1_000_000
@@ -79,6 +81,61 @@ class _OneRobot:
         with np.errstate(divide="ignore", invalid="ignore"):
             u, c_dot, _ = kernel(self.inner.kernel_params, tuple(ref.tolist()), yc, tuple(c.tolist()), heading(yc))
         return np.array(u, dtype=float), np.array(c_dot, dtype=float)
+
+
+class LivePoleScale(PoleScale):
+    """A :class:`~varipole.poles.PoleScale` whose factor also follows a request that may change at any time.
+
+    The request ``r`` (``/varipole/pole_scale``) becomes the filter's target:
+    ``σ`` heads for ``r`` through the same critically damped third-order
+    filter the limit-aware poles use, so ``σ ρ`` keeps exact, continuous
+    derivatives up to order 2 while it moves. With ``limit_aware`` the
+    limit-aware rule still slows the poles, relative to the request (the
+    target is ``r`` times the rule's target for ``σ / r``).
+    """
+
+    def __init__(self, *, min_scale: float = 0.2, bandwidth: float = 4.0, margin: float = 0.9,
+                 limit_aware: bool = False) -> None:  # fmt: skip
+        super().__init__(min_scale=min_scale, bandwidth=bandwidth, margin=margin)
+        self.limit_aware, self.request = limit_aware, 1.0
+
+    def target(self, ratio: Any) -> np.ndarray:
+        if not self.limit_aware:
+            return np.full(self.state.shape[:-1], self.request)
+        state, r = self.state, self.request
+        self.state = state / r  # the rule on the factor relative to the request (only σ is read)
+        try:
+            return r * super().target(ratio)
+        finally:
+            self.state = state
+
+    def schedule(self, nominal: Any, request: float) -> LimitAwarePoles:
+        """``request`` times ``nominal``, constant in time: the schedule a request heads for."""
+        constant = PoleScale(min_scale=self.min_scale, bandwidth=self.bandwidth, margin=self.margin)
+        constant.state[..., 0] = request
+        return LimitAwarePoles(nominal, constant)
+
+
+#: Largest pole scale a request may ask for (faster poles ask for larger commands).
+MAX_POLE_SCALE = 10.0
+
+
+def with_live_poles(scenario: Any) -> tuple[Any, LivePoleScale]:
+    """The scenario with both axes' PD-eigenvalues times a shared :class:`LivePoleScale`; and that scale.
+
+    Limit-aware poles keep their nominal schedule and filter settings, and
+    their rule (``limit_aware``).
+    """
+    px, py = scenario.poles_x, scenario.poles_y
+    old = getattr(px, "scale", None)
+    if old is not None:
+        live = LivePoleScale(min_scale=old.min_scale, bandwidth=old.bandwidth, margin=old.margin, limit_aware=True)
+        nx, ny = px.nominal, py.nominal
+    else:
+        live, nx, ny = LivePoleScale(), px, py
+    new_x = LimitAwarePoles(nx, live)
+    new_y = new_x if py is px else LimitAwarePoles(ny, live)
+    return replace(scenario, poles_x=new_x, poles_y=new_y), live
 
 
 class LiveLaw:
@@ -175,13 +232,24 @@ class ControllerNode:
     options : NodeOptions
     start_time : float
         Time of the first odometry message, s (the scenario's clock).
+    live_poles : bool
+        Subscribe to ``/varipole/pole_scale`` (``std_msgs/msg/Float64``): each
+        message asks for the PD-eigenvalues times that factor, reached through
+        the limit-aware filter; the stability verdict of the new schedule is
+        logged. The time-only part is then computed at every sample (the
+        poles depend on the run), which costs latency.
     log : callable
         Where notices go (one line each); default standard error.
     """
 
     def __init__(self, scenario: Any, options: NodeOptions = NodeOptions(), *, start_time: float = 0.0,
-                 log: Callable[[str], None] | None = None) -> None:  # fmt: skip
+                 live_poles: bool = False, log: Callable[[str], None] | None = None) -> None:  # fmt: skip
         self.scenario, self.period = scenario_for(scenario, options)
+        self.nominal = (self.scenario.poles_x, self.scenario.poles_y)
+        self.live = None
+        if live_poles:
+            self.scenario, self.live = with_live_poles(self.scenario)
+            self.nominal = (self.scenario.poles_x.nominal, self.scenario.poles_y.nominal)
         self.options = options
         self.start_time = real(start_time, "--start-time")
         self.log = log or (lambda text: print(f"varipole: {text}", file=sys.stderr, flush=True))
@@ -194,6 +262,7 @@ class ControllerNode:
         self.plan = self.node.writer(topics.plan, msg.Path, "latched")
         self.reference = self.node.writer(topics.reference, msg.PoseStamped)
         self.error = self.node.writer(topics.error, msg.Vector3Stamped)
+        self.scale_reader = self.node.reader(topics.pole_scale, msg.Float64) if live_poles else None
         self._first_ns: int | None = None
         self._last_ns: int | None = None
         self._errors: list[float] = []
@@ -239,6 +308,21 @@ class ControllerNode:
         header = msg.Header(stamp=msg.to_stamp(ns), frame_id=self.options.frame)
         self.reference.write(msg.PoseStamped(header=header, pose=msg.pose(xd, yd, math.atan2(dyd, dxd))))
         self.error.write(msg.Vector3Stamped(header=header, vector=msg.Vector3(e1, e2, distance)))
+
+    def request_scale(self, value: float) -> None:
+        """Head for the PD-eigenvalues times ``value``; log the stability verdict of that schedule."""
+        try:
+            r = real(value, self.options.topics.pole_scale, positive=True, high=MAX_POLE_SCALE)
+        except VaripoleError as exc:
+            self.log(f"ignored: {exc}")
+            return
+        self.live.request = r
+        t0, t1 = self.law.time, self.start_time + self.scenario.duration
+        verdicts = []
+        for axis, nominal in zip("xy", self.nominal):
+            if t1 > t0:
+                verdicts.append(f"poles.{axis}: {check_stability(self.live.schedule(nominal, r), t0, t1).verdict()}")
+        self.log(f"pole scale {r:g} requested at t = {t0:.6g} s" + "".join(f"; {v}" for v in verdicts))
 
     def zero(self) -> None:
         """Publish a zero command (stamped now, for ``TwistStamped``)."""
@@ -298,6 +382,10 @@ class ControllerNode:
                         if self._take(sample, sample.sample_info.source_timestamp):
                             done = True
                             break
+                    if self.scale_reader is not None:
+                        for sample in self.scale_reader.take(8):
+                            if sample.sample_info.valid_data:
+                                self.request_scale(sample.data)
                     if last_seen is not None and not zeroed and time.monotonic() - last_seen > self.options.timeout:
                         self.zero()
                         self.watchdog += 1
