@@ -31,8 +31,9 @@ README = (ROOT / "README.md").read_text(encoding="utf-8")
 BLOCK = re.compile(r"^```(\w+)\n(.*?)^```", re.S | re.M)
 BLOCKS = [(lang, body, README[: m.start()].count("\n") + 1) for m in BLOCK.finditer(README) for lang, body in [m.groups()]]
 
-#: ``varipole`` sub-commands too long for the suite: their lines are parsed, not run.
-PARSED_ONLY = ("compare",)
+#: ``varipole`` sub-commands too long for the suite (or nodes that wait for peers on the network, or that read
+#: a folder an earlier line wrote): their lines are parsed, not run.
+PARSED_ONLY = ("compare", "ros", "bag")
 
 
 def _blocks(lang: str) -> list[tuple[str, int]]:

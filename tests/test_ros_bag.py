@@ -105,3 +105,43 @@ def test_bag_refuses_a_folder_it_did_not_write(run_dir, tmp_path, capsys):
     (mine / "notes.txt").write_text("keep me")
     assert main(["bag", str(folder), "--out", str(mine)]) == 2
     assert (mine / "notes.txt").read_text() == "keep me" and sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
+
+
+# --- a bag as the desired trajectory -----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def bag_dir(tmp_path_factory):
+    sc = replace(scenarios.builtin("paper-kinematic"), duration=2.0, sample_dt=0.1, settle_time=0.0, report_times=())
+    base = tmp_path_factory.mktemp("bagtraj")
+    write_run(base / "run", sc, sc.simulate(backend="numpy"))
+    assert main(["bag", str(base / "run"), "--out", str(base / "bag")]) == 0
+    table = np.loadtxt(base / "run" / "trajectory.csv", delimiter=",", skiprows=1)
+    return base / "bag", table  # columns t, x, y, theta, v, omega, x_d, y_d, ...
+
+
+@pytest.mark.parametrize("topic, cols", [("/odom", (1, 2)), ("/plan", (6, 7))])
+def test_bag_topic_as_trajectory_passes_through_its_points(bag_dir, topic, cols):
+    """An Odometry topic (the robot's path) or a Path topic (the plan): the trajectory runs through each point."""
+    from varipole.scenarios import from_dict
+
+    bag, table = bag_dir
+    sc = from_dict({"name": "from-bag", "model": "kinematic", "duration": 2.0,
+                    "trajectory": {"type": "bag", "file": str(bag), "topic": topic},
+                    "poles": {"x": ["-1 + I", "-1 - I"]}, "initial": {"x": 0.0, "y": 0.0, "theta": 0.0, "v": 0.1}})
+    np.testing.assert_allclose(sc.trajectory(table[:, 0]), table[:, cols], atol=1e-9)
+
+
+@pytest.mark.parametrize("table, key, text", [
+    ({"topic": "/nothere"}, "trajectory.topic", "no topic '/nothere' in the bag"),
+    ({"topic": "/cmd_vel"}, "trajectory.topic", "must be a nav_msgs/msg/Odometry or nav_msgs/msg/Path topic"),
+    ({"topic": "/odom", "points": 1}, "trajectory.points", ""),
+    ({"topic": "/odom", "file": "/nonexistent/bag"}, "trajectory.file", "must be a ROS 2 bag folder"),
+    ({"topic": "/odom", "speed": 1}, "trajectory.speed", "is not a key of a bag trajectory"),
+])  # fmt: skip
+def test_bad_bag_trajectory_names_the_key(bag_dir, table, key, text):
+    from varipole import ScenarioError
+    from varipole.ros.bag import trajectory_from_bag
+
+    with pytest.raises(ScenarioError, match=f"^`{key}`: {text}"):
+        trajectory_from_bag({"type": "bag", "file": str(bag_dir[0]), **table})

@@ -569,6 +569,10 @@ def trajectory_from_table(table: Mapping[str, Any]) -> Trajectory:
                 raise ScenarioError(f"trajectory.{axis}", "is missing (an expression in t is required).")
             texts.append(_expression_text(table[axis], f"trajectory.{axis}"))
         return ExpressionTrajectory(*texts)
+    if kind == "bag":  # a ROS 2 bag's Odometry or Path topic (needs the ros extra)
+        from .ros.bag import trajectory_from_bag
+
+        return trajectory_from_bag(table)
     if kind != "waypoints":
         raise ScenarioError("trajectory.type", f"must be 'expression' or 'waypoints'; got {_shown(kind)}.")
     _check_keys(table, ("type", "points", "stops", "max_speed", "max_acceleration"), "trajectory")
