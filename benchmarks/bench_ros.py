@@ -51,8 +51,12 @@ def node(*args: str) -> subprocess.Popen:
 
 
 def finish(proc: subprocess.Popen, timeout: float) -> str:
+    """The node's output once it ended; after ``timeout`` it gets SIGTERM (it still prints its summary)."""
     try:
         out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.terminate()
+        out, err = proc.communicate(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()

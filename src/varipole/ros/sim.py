@@ -33,6 +33,12 @@ from .wire import Participant, matched
 
 __all__ = ["SimResult", "SimNode"]
 
+#: Lockstep: the odometry is sent again after this long without its command, s (a best-effort
+#: reader may lose it; the controller drops a copy it already had as out of order).
+RESEND = 0.25
+#: Copies of the final odometry sent (the controller ends on the first it gets; it drops the others).
+FINAL_COPIES = 3
+
 
 @dataclass(frozen=True)
 class SimResult:
@@ -109,7 +115,9 @@ class SimNode:
         self.node = Participant(options.domain)
         self.odom = self.node.writer(options.topics.odom, msg.Odometry, field="--odom-topic")
         self.tf = self.node.writer(options.topics.tf, msg.TFMessage)
-        self.cmd = self.node.reader(self.wire.topic, self.wire.cls, "odometry", field="--cmd-topic")
+        # lockstep needs every command: a reliable reader; in real time also best-effort writers are taken
+        self.cmd = self.node.reader(self.wire.topic, self.wire.cls, "default" if lockstep else "odometry",
+                                    field="--cmd-topic")  # fmt: skip
         self._step = _plant_step(self.plant, True)
 
     # --- the robot --------------------------------------------------------------
@@ -193,11 +201,16 @@ class SimNode:
                 ts.append(k * self.period)
                 ys.append(y)
                 sent = time.perf_counter_ns()
-                self._publish(base_ns + k * period_ns, self._measure(history), u)
+                meas = self._measure(history)
+                self._publish(base_ns + k * period_ns, meas, u)
                 got, tick_end = [], start + (k + 1) * self.period
                 deadline = time.monotonic() + self.options.timeout if self.lockstep else tick_end
+                resend = time.monotonic() + RESEND
                 while (not got or not self.lockstep) and time.monotonic() < deadline and not stop.is_set():
-                    self.node.wait(deadline - time.monotonic())
+                    if self.lockstep and time.monotonic() > resend:  # the odometry may be lost (best effort)
+                        self._publish(base_ns + k * period_ns, meas, u)
+                        resend = time.monotonic() + RESEND
+                    self.node.wait(min(deadline, resend) - time.monotonic())
                     new = self._commands()
                     if new and not got:
                         latency.append(time.perf_counter_ns() - sent)
@@ -216,7 +229,10 @@ class SimNode:
                 ts.append(sc.duration)
                 ys.append(y)
                 history.append(y)
-                self._publish(base_ns + round(sc.duration * 1e9), self._measure(history), u)
+                final = self._measure(history)
+                for _ in range(FINAL_COPIES):  # the last odometry ends the controller: a best-effort reader may lose one
+                    self._publish(base_ns + round(sc.duration * 1e9), final, u)
+                    time.sleep(0.02)
                 self.odom.wait_for_acks(_acks())
         t, yy = np.array(ts), np.array(ys)
         error = yy[:, :2] - sc.trajectory(t)
