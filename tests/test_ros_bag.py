@@ -141,7 +141,7 @@ def test_bag_topic_as_trajectory_passes_through_its_points(bag_dir, topic, cols)
 ])  # fmt: skip
 def test_bad_bag_trajectory_names_the_key(bag_dir, table, key, text):
     from varipole import ScenarioError
-    from varipole.ros.bag import trajectory_from_bag
+    from varipole.ros.trajectory import trajectory_from_bag
 
     with pytest.raises(ScenarioError, match=f"^`{key}`: {text}"):
         trajectory_from_bag({"type": "bag", "file": str(bag_dir[0]), **table})

@@ -570,7 +570,7 @@ def trajectory_from_table(table: Mapping[str, Any]) -> Trajectory:
             texts.append(_expression_text(table[axis], f"trajectory.{axis}"))
         return ExpressionTrajectory(*texts)
     if kind == "bag":  # a ROS 2 bag's Odometry or Path topic (needs the ros extra)
-        from .ros.bag import trajectory_from_bag
+        from .ros.trajectory import trajectory_from_bag
 
         return trajectory_from_bag(table)
     if kind != "waypoints":

@@ -12,7 +12,9 @@ are ROS 2's profiles. Nothing of ROS needs to be installed.
   configuration and a small participant wrapper;
 * :mod:`varipole.ros.control`: ``varipole ros control``, the controller node;
 * :mod:`varipole.ros.sim`: ``varipole ros sim``, the simulated robot node;
-* :mod:`varipole.ros.bag`: ``varipole bag``, a run as a ROS 2 bag.
+* :mod:`varipole.ros.bag`: ``varipole bag``, a run as a ROS 2 bag;
+* :mod:`varipole.ros.trajectory`: a bag as the desired trajectory
+  (``[trajectory] type = "bag"``).
 
 Needs the ``ros`` extra (``pip install 'varipole[ros]'``: cyclonedds,
 rosbags); importing a module without it raises

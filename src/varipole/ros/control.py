@@ -197,6 +197,8 @@ class ControlSummary:
         Commands computed from odometry.
     dropped : int
         Odometry messages dropped (non-finite, out of order).
+    out_of_order : int
+        Of those, the ones stamped no later than the message before.
     max_error, rms_error : float
         Of the distance to the desired point over the cycles, m.
     latency_median_ms, latency_p99_ms : float
@@ -209,6 +211,7 @@ class ControlSummary:
 
     cycles: int
     dropped: int
+    out_of_order: int
     max_error: float
     rms_error: float
     latency_median_ms: float
@@ -220,7 +223,8 @@ class ControlSummary:
         """The one-line summary the command prints."""
         return (f"varipole ros control: {self.reason}: {self.cycles} cycles, {self.dropped} dropped, "
                 f"watchdog {self.watchdog}, max |e| {self.max_error:.6e} m, rms |e| {self.rms_error:.6e} m, "
-                f"latency median {self.latency_median_ms:.3f} ms p99 {self.latency_p99_ms:.3f} ms")  # fmt: skip
+                f"latency median {self.latency_median_ms:.3f} ms p99 {self.latency_p99_ms:.3f} ms; "
+                f"{self.out_of_order} of the dropped out of order")  # fmt: skip
 
 
 class ControllerNode:
@@ -267,7 +271,7 @@ class ControllerNode:
         self._last_ns: int | None = None
         self._errors: list[float] = []
         self._latency: list[int] = []
-        self.dropped = self.watchdog = 0
+        self.dropped = self.out_of_order = self.watchdog = 0
 
     # --- the cycle --------------------------------------------------------------
 
@@ -287,6 +291,7 @@ class ControllerNode:
         y = self._measurement(odom)
         if y is None or (self._last_ns is not None and ns <= self._last_ns):
             self.dropped += 1
+            self.out_of_order += y is not None
             return False
         if self._first_ns is None:
             self._first_ns = ns
@@ -406,7 +411,7 @@ class ControllerNode:
         errors = np.asarray(self._errors)
         median, p99 = percentiles_ms(self._latency)
         return ControlSummary(
-            cycles=len(self._errors), dropped=self.dropped,
+            cycles=len(self._errors), dropped=self.dropped, out_of_order=self.out_of_order,
             max_error=float(errors.max()) if errors.size else math.nan,
             rms_error=float(np.sqrt(np.mean(errors**2))) if errors.size else math.nan,
             latency_median_ms=median, latency_p99_ms=p99, watchdog=self.watchdog, reason=reason,
