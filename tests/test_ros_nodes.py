@@ -83,6 +83,22 @@ def test_lockstep_two_processes_equal_in_process_run(name):
     assert "end of scenario: 1000 cycles, 0 dropped" in out
 
 
+def test_lockstep_with_the_robots_noise_delay_and_mismatch_equals_in_process_run():
+    """The simulated robot applies [sensors] (from the scenario's seed), control.delay and [plant]: still equal."""
+    name = "paper-dynamic-noise-mismatch"
+    sc = replace(scenarios.builtin(name), duration=3.0)
+    sc = replace(sc, control=replace(sc.control, delay=2))
+    domain = rs.random_domain()
+    with rs.node("ros", "control", name, "--domain", str(domain), "--duration", "3") as ctrl:
+        result = SimNode(sc, NodeOptions(domain=domain, timeout=10.0), lockstep=True, wait=30.0).run()
+        status, _, err = rs.finish(ctrl)
+    assert status == 0, err
+    ref = sc.simulate()
+    assert result.seed == ref.info["seed"] == 2026
+    k = at(ref, result.t)
+    assert np.abs(ref.position_error[k] - result.error).max() <= LOCKSTEP_TOL, f"domain {domain}"
+
+
 @pytest.mark.parametrize("flags", [(), ("--stamped",)])
 def test_both_nodes_from_the_command_line(flags):
     domain = str(rs.random_domain())
