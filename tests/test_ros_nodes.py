@@ -285,61 +285,16 @@ def test_bad_options_exit_2_in_one_line(args, env, text, capsys, monkeypatch):
     assert len(err) == 1 and err[0].startswith("varipole: error: ") and text in err[0]
 
 
-def test_mujoco_plant_is_refused(capsys):
-    assert main(["ros", "sim", "paper-kinematic-mujoco"]) == 2
-    assert "`plant`: the ROS nodes run the model plants" in capsys.readouterr().err
-
-
-# --- live pole scale ------------------------------------------------------------------------------
-
-
-def live_law(name):
-    from varipole.ros.control import with_live_poles
-
-    sc = scenarios.builtin(name)
-    sc, scale = with_live_poles(replace(sc, control=replace(sc.control, rate=50.0)))
-    return LiveLaw(sc), scale
-
-
-def test_live_poles_without_a_request_give_simulates_commands():
-    law, _ = live_law("paper-kinematic")
-    sc = replace(scenarios.builtin("paper-kinematic"), duration=2.0)
-    ref = in_process(sc)
-    k = at(ref, np.arange(0, 100) * 0.02)
-    for t, y, u in zip(ref.t[k], ref.y[k], ref.u[k]):
-        np.testing.assert_allclose(law.step(float(t), y)[0], u, rtol=1e-12, atol=1e-12)
-
-
-def test_live_pole_scale_reaches_the_gains_of_the_scaled_poles():
-    """Poles r ρ with ρ = -a(1 ± i), a = 1 + t/4 (METHOD §5): α1 = 2 (r a)², α2 = 2 r a - a'/a, closed form."""
-    law, scale = live_law("paper-kinematic")
-    sc = scenarios.builtin("paper-kinematic")
-    scale.request = 0.5
-    for k in range(501):  # 10 s: the filter (triple pole at -4 rad/s) has long settled
-        t = 0.02 * k
-        _, row = law.step(t, np.array([*sc.trajectory(t), 0.3]))
-    a = 1 + t / 4
-    np.testing.assert_allclose(row[6:10], [2 * (0.5 * a) ** 2, 2 * 0.5 * a - 0.25 / a] * 2, rtol=1e-9)
-
-
-def test_pole_scale_topic_is_taken_and_its_verdict_logged():
+@pytest.mark.parametrize("name", ["paper-kinematic-mujoco", "paper-dynamic-mujoco"])
+def test_lockstep_on_the_mujoco_body_equals_simulate_mujoco(name):
+    pytest.importorskip("mujoco")
+    sc = replace(scenarios.builtin(name), duration=2.0)
     domain = rs.random_domain()
-    with rs.node("ros", "control", "paper-kinematic", "--domain", str(domain), "--live-poles") as ctrl:
-        robot = Robot(domain)
-        scale = robot.p.writer("/varipole/pole_scale", m.Float64)
-        robot.await_controller()
-        end = time.monotonic() + 20
-        while not matched(scale):
-            assert time.monotonic() < end
-            time.sleep(0.01)
-        time.sleep(0.1)
-        robot.send(0.0)
-        robot.collect(0.3)
-        scale.write(m.Float64(data=0.5))
-        scale.write(m.Float64(data=-1.0))
-        robot.collect(0.5)
-        ctrl.send_signal(signal.SIGTERM)
-        status, out, err = rs.finish(ctrl)
+    with rs.node("ros", "control", name, "--domain", str(domain), "--duration", "2") as ctrl:
+        result = SimNode(sc, NodeOptions(domain=domain, timeout=10.0), lockstep=True, wait=30.0).run()
+        status, _, err = rs.finish(ctrl)
     assert status == 0, err
-    assert "pole scale 0.5 requested at t = 0 s; poles.x: stable on [0, 20] s" in err
-    assert "ignored: `/varipole/pole_scale`: must be positive" in err
+    ref = in_process(sc)  # simulate_mujoco at 50 Hz
+    assert ref.method == "mujoco"
+    k = at(ref, result.t)
+    assert np.abs(ref.position_error[k] - result.error).max() <= LOCKSTEP_TOL, f"domain {domain}"

@@ -88,9 +88,6 @@ def scenario_for(scenario: Any, options: NodeOptions) -> tuple[Any, float]:
     """
     from .._grid import control_grid
 
-    if scenario.plant_kind != "model":
-        raise ScenarioError("plant", f"the ROS nodes run the model plants; {scenario.plant_kind!r} is not supported "
-                            "yet (set plant = \"model\").")  # fmt: skip
     rate = options.rate or scenario.control.rate or 50.0
     period, _ = control_grid(1.0 / rate, scenario.dt)
     control = replace(scenario.control, rate=rate)

@@ -2,7 +2,8 @@
 
 The node integrates the scenario's plant (the kinematic or dynamic model, with
 the ``[plant]`` mismatch) exactly as ``simulate``'s sampled-data loop does
-(fixed-step RK4 at ``dt``, the command held over each control period), and at
+(fixed-step RK4 at ``dt``, the command held over each control period), or
+steps its MuJoCo body (``plant = "mujoco"``) as ``simulate_mujoco`` does, and at
 every control instant publishes the measurement (``[sensors]`` noise from the
 scenario's seed, ``control.delay`` samples old) as ``nav_msgs/msg/Odometry``
 (frames ``odom`` -> ``base_link``, REP-105; the covariance from
@@ -24,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .._errors import SimulationError
+from .._errors import ScenarioError, SimulationError
 from .._grid import control_grid, sample_grid
 from .._sampled import _plant_step, resolve_seed
 from . import messages as msg
@@ -85,6 +86,50 @@ class SimResult:
                 f"round trip median {median:.3f} ms p99 {p99:.3f} ms, seed {self.seed}")  # fmt: skip
 
 
+class _ModelPlant:
+    """The scenario's model plant, stepped as ``simulate``'s sampled loop steps it (RK4 at ``dt``, input held)."""
+
+    def __init__(self, scenario: Any) -> None:
+        self.dt = scenario.dt
+        self._step = _plant_step(scenario.plant(), True)
+        self.y = scenario.initial_state()[0].astype(float)
+
+    def state(self) -> np.ndarray:
+        return self.y
+
+    def run(self, u: tuple[float, float], steps: int) -> None:
+        yc = tuple(self.y.tolist())
+        for _ in range(steps):
+            yc = self._step(yc, u, self.dt)
+        self.y = np.array(yc)
+
+
+class _MujocoPlant:
+    """The scenario's MuJoCo body, placed and stepped as :func:`varipole.mujoco_plant.simulate_mujoco` does."""
+
+    def __init__(self, scenario: Any) -> None:
+        from ..mujoco_plant import MujocoRobot
+
+        y0, c0 = scenario.initial_state()
+        self.n, self.geometry = y0.size, scenario.robot
+        self.robot = MujocoRobot(scenario.plant_robot, scenario.model, timestep=scenario.dt, limits=scenario.limits)
+        if scenario.model == "kinematic":  # already moving as the law commands at t = 0, as the unicycle does
+            u0, _ = scenario.controller()(0.0, y0, c0)
+            self.robot.reset(*y0, float(u0[0]), float(u0[1]))
+        else:
+            self.robot.reset(*y0)
+
+    def state(self) -> np.ndarray:
+        y = self.robot.state()[: self.n]
+        if self.robot.diverged() or not np.all(np.isfinite(y)):
+            raise SimulationError(f"the MuJoCo simulation became non-finite by t = {self.robot.time:.6g} s")
+        return y
+
+    def run(self, u: tuple[float, float], steps: int) -> None:
+        self.robot.command(u, self.geometry)
+        self.robot.step(steps)
+
+
 class SimNode:
     """The simulated robot node (see the module's description).
 
@@ -104,13 +149,15 @@ class SimNode:
         self.scenario, self.period = scenario_for(scenario, options)
         self.options, self.lockstep, self.wait = options, lockstep, wait
         sc = self.scenario
-        self.plant = sc.plant()
+        if sc.plant_kind not in ("model", "mujoco"):
+            raise ScenarioError("plant", f"must be 'model' or 'mujoco' for the simulated robot; got {sc.plant_kind!r}.")
+        self.plant = (_MujocoPlant if sc.plant_kind == "mujoco" else _ModelPlant)(sc)
         _, self.sub = control_grid(self.period, sc.dt)
         self.steps, _ = sample_grid(sc.duration, sc.dt, sc.dt)
         self.n_ctrl = -(-self.steps // self.sub)
         self.seed = resolve_seed(sc.sensors)
         self._rng = np.random.default_rng(self.seed) if sc.sensors.active else None
-        self._sigma = sc.sensors.sigma(self.plant.state_names)
+        self._sigma = sc.sensors.sigma(sc.plant().state_names)
         self.wire = Wire(sc.model, options)
         self.node = Participant(options.domain)
         self.odom = self.node.writer(options.topics.odom, msg.Odometry, field="--odom-topic")
@@ -118,7 +165,6 @@ class SimNode:
         # lockstep needs every command: a reliable reader; in real time also best-effort writers are taken
         self.cmd = self.node.reader(self.wire.topic, self.wire.cls, "default" if lockstep else "odometry",
                                     field="--cmd-topic")  # fmt: skip
-        self._step = _plant_step(self.plant, True)
 
     # --- the robot --------------------------------------------------------------
 
@@ -160,12 +206,6 @@ class SimNode:
                     out.append(u)
         return out
 
-    def _integrate(self, y: np.ndarray, u: tuple[float, float], steps: int) -> np.ndarray:
-        yc = tuple(y.tolist())
-        for _ in range(steps):
-            yc = self._step(yc, u, self.scenario.dt)
-        return np.array(yc)
-
     def _await_controller(self, stop: Any) -> None:
         end = time.monotonic() + self.wait
         while not (matched(self.odom) and matched(self.cmd)):
@@ -183,8 +223,7 @@ class SimNode:
     def run(self) -> SimResult:
         """Run the scenario; return the record (also on SIGINT or SIGTERM, cut there)."""
         sc, period_ns = self.scenario, round(self.period * 1e9)
-        y0, _ = sc.initial_state()
-        y, u, last_cmd = y0.astype(float), (0.0, 0.0), None
+        u, last_cmd = (0.0, 0.0), None
         history, ts, ys, us, latency = [], [], [], [], []
         missed = late = 0
         reason = "end of scenario"
@@ -196,6 +235,7 @@ class SimNode:
                 if stop.is_set():
                     reason = stop.signum  # type: ignore[attr-defined]
                     break
+                y = self.plant.state()
                 history.append(y)
                 del history[: -sc.control.delay - 1]
                 ts.append(k * self.period)
@@ -224,8 +264,9 @@ class SimNode:
                 if not self.lockstep and time.monotonic() > tick_end + self.period:
                     late += 1
                 us.append(u)
-                y = self._integrate(y, u, min(self.sub, self.steps - k * self.sub))
+                self.plant.run(u, min(self.sub, self.steps - k * self.sub))
             else:
+                y = self.plant.state()
                 ts.append(sc.duration)
                 ys.append(y)
                 history.append(y)
