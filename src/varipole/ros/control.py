@@ -155,6 +155,10 @@ class LiveLaw:
     """
 
     def __init__(self, scenario: Any, *, t0: float = 0.0) -> None:
+        try:  # with numba loaded the time-only part of one sample is compiled: ~0.04 ms instead of ~0.7 ms
+            from .. import _jit  # noqa: F401
+        except ImportError:
+            pass
         controller = scenario.controller()
         period = scenario.control.period
         count = 0  # a stateful reference (limit-aware poles) depends on the run
