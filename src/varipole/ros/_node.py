@@ -15,7 +15,9 @@ from .._errors import ScenarioError
 from .._numbers import real
 from . import messages as msg
 
-__all__ = ["Topics", "NodeOptions", "wheel_order", "scenario_for", "Wire", "stop_on_signals", "percentiles_ms"]
+__all__ = [
+    "Topics", "NodeOptions", "wheel_order", "scenario_for", "Wire", "stop_on_signals", "settle_garbage", "percentiles_ms",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -157,6 +159,14 @@ def stop_on_signals() -> Iterator[threading.Event]:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+
+
+def settle_garbage() -> None:
+    """Collect, then freeze what the set-up made: the cycles' garbage collections no longer walk it (latency)."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
 
 
 def percentiles_ms(latencies_ns: list[int]) -> tuple[float, float]:

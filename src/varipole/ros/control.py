@@ -37,7 +37,7 @@ from ..hardware import SensorNoise
 from ..poles import LimitAwarePoles, PoleScale
 from ..spectral import check_stability
 from . import messages as msg
-from ._node import NodeOptions, Wire, percentiles_ms, scenario_for, stop_on_signals
+from ._node import NodeOptions, Wire, percentiles_ms, scenario_for, settle_garbage, stop_on_signals
 from .wire import Participant
 
 __all__ = ["LivePoleScale", "with_live_poles", "LiveLaw", "ControlSummary", "ControllerNode"]
@@ -364,6 +364,7 @@ class ControllerNode:
             The law failed (speed below ``v_min`` under the ``error`` policy,
             a non-finite command); the zero command was sent.
         """
+        settle_garbage()
         self.publish_plan()
         self.log(f"controller node on domain {self.options.domain}: {self.scenario.name} "
                  f"({self.scenario.model}), odometry on {self.options.topics.odom}, commands on {self.wire.topic}")  # fmt: skip

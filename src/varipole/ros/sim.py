@@ -29,7 +29,7 @@ from .._errors import ScenarioError, SimulationError
 from .._grid import control_grid, sample_grid
 from .._sampled import _plant_step, resolve_seed
 from . import messages as msg
-from ._node import NodeOptions, Wire, percentiles_ms, scenario_for, stop_on_signals
+from ._node import NodeOptions, Wire, percentiles_ms, scenario_for, settle_garbage, stop_on_signals
 from .wire import Participant, matched
 
 __all__ = ["SimResult", "SimNode"]
@@ -222,6 +222,7 @@ class SimNode:
 
     def run(self) -> SimResult:
         """Run the scenario; return the record (also on SIGINT or SIGTERM, cut there)."""
+        settle_garbage()
         sc, period_ns = self.scenario, round(self.period * 1e9)
         u, last_cmd = (0.0, 0.0), None
         history, ts, ys, us, latency = [], [], [], [], []
