@@ -145,3 +145,24 @@ def test_odometry_big_endian_goes_the_generic_way():
 def test_fast_command_serializers_equal_rosbags(msg):
     """Twist and Float64MultiArray write themselves with struct; the bytes are still rosbags'."""
     assert msg.serialize() == bytes(STORE.serialize_cdr(to_rosbags(msg), m.ros_name(type(msg))))
+
+
+def test_the_command_line_loads_no_dds_package():
+    import subprocess
+    import sys
+
+    code = ("import sys, varipole.cli; varipole.cli._parser(); heavy = {'cyclonedds', 'rosbags', 'mcap'}; "
+            "assert not heavy & set(sys.modules), sorted(heavy & set(sys.modules))")  # fmt: skip
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+@pytest.mark.parametrize("module, package", [("varipole.ros.messages", "cyclonedds"), ("varipole.ros.bag", "rosbags"),
+                                             ("varipole.ros.trajectory", "rosbags")])  # fmt: skip
+def test_without_the_extra_the_error_names_it(module, package):
+    import subprocess
+    import sys
+
+    code = (f"import sys; sys.modules[{package!r}] = None\n"
+            f"try:\n    import {module}\nexcept ImportError as e:\n    print(type(e).__name__, e)")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120).stdout
+    assert out.startswith("MissingDependency") and f"pip install 'varipole[ros]'" in out and package in out

@@ -298,3 +298,12 @@ def test_lockstep_on_the_mujoco_body_equals_simulate_mujoco(name):
     assert ref.method == "mujoco"
     k = at(ref, result.t)
     assert np.abs(ref.position_error[k] - result.error).max() <= LOCKSTEP_TOL, f"domain {domain}"
+
+
+def test_sim_without_a_controller_fails_in_one_line():
+    domain = str(rs.random_domain())
+    with rs.node("ros", "sim", "paper-kinematic", "--domain", domain, "--wait", "1") as sim:
+        status, out, err = rs.finish(sim)
+    assert status == 1 and out == ""
+    assert err.strip() == (f"varipole: run failed: no controller appeared within 1 s: nobody reads /odom and writes "
+                           f"/cmd_vel on domain {domain}")  # fmt: skip
