@@ -307,3 +307,13 @@ def test_sim_without_a_controller_fails_in_one_line():
     assert status == 1 and out == ""
     assert err.strip() == (f"varipole: run failed: no controller appeared within 1 s: nobody reads /odom and writes "
                            f"/cmd_vel on domain {domain}")  # fmt: skip
+
+
+def test_a_dds_configuration_that_cannot_start_fails_in_one_line():
+    bad = '<CycloneDDS><Domain Id="any"><General><Interfaces><NetworkInterface name="nosuch0"/></Interfaces>' \
+          "</General></Domain></CycloneDDS>"  # fmt: skip
+    with rs.node("ros", "control", "paper-kinematic", "--domain", str(rs.random_domain()),
+                 env=rs.node_env(CYCLONEDDS_URI=bad)) as ctrl:  # fmt: skip
+        status, out, err = rs.finish(ctrl)
+    assert status == 1
+    assert err.strip().splitlines()[-1].startswith("varipole: run failed: could not join DDS domain")

@@ -18,11 +18,11 @@ import os
 import re
 from typing import Any
 
-from .._errors import MissingDependency, ScenarioError
+from .._errors import MissingDependency, ScenarioError, SimulationError
 from .._numbers import whole
 
 try:
-    from cyclonedds.core import InstanceState, ReadCondition, SampleState, ViewState, WaitSet
+    from cyclonedds.core import DDSException, InstanceState, ReadCondition, SampleState, ViewState, WaitSet
     from cyclonedds.domain import DomainParticipant
     from cyclonedds.pub import DataWriter
     from cyclonedds.qos import Policy, Qos
@@ -108,11 +108,22 @@ class Participant:
     ----------
     domain : int
         The DDS domain (see :func:`domain_id`).
+
+    Raises
+    ------
+    SimulationError
+        Cyclone DDS could not create the participant (e.g. ``CYCLONEDDS_URI``
+        names an interface this machine does not have).
     """
 
     def __init__(self, domain: int) -> None:
         self.domain = domain
-        self.dp = DomainParticipant(domain)
+        try:
+            self.dp = DomainParticipant(domain)
+        except DDSException as exc:
+            where = "the configuration in CYCLONEDDS_URI" if os.environ.get("CYCLONEDDS_URI") else "Cyclone DDS's defaults"
+            raise SimulationError(f"could not join DDS domain {domain} with {where} (Cyclone DDS said why above): "
+                                  f"{exc}") from None  # fmt: skip
         self.waitset = WaitSet(self.dp)
         self._topics: dict[str, Any] = {}
 
