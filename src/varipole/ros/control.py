@@ -15,7 +15,8 @@ It also publishes the desired path once (``/plan``, transient local), and each
 cycle the desired pose (``/varipole/reference``) and the tracking error
 (``/varipole/error``: ``x - x_d``, ``y - y_d``, distance). A watchdog sends
 one zero command when odometry stops for ``timeout``; non-finite and
-out-of-order odometry is dropped and counted; at the end of the scenario, on
+out-of-order odometry is dropped and counted (a copy of the message just
+answered is ignored); at the end of the scenario, on
 SIGINT or SIGTERM the node sends a zero command and returns its summary.
 """
 
@@ -292,6 +293,8 @@ class ControllerNode:
     def _take(self, odom: Any, source_ns: int) -> bool:
         """One odometry message: publish its command; ``True`` once the scenario is over."""
         ns = msg.stamp_ns(odom.header.stamp)
+        if ns == self._last_ns:  # a copy of the message just answered (sent again): not news
+            return False
         y = self._measurement(odom)
         if y is None or (self._last_ns is not None and ns <= self._last_ns):
             self.dropped += 1

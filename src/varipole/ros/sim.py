@@ -34,9 +34,9 @@ from .wire import Participant, matched
 
 __all__ = ["SimResult", "SimNode"]
 
-#: Lockstep: the odometry is sent again after this long without its command, s (a best-effort
-#: reader may lose it; the controller drops a copy it already had as out of order).
-RESEND = 0.25
+#: Lockstep (and the first odometry): sent again after this long without its command, s (a best-effort
+#: reader may lose it; the controller ignores a copy of the odometry it answered last).
+RESEND = 0.1
 #: Copies of the final odometry sent (the controller ends on the first it gets; it drops the others).
 FINAL_COPIES = 3
 
@@ -182,6 +182,7 @@ class SimNode:
         return cov
 
     def _publish(self, ns: int, meas: np.ndarray, u: tuple[float, float]) -> None:
+        """The odometry of measurement ``meas``; its twist is the body's, or for the unicycle the command ``u``."""
         x, y, theta = (float(v) for v in meas[:3])
         v, w = (float(meas[3]), float(meas[4])) if len(meas) > 3 else u
         header = msg.Header(stamp=msg.to_stamp(ns), frame_id=self.options.frame)
@@ -193,7 +194,12 @@ class SimNode:
                                                           angular=msg.Vector3(0.0, 0.0, w)),
                                           covariance=self._covariance("v", "omega")),
         ))  # fmt: skip
-        transform = msg.Transform(translation=msg.Vector3(x, y, 0.0), rotation=pose.orientation)
+
+    def _publish_tf(self, ns: int, meas: np.ndarray) -> None:
+        """The odometry's pose on ``/tf`` (after the command came: out of the controller's way)."""
+        header = msg.Header(stamp=msg.to_stamp(ns), frame_id=self.options.frame)
+        transform = msg.Transform(translation=msg.Vector3(float(meas[0]), float(meas[1]), 0.0),
+                                  rotation=msg.quaternion(float(meas[2])))  # fmt: skip
         self.tf.write(msg.TFMessage(transforms=[
             msg.TransformStamped(header=header, child_frame_id=self.options.child_frame, transform=transform)]))
 
@@ -244,11 +250,15 @@ class SimNode:
                 sent = time.perf_counter_ns()
                 meas = self._measure(history)
                 self._publish(base_ns + k * period_ns, meas, u)
+                # the first odometry is a handshake: sent again until its command comes (a reader that has not
+                # matched this writer yet drops it), and the real-time clock starts then
+                step_locked = self.lockstep or k == 0
                 got, tick_end = [], start + (k + 1) * self.period
-                deadline = time.monotonic() + self.options.timeout if self.lockstep else tick_end
+                deadline = time.monotonic() + (self.wait if k == 0 else self.options.timeout)
+                deadline = deadline if step_locked else tick_end
                 resend = time.monotonic() + RESEND
-                while (not got or not self.lockstep) and time.monotonic() < deadline and not stop.is_set():
-                    if self.lockstep and time.monotonic() > resend:  # the odometry may be lost (best effort)
+                while (not got or not step_locked) and time.monotonic() < deadline and not stop.is_set():
+                    if step_locked and time.monotonic() > resend:  # lost on the way (best effort, discovery)
                         self._publish(base_ns + k * period_ns, meas, u)
                         resend = time.monotonic() + RESEND
                     self.node.wait(min(deadline, resend) - time.monotonic())
@@ -256,6 +266,11 @@ class SimNode:
                     if new and not got:
                         latency.append(time.perf_counter_ns() - sent)
                     got += new
+                if k == 0:
+                    if not got and not stop.is_set():
+                        raise SimulationError(f"the controller answered no odometry within {self.wait:g} s")
+                    start = time.monotonic()
+                self._publish_tf(base_ns + k * period_ns, meas)
                 if got:
                     u, last_cmd = got[-1], time.monotonic()
                 else:
@@ -275,6 +290,7 @@ class SimNode:
                 for _ in range(FINAL_COPIES):  # the last odometry ends the controller: a best-effort reader may lose one
                     self._publish(base_ns + round(sc.duration * 1e9), final, u)
                     time.sleep(0.02)
+                self._publish_tf(base_ns + round(sc.duration * 1e9), final)
                 self.odom.wait_for_acks(_acks())
         t, yy = np.array(ts), np.array(ys)
         error = yy[:, :2] - sc.trajectory(t)
