@@ -71,16 +71,16 @@ def test_live_law_off_grid_time_uses_reference_at_that_time():
 @pytest.mark.parametrize("name", ["paper-kinematic", "paper-dynamic"])
 def test_lockstep_two_processes_equal_in_process_run(name):
     """The controller as its own process, this process the simulated robot: the error equals simulate's."""
-    sc, domain = scenarios.builtin(name), rs.random_domain()
-    with rs.node("ros", "control", name, "--domain", str(domain)) as ctrl:
+    sc, domain = replace(scenarios.builtin(name), duration=10.0), rs.random_domain()  # 20 s: the independent robot
+    with rs.node("ros", "control", name, "--domain", str(domain), "--duration", "10") as ctrl:
         result = SimNode(sc, NodeOptions(domain=domain, timeout=10.0), lockstep=True, wait=30.0).run()
         status, out, err = rs.finish(ctrl)
     assert status == 0, err
-    assert result.missed == 0 and len(result.u) == 1000
+    assert result.missed == 0 and len(result.u) == 500
     ref = in_process(sc)
     k = at(ref, result.t)
     assert np.abs(ref.position_error[k] - result.error).max() <= LOCKSTEP_TOL, f"domain {domain}"
-    assert "end of scenario: 1000 cycles, 0 dropped" in out
+    assert "end of scenario: 500 cycles, 0 dropped" in out
 
 
 def test_lockstep_with_the_robots_noise_delay_and_mismatch_equals_in_process_run():
@@ -186,27 +186,32 @@ def test_non_finite_and_out_of_order_odometry_are_dropped():
     assert out.startswith("varipole ros control: SIGINT: 3 cycles, 3 dropped, watchdog 0")
 
 
-def test_dynamic_law_publishes_efforts_in_wheel_order():
-    """Efforts go out as Float64MultiArray, left wheel first by default; right,left swaps them."""
+def test_efforts_go_left_wheel_first_by_default():
+    """ros2_control's convention: Float64MultiArray data = [left, right]; right,left swaps them."""
+    from varipole.ros._node import Wire
+
+    assert Wire("dynamic", NodeOptions()).encode((1.5, -2.5)).data == [-2.5, 1.5]
+    assert Wire("dynamic", NodeOptions(wheel_order=("right", "left"))).encode((1.5, -2.5)).data == [1.5, -2.5]
+    assert Wire("dynamic", NodeOptions()).decode(m.Float64MultiArray(data=[-2.5, 1.5])) == (1.5, -2.5)
+
+
+def test_dynamic_law_publishes_efforts_over_dds():
+    """The efforts on the wire are the law's torques for the odometry sent, in the asked wheel order."""
     sc = scenarios.builtin("paper-dynamic")
     y0, _ = sc.initial_state()
     tau_r, tau_l = LiveLaw(replace(sc, control=replace(sc.control, rate=50.0))).step(0.0, y0)[0]
-    got = {}
-    for order in ("left,right", "right,left"):
-        domain = rs.random_domain()
-        with rs.node("ros", "control", "paper-dynamic", "--domain", str(domain), "--wheel-order", order) as ctrl:
-            robot = Robot(domain, m.Float64MultiArray, "/effort_controller/commands")
-            robot.await_controller()
-            ns = 1_000_000_000
-            robot.odom.write(m.Odometry(header=m.Header(stamp=m.to_stamp(ns), frame_id="odom"),
-                                        pose=m.PoseWithCovariance(pose=m.pose(*y0[:3])),
-                                        twist=m.TwistWithCovariance(twist=m.Twist(m.Vector3(y0[3], 0, 0),
-                                                                                  m.Vector3(0, 0, y0[4])))))
-            got[order] = list(robot.collect(0.5)[0].data)
-            ctrl.send_signal(signal.SIGTERM)
-            rs.finish(ctrl)
-    np.testing.assert_allclose(got["left,right"], [tau_l, tau_r], rtol=1e-12)
-    np.testing.assert_allclose(got["right,left"], [tau_r, tau_l], rtol=1e-12)
+    domain = rs.random_domain()
+    with rs.node("ros", "control", "paper-dynamic", "--domain", str(domain), "--wheel-order", "right,left") as ctrl:
+        robot = Robot(domain, m.Float64MultiArray, "/effort_controller/commands")
+        robot.await_controller()
+        robot.odom.write(m.Odometry(header=m.Header(stamp=m.to_stamp(1_000_000_000), frame_id="odom"),
+                                    pose=m.PoseWithCovariance(pose=m.pose(*y0[:3])),
+                                    twist=m.TwistWithCovariance(twist=m.Twist(m.Vector3(y0[3], 0, 0),
+                                                                              m.Vector3(0, 0, y0[4])))))  # fmt: skip
+        got = list(robot.collect(0.5)[0].data)
+        ctrl.send_signal(signal.SIGTERM)
+        rs.finish(ctrl)
+    np.testing.assert_allclose(got, [tau_r, tau_l], rtol=1e-12)
 
 
 def test_plan_is_latched_for_a_late_subscriber():
