@@ -165,4 +165,4 @@ def test_without_the_extra_the_error_names_it(module, package):
     code = (f"import sys; sys.modules[{package!r}] = None\n"
             f"try:\n    import {module}\nexcept ImportError as e:\n    print(type(e).__name__, e)")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120).stdout
-    assert out.startswith("MissingDependency") and f"pip install 'varipole[ros]'" in out and package in out
+    assert out.startswith("MissingDependency") and "pip install 'varipole[ros]'" in out and package in out

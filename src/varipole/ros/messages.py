@@ -36,6 +36,35 @@ _U32, _TIME, _POSE, _COV, _TWIST = (struct.Struct(f) for f in ("<I", "<iI", "<7d
 _CDR_LE = b"\x00\x01\x00\x00"
 
 
+def _plain_cdr(strings_after_stamp: tuple[str, ...], stamp: "Time", doubles: list[float]) -> bytes:
+    """Little-endian plain CDR of ``(Time stamp, strings..., doubles...)``: the stamped messages' layout."""
+    out = bytearray(_TIME.pack(stamp.sec, stamp.nanosec))
+    for text in strings_after_stamp:
+        raw = text.encode("utf-8") + b"\x00"
+        out += b"\x00" * (-len(out) % 4) + _U32.pack(len(raw)) + raw
+    out += b"\x00" * (-len(out) % 8)
+    return _CDR_LE + bytes(out) + struct.pack(f"<{len(doubles)}d", *doubles)
+
+
+def _fast_cdr(cls: type) -> type:
+    """Give a message class with a ``_fields`` method a :mod:`struct` writer for plain CDR.
+
+    Each node writes one or more of these every cycle; Cyclone DDS's generic
+    serializer takes 0.05-0.2 ms a message, this a few microseconds (the bytes
+    are tested equal to rosbags'). Other encodings go the generic way.
+    """
+    generic = cls.serialize
+
+    def serialize(self, buffer=None, endianness=None, use_version_2: bool | None = None) -> bytes:
+        if buffer is None and endianness is None and not use_version_2:
+            return _plain_cdr(*self._fields())
+        return generic(self, buffer, endianness, use_version_2)
+
+    serialize.__doc__ = generic.__doc__
+    cls.serialize = serialize
+    return cls
+
+
 def _zeros(n: int):
     return field(default_factory=lambda: [0.0] * n)
 
@@ -59,10 +88,15 @@ class Vector3(IdlStruct, typename="geometry_msgs::msg::dds_::Vector3_"):
     z: float64 = 0.0
 
 
+@_fast_cdr
 @dataclass
 class Vector3Stamped(IdlStruct, typename="geometry_msgs::msg::dds_::Vector3Stamped_"):
     header: Header = field(default_factory=Header)
     vector: Vector3 = field(default_factory=Vector3)
+
+    def _fields(self):
+        v = self.vector
+        return (self.header.frame_id,), self.header.stamp, [v.x, v.y, v.z]
 
 
 @dataclass
@@ -86,10 +120,14 @@ class Pose(IdlStruct, typename="geometry_msgs::msg::dds_::Pose_"):
     orientation: Quaternion = field(default_factory=Quaternion)
 
 
+@_fast_cdr
 @dataclass
 class PoseStamped(IdlStruct, typename="geometry_msgs::msg::dds_::PoseStamped_"):
     header: Header = field(default_factory=Header)
     pose: Pose = field(default_factory=Pose)
+
+    def _fields(self):
+        return (self.header.frame_id,), self.header.stamp, _pose_doubles(self.pose)
 
 
 @dataclass
@@ -106,15 +144,18 @@ class Twist(IdlStruct, typename="geometry_msgs::msg::dds_::Twist_"):
     def serialize(self, buffer=None, endianness=None, use_version_2: bool | None = None) -> bytes:
         """Cyclone DDS's serializer, with a fast path for plain CDR (the command a controller sends each cycle)."""
         if buffer is None and endianness is None and not use_version_2:
-            a, b = self.linear, self.angular
-            return _CDR_LE + _TWIST.pack(a.x, a.y, a.z, b.x, b.y, b.z)
+            return _CDR_LE + _TWIST.pack(*_twist_doubles(self))
         return super().serialize(buffer, endianness, use_version_2)
 
 
+@_fast_cdr
 @dataclass
 class TwistStamped(IdlStruct, typename="geometry_msgs::msg::dds_::TwistStamped_"):
     header: Header = field(default_factory=Header)
     twist: Twist = field(default_factory=Twist)
+
+    def _fields(self):
+        return (self.header.frame_id,), self.header.stamp, _twist_doubles(self.twist)
 
 
 @dataclass
@@ -123,12 +164,18 @@ class TwistWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::TwistWi
     covariance: array[float64, 36] = _zeros(36)
 
 
+@_fast_cdr
 @dataclass
 class Odometry(IdlStruct, typename="nav_msgs::msg::dds_::Odometry_"):
     header: Header = field(default_factory=Header)
     child_frame_id: str = ""
     pose: PoseWithCovariance = field(default_factory=PoseWithCovariance)
     twist: TwistWithCovariance = field(default_factory=TwistWithCovariance)
+
+    def _fields(self):
+        doubles = [*_pose_doubles(self.pose.pose), *self.pose.covariance, *_twist_doubles(self.twist.twist),
+                   *self.twist.covariance]  # fmt: skip
+        return (self.header.frame_id, self.child_frame_id), self.header.stamp, doubles
 
     @classmethod
     def deserialize(cls, data: bytes, has_header: bool = True, use_version_2: bool | None = None) -> "Odometry":
@@ -235,6 +282,16 @@ def _odometry_le(body: memoryview) -> Odometry:
         twist=TwistWithCovariance(twist=Twist(linear=Vector3(lx, ly, lz), angular=Vector3(ax, ay, az)),
                                   covariance=twist_cov),
     )  # fmt: skip
+
+
+def _pose_doubles(p: Pose) -> list[float]:
+    a, q = p.position, p.orientation
+    return [a.x, a.y, a.z, q.x, q.y, q.z, q.w]
+
+
+def _twist_doubles(t: Twist) -> list[float]:
+    a, b = t.linear, t.angular
+    return [a.x, a.y, a.z, b.x, b.y, b.z]
 
 
 def ros_name(cls: type) -> str:
