@@ -396,7 +396,8 @@ def _cmd_bag(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         raise _BadInput(str(exc)) from None
     run_dir = Path(args.run_dir)
-    out = _out_folder(args, run_dir.with_name(run_dir.resolve().name + "-bag"), [str(run_dir / "summary.json")])
+    base = run_dir.resolve()
+    out = _out_folder(args, base.with_name(base.name + "-bag"), [str(run_dir / "summary.json")])
     with out, _writing(out):
         counts = write_bag(run_dir, out, storage=args.storage)
     print(f"bag {out.shown} ({args.storage}): " + ", ".join(f"{k} {n}" for k, n in counts.items()))
