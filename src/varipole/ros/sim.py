@@ -269,7 +269,7 @@ class SimNode:
                 if k == 0:
                     if not got and not stop.is_set():
                         raise SimulationError(f"the controller answered no odometry within {self.wait:g} s")
-                    start = time.monotonic()
+                    start = time.monotonic() - self.period  # the real-time ticks count from the answer
                 self._publish_tf(base_ns + k * period_ns, meas)
                 if got:
                     u, last_cmd = got[-1], time.monotonic()
