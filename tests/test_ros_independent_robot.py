@@ -157,21 +157,25 @@ def drive(domain, dynamic, s0, cycles):
     while not (odom.get_publication_matched_status().current_count and cmd.get_subscription_matched_status().current_count):
         assert time.monotonic() < end, "no controller"
         time.sleep(0.01)
-    time.sleep(0.1)
+    time.sleep(0.5)  # the controller's side matches ours too (a reader drops what it has not matched yet)
     s, states = np.array(s0, dtype=float), []
     f = torque_driven if dynamic else unicycle
     for k in range(cycles + 1):
         states.append(s)
         q = Quat_(z=math.sin(s[2] / 2), w=math.cos(s[2] / 2))
         twist = Twist_(Vec_(s[3], 0, 0), Vec_(0, 0, s[4])) if dynamic else Twist_()
-        odom.write(Odometry_(header=Header_(Time_(100 + k // 50, (k % 50) * 20_000_000), "odom"),
-                             child_frame_id="base_link", pose=PoseCov_(Pose_(Point_(s[0], s[1], 0), q)),
-                             twist=TwistCov_(twist)))  # fmt: skip
+        message = Odometry_(header=Header_(Time_(100 + k // 50, (k % 50) * 20_000_000), "odom"),
+                            child_frame_id="base_link", pose=PoseCov_(Pose_(Point_(s[0], s[1], 0), q)),
+                            twist=TwistCov_(twist))  # fmt: skip
+        odom.write(message)
         if k == cycles:
             break
-        got = []
-        while not got:
-            assert ws.wait(duration(seconds=10)) > 0, f"no command for cycle {k}"
+        got, tries = [], 0
+        while not got:  # a robot sends its odometry again when no command comes (the controller ignores a copy)
+            if not ws.wait(duration(seconds=0.5)):
+                tries += 1
+                assert tries < 20, f"no command for cycle {k}"
+                odom.write(message)
             got = [c for c in cmd.take(8) if c.sample_info.valid_data]
         c = got[0]
         u = (c.data[1], c.data[0]) if dynamic else (c.linear.x, c.angular.z)  # efforts: left, right

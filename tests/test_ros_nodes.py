@@ -28,6 +28,9 @@ from varipole.ros.control import LiveLaw  # noqa: E402
 from varipole.ros.sim import SimNode  # noqa: E402
 from varipole.ros.wire import Participant, domain_id, matched  # noqa: E402
 
+#: After our side matched the controller's, time for its side to match ours (a reader drops what it has not
+#: matched yet), s.
+SETTLE = 0.5
 #: Lockstep target of the issue: the tracking error of the two processes equals the in-process run's, m.
 LOCKSTEP_TOL = 1e-9
 
@@ -129,7 +132,7 @@ class Robot:
         while not (matched(self.odom) and matched(self.cmd)):
             assert time.monotonic() < end, "the controller did not appear"
             time.sleep(0.01)
-        time.sleep(0.1)
+        time.sleep(SETTLE)
 
     def send(self, t, x=-0.1, y=0.1, theta=-0.5, w=None):
         ns = 1_000_000_000 + round(t * 1e9)
