@@ -325,3 +325,21 @@ def test_a_dds_configuration_that_cannot_start_fails_in_one_line():
         status, out, err = rs.finish(ctrl)
     assert status == 1
     assert err.strip().splitlines()[-1].startswith("varipole: run failed: could not join DDS domain")
+
+
+def test_a_law_failure_sends_zero_and_exits_1(tmp_path):
+    """Under low_speed = "error" a speed below v_min stops the node: a zero command, then one line, status 1."""
+    path = tmp_path / "slow.toml"
+    path.write_text('name = "slow"\nmodel = "kinematic"\nduration = 5.0\n[trajectory]\nx = "0.1*t"\ny = "0"\n'
+                    '[poles]\nx = ["-1 + I", "-1 - I"]\n[initial]\nx = 0.0\ny = 0.0\ntheta = 0.0\nv = 0.0\n'
+                    '[control]\nlow_speed = "error"\n')  # fmt: skip
+    domain = rs.random_domain()
+    with rs.node("ros", "control", str(path), "--domain", str(domain)) as ctrl:
+        robot = Robot(domain)
+        robot.await_controller()
+        robot.send(0.0, x=0.0, y=0.0, theta=0.0)
+        status, out, err = rs.finish(ctrl, timeout=30)
+        cmds = robot.collect(0.3)
+    assert status == 1 and out == ""
+    assert err.strip().splitlines()[-1].startswith("varipole: run failed: speed |v| = 0 m/s fell below control.v_min")
+    assert len(cmds) == 1 and is_zero(cmds[0])
