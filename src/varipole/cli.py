@@ -484,6 +484,35 @@ _OVERWRITE_HELP = ("replace the --out folder even if varipole did not write it o
                    "(never the current folder, its parents, or the scenario's folder)")  # fmt: skip
 
 
+def _cmd_ros(args: argparse.Namespace) -> int:
+    from ._errors import ScenarioError
+    from .ros import _cli
+
+    scenario = _load(args.scenario)
+    try:
+        node = _cli.build(args, scenario)
+    except ScenarioError as exc:
+        raise _BadInput(str(exc)) from None
+    return _cli.run(node)
+
+
+def _cmd_bag(args: argparse.Namespace) -> int:
+    from ._errors import ScenarioError
+    from .ros.bag import read_run, write_bag
+
+    try:
+        read_run(args.run_dir)
+    except ScenarioError as exc:
+        raise _BadInput(str(exc)) from None
+    run_dir = Path(args.run_dir)
+    base = run_dir.resolve()
+    out = _out_folder(args, base.with_name(base.name + "-bag"), [str(run_dir / "summary.json")])
+    with out, _writing(out):
+        counts = write_bag(run_dir, out, storage=args.storage)
+    print(f"bag {out.shown} ({args.storage}): " + ", ".join(f"{k} {n}" for k, n in counts.items()))
+    return EXIT_OK
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="varipole",
@@ -593,6 +622,12 @@ def _parser() -> argparse.ArgumentParser:
     i.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
     i.add_argument("--no-plots", action="store_true", help="skip the figure")
     i.set_defaults(func=_cmd_identify)
+
+    from .ros._cli import add_bag_parser, add_parsers
+
+    add_parsers(sub, _cmd_ros)
+    add_bag_parser(sub, _cmd_bag, "bag folder (default DIR-bag beside DIR); replaced whole if varipole wrote it, "
+                   "a non-empty folder it did not write is refused", _OVERWRITE_HELP)
     return p
 
 

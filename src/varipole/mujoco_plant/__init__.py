@@ -46,7 +46,7 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "GRAVITY", "SETTLE_TIME", "DETAIL_RANGES", "BodyDetails", "BodyEffects", "mjcf", "body_effects",
-    "equivalent_params", "MujocoRobot", "MujocoPlant", "MujocoStepper", "simulate_mujoco",
+    "equivalent_params", "MujocoRobot", "MujocoPlant", "MujocoStepper", "simulate_mujoco", "scenario_plant",
 ]  # fmt: skip
 
 
@@ -117,23 +117,33 @@ def simulate_mujoco(
     """
     from ..simulation import simulate
 
-    controller = scenario.controller()
-    y0, c0 = scenario.initial_state()
-    twist = None
-    if scenario.model == "kinematic":  # the robot already moves as the law commands at t = 0, as the unicycle does
-        u0, _ = controller(0.0, y0, c0)
-        twist = (float(u0[0]), float(u0[1]))
     frames = None
     if video is not None:
         desired = scenario.trajectory(np.linspace(0.0, scenario.duration, 101))  # (101, 2)
         frames = Frames(Path(video), fps, size, dt=scenario.dt, desired=desired,
                         half_track=scenario.plant_robot.half_track)  # fmt: skip
-    plant = MujocoPlant(robot=scenario.plant_robot, model=scenario.model, details=details, limits=scenario.limits,
-                        onboard=scenario.robot, initial_twist=twist, frames=frames)  # fmt: skip
+    plant = scenario_plant(scenario, details=details, frames=frames)
+    y0, c0 = scenario.initial_state()
     result = simulate(
-        plant, controller, y0, c0, duration=scenario.duration, dt=scenario.dt, sample_dt=scenario.sample_dt,
-        hardware=scenario.hardware, max_memory=max_memory,
+        plant, scenario.controller(), y0, c0, duration=scenario.duration, dt=scenario.dt,
+        sample_dt=scenario.sample_dt, hardware=scenario.hardware, max_memory=max_memory,
     )  # fmt: skip
     if frames is not None:
         frames.write()
     return result
+
+
+def scenario_plant(scenario: Scenario, *, details: BodyDetails = BodyDetails(), frames: Frames | None = None
+                   ) -> MujocoPlant:  # fmt: skip
+    """The MuJoCo body a scenario runs against: its ``plant_robot``, limits and onboard geometry (``robot``).
+
+    On the kinematic model the body starts moving as the law commands at
+    ``t = 0``, as the unicycle does (its state holds the pose only).
+    """
+    twist = None
+    if scenario.model == "kinematic":
+        y0, c0 = scenario.initial_state()
+        u0, _ = scenario.controller()(0.0, y0, c0)
+        twist = (float(u0[0]), float(u0[1]))
+    return MujocoPlant(robot=scenario.plant_robot, model=scenario.model, details=details, limits=scenario.limits,
+                       onboard=scenario.robot, initial_twist=twist, frames=frames)  # fmt: skip
