@@ -245,6 +245,7 @@ class DigitalController:
         self.ratio = np.zeros((n_ctrl,) + batch)
         self.scale = np.ones((n_ctrl,) + batch)
         self.refs: list[Array] = []
+        self._last_time = float(t0)  # of sample_at
 
     def _fast_law(self):
         """``law(k, y, c)`` on precomputed reference rows; component kernel on floats for one robot."""
@@ -301,6 +302,23 @@ class DigitalController:
     def advance(self, h: float) -> None:
         """Integrate the internal state over ``h`` at the held rate."""
         self.c = self.c + self.c_dot * h
+
+    def sample_at(self, t: float, y_true: Array) -> tuple[Array, Array]:
+        """``(u, reference row)``: one sample at a time of the robot's clock, not of a fixed grid (a ROS node).
+
+        The internal state first integrates its held rate from the previous
+        sample (or ``t0``) to ``t``; the reference is computed at ``t``; the
+        rest is :meth:`sample`. Build the controller with ``n_ctrl=1``: the
+        records then hold the last sample only. ``t`` must not precede the
+        previous sample (the caller's rule).
+        """
+        self.advance(t - self._last_time)
+        self._law = None  # the reference at this sample's own time (the stateful path)
+        self.t_ctrl[0] = t
+        self.refs.clear()
+        u = self.sample(0, y_true)
+        self._last_time = t
+        return u, self.refs[-1]
 
     def records(self) -> dict:
         """The controller's part of a :class:`SampledRecord`."""

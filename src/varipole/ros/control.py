@@ -172,7 +172,6 @@ class LiveLaw:
             hardware=Hardware(replace(scenario.control, delay=0), SensorNoise(), scenario.limits, scenario.robot),
             model=scenario.model,
         )  # fmt: skip
-        self.digital._law = None  # each sample computes its reference at its own time (the stateful path)
         self.time = float(t0)
         self.model = scenario.model
 
@@ -183,13 +182,9 @@ class LiveLaw:
         :class:`~varipole.SimulationError` as ``simulate`` would (speed below
         ``control.v_min`` under the ``error`` policy, a non-finite command).
         """
-        d = self.digital
-        d.advance(t - self.time)
-        d.t_ctrl[0] = t
-        d.refs.clear()
-        u = d.sample(0, y)
+        u, ref = self.digital.sample_at(t, y)
         self.time = t
-        return u, d.refs[-1]
+        return u, ref
 
 
 @dataclass(frozen=True)
