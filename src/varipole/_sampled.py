@@ -11,6 +11,8 @@ does on a robot.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -108,6 +110,7 @@ class DigitalController:
         geometry: RobotParams,
         model: str | None,
         u0: Array | None = None,
+        isolate: bool = False,
     ) -> None:
         if limits.active and model is None:
             raise ScenarioError("limits", "need a plant of the kinematic or dynamic model.")
@@ -115,6 +118,7 @@ class DigitalController:
             controller, control, limits, geometry, model
         )  # fmt: skip
         self.state_names, self.batch, self.period = state_names, batch, period
+        self.isolate = isolate  # a non-finite command is left for varipole._failures to stop its robot
         self.c = np.broadcast_to(c0, batch + c0.shape[-1:]).astype(float)
         self.c_dot = np.zeros_like(self.c)
         self.t_ctrl = t0 + np.arange(n_ctrl) * period
@@ -189,7 +193,7 @@ class DigitalController:
             self.scale[k] = self.adaptation.state[..., 0]
             self.adaptation.observe(ratio, self.period)
         self.meas[k], self.c_ctrl[k], self.u[k], self.ratio[k] = meas, c, u, ratio
-        if not np.all(np.isfinite(u)):
+        if not self.isolate and not np.all(np.isfinite(u)):
             cause = nonfinite_cause(ctrl, meas, c_law, self.state_names, ~np.isfinite(u).all(axis=-1))
             raise SimulationError(f"the command became non-finite at t = {t:.6g} s: {cause}")
         self.u_prev = u
@@ -225,15 +229,26 @@ def run_sampled(
     geometry: RobotParams,
     model: str | None,
     u0: Array | None = None,
+    isolate: bool = False,
 ) -> dict:
-    """Integrate the sampled-data loop; return the recorded arrays (see :func:`varipole.simulation.simulate`)."""
+    """Integrate the sampled-data loop; return the recorded arrays (see :func:`varipole.simulation.simulate`).
+
+    With ``isolate`` a robot gone non-finite does not stop the loop (``simulate(..., on_failure="stop")``).
+    """
+    with np.errstate(all="ignore") if isolate else contextlib.nullcontext():
+        return _run_sampled(plant, controller, y0, c0, t0=t0, dt=dt, steps=steps, stride=stride, control=control,
+                            sensors=sensors, limits=limits, geometry=geometry, model=model, u0=u0, isolate=isolate)
+
+
+def _run_sampled(plant, controller, y0, c0, *, t0, dt, steps, stride, control, sensors, limits, geometry, model,
+                 u0=None, isolate=False) -> dict:
     period, sub = control_grid(control.period, dt)
     batch = np.broadcast_shapes(y0.shape[:-1], c0.shape[:-1])
     y = np.broadcast_to(y0, batch + y0.shape[-1:]).astype(float)
     n_ctrl = -(-steps // sub)
     digital = DigitalController(
         controller, c0, batch=batch, state_names=plant.state_names, n_ctrl=n_ctrl, t0=t0, period=period,
-        control=control, sensors=sensors, limits=limits, geometry=geometry, model=model, u0=u0,
+        control=control, sensors=sensors, limits=limits, geometry=geometry, model=model, u0=u0, isolate=isolate,
     )  # fmt: skip
     scalar = len(batch) == 0 and plant.kernel is not None  # component kernel on Python floats
     step = _plant_step(plant, scalar)
@@ -257,7 +272,7 @@ def run_sampled(
                 out_y[i // stride] = np.array(yc) if scalar else stack(yc)
                 out_c[i // stride] = digital.c
         y, y_before = (np.array(yc) if scalar else stack(yc)), y
-        if not np.all(np.isfinite(y)):
+        if not isolate and not np.all(np.isfinite(y)):
             cause = nonfinite_cause(controller, y_before, digital.c_ctrl[k], plant.state_names,
                                     ~np.isfinite(y).all(axis=-1))  # fmt: skip
             raise SimulationError(f"the plant state became non-finite by t = {t0 + i * dt:.6g} s: {cause}")

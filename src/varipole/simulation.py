@@ -18,6 +18,7 @@ shape ``(..., T, n)``, time the last axis before the components.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import time
@@ -294,8 +295,8 @@ def _closed_loop(plant: Plant, controller: Controller, ny: int) -> Callable[[Arr
     return f
 
 
-def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto"):
-    engine, runner = _select_backend(plant, controller, s0, steps, backend)
+def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto", isolate=False):
+    engine, runner = _select_backend(plant, controller, s0, steps, backend, isolate)
     out = np.empty((steps // stride + 1,) + s0.shape)
     out[0] = s0
     s = s0
@@ -318,7 +319,7 @@ def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto"):
         else:
             s, bad = runner(ref, s, dt, n, stride, rows)
             ref = None if later is None else reference(later)
-        if bad >= 0:
+        if bad >= 0 and not isolate:  # with `isolate` the failed robots are found afterwards (_failures.stop_failed)
             k = step + bad
             last, ny = out[k // stride - 1], plant.n_state
             cause = nonfinite_cause(controller, last[..., :ny], last[..., ny:], plant.state_names,
@@ -355,8 +356,11 @@ def _overlapped(integrate: Callable[[], tuple], prepare: Callable[[], Array]) ->
     return (*future.result(), nxt)
 
 
-def _select_backend(plant, controller, s0, steps, backend):
-    """``(name, runner)``: the engine that will integrate, ``"numba"`` or ``"numpy"``, and its loop."""
+def _select_backend(plant, controller, s0, steps, backend, isolate=False):
+    """``(name, runner)``: the engine that will integrate, ``"numba"`` or ``"numpy"``, and its loop.
+
+    With ``isolate`` the numpy loops integrate on past a non-finite robot (the compiled loop always does).
+    """
     has_kernels = plant.kernel is not None and controller.kernel is not None
     if backend not in BACKENDS:
         raise ScenarioError("backend", f"must be one of {sorted(BACKENDS)}; got {backend!r}.")
@@ -371,15 +375,15 @@ def _select_backend(plant, controller, s0, steps, backend):
     elif backend == "numba":
         raise ScenarioError("backend", "'numba' needs a plant and controller with kernels (the built-ins).")
     if has_kernels:
-        return "numpy", _kernel_runner(plant, controller, s0.ndim == 1)
-    return "numpy", _array_runner(plant, controller)
+        return "numpy", _kernel_runner(plant, controller, s0.ndim == 1, isolate)
+    return "numpy", _array_runner(plant, controller, isolate)
 
 
 #: Values of :func:`simulate`'s ``backend``.
 BACKENDS = ("auto", "numba", "numpy")
 
 
-def _kernel_runner(plant, controller, scalar):
+def _kernel_runner(plant, controller, scalar, isolate=False):
     """RK4 on component tuples: Python floats for one robot, arrays for a batch."""
     law, rhs = controller.kernel, plant.kernel
     pc, pp = controller.kernel_params, plant.kernel_params
@@ -400,14 +404,14 @@ def _kernel_runner(plant, controller, scalar):
                 if (i + 1) % stride == 0:
                     row = out[(i + 1) // stride - 1]
                     row[...] = s if scalar else np.stack(np.broadcast_arrays(*s), axis=-1)
-                    if not np.all(np.isfinite(row)):
+                    if not isolate and not np.all(np.isfinite(row)):
                         return row, i + 1
         return np.array(s) if scalar else np.stack(np.broadcast_arrays(*s), axis=-1), -1
 
     return run
 
 
-def _array_runner(plant, controller):
+def _array_runner(plant, controller, isolate=False):
     """RK4 on stacked arrays, for controllers without a kernel."""
     closed = _closed_loop(plant, controller, plant.n_state)
 
@@ -415,12 +419,13 @@ def _array_runner(plant, controller):
         return (closed(r, s[0]),)
 
     def run(ref, s, h, n, stride, out):
-        for i in range(n):
-            (s,) = rk4_step(f, (s,), h, (ref[2 * i], ref[2 * i + 1], ref[2 * i + 2]))
-            if (i + 1) % stride == 0:
-                out[(i + 1) // stride - 1] = s
-                if not np.all(np.isfinite(s)):
-                    return s, i + 1
+        with np.errstate(all="ignore") if isolate else contextlib.nullcontext():
+            for i in range(n):
+                (s,) = rk4_step(f, (s,), h, (ref[2 * i], ref[2 * i + 1], ref[2 * i + 2]))
+                if (i + 1) % stride == 0:
+                    out[(i + 1) // stride - 1] = s
+                    if not isolate and not np.all(np.isfinite(s)):
+                        return s, i + 1
         return s, -1
 
     return run
@@ -468,6 +473,7 @@ def simulate(
     geometry: RobotParams | None = None,
     u0: ArrayLike | None = None,
     max_memory: int | str | None = None,
+    on_failure: str = "raise",
     **options: float,
 ) -> SimulationResult:
     """Simulate the closed loop of ``plant`` and ``controller``.
@@ -516,6 +522,14 @@ def simulate(
         Refuse (:class:`~varipole.ResourceError`) a run whose estimated peak
         memory (:func:`estimate_run`) exceeds this many bytes (or a text such
         as ``"2GiB"``); default the memory available now (MemAvailable).
+    on_failure : {"raise", "stop"}
+        A robot whose state (or sampled command) turns non-finite: ``raise``
+        a :class:`~varipole.SimulationError` for the run (default), or
+        ``stop`` that robot (its samples from then on are NaN), run the
+        others on, and report it in ``result.info``: ``failed`` (bool, shape
+        ``(...)``), ``failed_at`` (s, NaN for robots that ran to the end) and
+        ``failures`` (:class:`~varipole._failures.RobotFailure` records:
+        index, time, cause).
     **options
         ``rtol`` and ``atol`` for ``dop853``.
 
@@ -537,6 +551,7 @@ def simulate(
         under the ``error`` policy, or the solver failed.
     """
     y0, c0, batch = _entry_checks(plant, controller, y0, c0)
+    isolate = _isolating(on_failure)
     if method not in METHODS:
         raise ScenarioError("method", f"must be one of {sorted(METHODS)}; got {method!r}.")
     control = control or ControlSettings()
@@ -556,7 +571,7 @@ def simulate(
         rec = run_sampled(
             plant, controller, y0, c0, t0=float(t0), dt=float(dt), steps=steps, stride=stride,
             control=control, sensors=sensors, limits=limits, geometry=geometry, model=_model_of(plant),
-            u0=None if u0 is None else np.asarray(u0, dtype=float),
+            u0=None if u0 is None else np.asarray(u0, dtype=float), isolate=isolate,
         )  # fmt: skip
         traj_y, traj_c, n_rhs = rec["y"], rec["c"], rec["n_rhs"]
         engine = "numpy"  # the sampled loop runs in Python
@@ -565,14 +580,54 @@ def simulate(
             [np.broadcast_to(y0, batch + y0.shape[-1:]), np.broadcast_to(c0, batch + c0.shape[-1:])], axis=-1
         )
         if method == "rk4":
-            options = {**options, "backend": backend}
+            options = {**options, "backend": backend, "isolate": isolate}
         traj, n_rhs, engine = METHODS[method](plant, controller, s0, float(t0), float(dt), steps, stride, **options)
         traj_y, traj_c = traj[..., : plant.n_state], traj[..., plant.n_state :]
     wall = time.perf_counter() - start
     y, c = np.moveaxis(traj_y, 0, -2), np.moveaxis(traj_c, 0, -2)  # (..., T, n)
     t = t0 + np.arange(y.shape[-2]) * sample_dt
     info: dict[str, Any] = {"sampled": sampled, "backend": engine, "method": method}
-    if sampled:
+    if isolate:
+        info.update(_stop_failed(controller, plant, t, y, c, rec if sampled else None))
+    with np.errstate(all="ignore") if isolate else contextlib.nullcontext():
+        u, signals = _outputs(plant, controller, t, y, c, rec if sampled else None, control, info)
+    return SimulationResult(
+        t=t,
+        y=y,
+        c=c,
+        u=u,
+        signals=signals,
+        state_names=plant.state_names,
+        input_names=controller.input_names,
+        method=method,
+        dt=float(dt) if method == "rk4" else float("nan"),
+        n_rhs=n_rhs,
+        wall_time=wall,
+        info=info,
+    )
+
+
+def _isolating(on_failure: str) -> bool:
+    """Whether :func:`simulate` stops failed robots (``on_failure="stop"``) instead of raising."""
+    from ._failures import ON_FAILURE
+
+    if on_failure not in ON_FAILURE:
+        raise ScenarioError("on_failure", f"must be one of {', '.join(map(repr, ON_FAILURE))}; got {on_failure!r}.")
+    return on_failure == "stop"
+
+
+def _stop_failed(controller, plant, t, y, c, rec) -> dict:
+    """``info`` entries of the robots stopped by a failure (:func:`varipole._failures.stop_failed`)."""
+    from ._failures import stop_failed
+
+    if rec is None:
+        return stop_failed(controller, plant.state_names, t, y, c)
+    return stop_failed(controller, plant.state_names, t, y, c, rec["t_ctrl"], rec["u_ctrl"])
+
+
+def _outputs(plant, controller, t, y, c, rec, control, info) -> tuple:
+    """``(u, signals)`` at the sample times; ``info`` gains the sampled loop's records."""
+    if rec is not None:
         u, signals = _sampled_signals(plant, controller, t, y, rec)
         ratio = np.moveaxis(rec["ratio"], 0, -1)  # (..., K)
         info.update(
@@ -588,20 +643,7 @@ def simulate(
         signals = controller.signals(t, y, c) if own else controller.signals_at(ref, y, c)
         if control.low_speed == "error" and hasattr(controller, "speed"):
             _check_speed(controller, t, y, c, control.v_min, plant)
-    return SimulationResult(
-        t=t,
-        y=y,
-        c=c,
-        u=u,
-        signals=signals,
-        state_names=plant.state_names,
-        input_names=controller.input_names,
-        method=method,
-        dt=float(dt) if method == "rk4" else float("nan"),
-        n_rhs=n_rhs,
-        wall_time=wall,
-        info=info,
-    )
+    return u, signals
 
 
 def _entry_checks(plant: Plant, controller: Controller, y0: ArrayLike, c0: ArrayLike) -> tuple[Array, Array, tuple]:
