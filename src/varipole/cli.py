@@ -369,6 +369,39 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .sweep import load_sweep, run_sweep
+
+    try:
+        sweep = load_sweep(args.sweep)
+    except VaripoleError as exc:
+        raise _BadInput(f"{args.sweep!r}: {exc}") from None
+    backends = [o for o, v in (("--jobs", args.jobs), ("--scheduler", args.scheduler),
+                               ("--local-cluster", args.local_cluster)) if v is not None]  # fmt: skip
+    if len(backends) > 1:
+        raise _BadInput(f"`{backends[0]}` and `{backends[1]}`: choose one backend.")
+    jobs = _whole(args.jobs, "--jobs", 1) if args.jobs is not None else None
+    local = _whole(args.local_cluster, "--local-cluster", 1) if args.local_cluster is not None else None
+    chunk = _whole(args.chunk_size, "--chunk-size", 1) if args.chunk_size is not None else None
+    every = _whole(args.save_trajectories, "--save-trajectories", 1) if args.save_trajectories is not None else 0
+    inputs = [args.sweep] + ([str(sweep.base_path)] if sweep.base_path is not None else [])
+    out = _out_folder(args, Path("varipole-out") / f"sweep-{Path(args.sweep).stem}", inputs)
+    with out:
+        with _writing(out):
+            summary = run_sweep(sweep, out, chunk_size=chunk or 1000, jobs=jobs, scheduler=args.scheduler,
+                                local_cluster=local, resume=args.resume, save_every=every,
+                                figures=not args.no_plots)  # fmt: skip
+    _print_rows([
+        ("sweep", f"{summary['count']} runs of {summary['base']} (seed {summary['seed']})"),
+        ("success", f"{_num(summary['success_rate'], '.1f', scale=100)} % within {summary['tolerance_m']:g} m"),
+        ("failed", str(summary["failed"])),
+        ("median settling (s)", _num(summary["median_settling_time_s"], ".3g")),
+        ("wall time (s)", f"{summary['wall_time_s']:.1f}"),
+        ("written to", out.shown),
+    ])  # fmt: skip
+    return EXIT_OK
+
+
 _OUT_HELP = ("output folder (default ./varipole-out/{}); replaced whole if varipole wrote it, "
              "a non-empty folder it did not write is refused")  # fmt: skip
 _OVERWRITE_HELP = ("replace the --out folder even if varipole did not write it or it was changed since "
@@ -437,6 +470,24 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--jobs", metavar="N", help="worker processes (default: the number of CPUs)")
     c.add_argument("--no-plots", action="store_true", help="skip the figures")
     c.set_defaults(func=_cmd_compare)
+
+    sw = sub.add_parser(
+        "sweep", help="run a Monte-Carlo or parameter study (a sweep file)",
+        description="Run every run of SWEEP.toml in batches; write results.parquet, results.csv, the sweep file, "
+        "versions.json, summary.json and figures/.",
+    )  # fmt: skip
+    sw.add_argument("sweep", metavar="SWEEP.toml", help="the sweep file (see the README's Sweeps section)")
+    sw.add_argument("--out", metavar="DIR", help=_OUT_HELP.format("sweep-<file name>"))
+    sw.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP + "; also drops an interrupted run's chunks")
+    sw.add_argument("--resume", action="store_true", help="keep the chunks an interrupted run of this sweep finished")
+    sw.add_argument("--chunk-size", metavar="N", help="runs per chunk (a task, a file; default 1000)")
+    sw.add_argument("--jobs", metavar="N", help="run the chunks in N worker processes on this machine")
+    sw.add_argument("--scheduler", metavar="ADDRESS", help="run the chunks on a running Dask scheduler (tcp://host:8786)")
+    sw.add_argument("--local-cluster", metavar="N", help="start a Dask LocalCluster of N workers on 127.0.0.1")
+    sw.add_argument("--save-trajectories", metavar="EVERY",
+                    help="also keep every EVERY-th sample of each run's trajectory (in results.parquet)")  # fmt: skip
+    sw.add_argument("--no-plots", action="store_true", help="skip the figures")
+    sw.set_defaults(func=_cmd_sweep)
     return p
 
 
