@@ -56,11 +56,16 @@ def _sliding(submit: Callable[[Task], object], wait_one: Callable[[], tuple], ta
 
 
 def processes(plan: Plan, tasks: Iterable[Task], jobs: int) -> Done:
-    """``jobs`` worker processes on this machine (fork where there is one), one numba thread each."""
+    """``jobs`` worker processes on this machine, one numba thread each.
+
+    Started by a fork server where there is one (else spawned), never
+    forked from this process: a process whose numba threads have run cannot
+    fork safely (a forked child may hang).
+    """
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
+    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
     pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context(method),
                                initializer=_one_thread)  # fmt: skip
     pending: dict = {}

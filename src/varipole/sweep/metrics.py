@@ -20,6 +20,8 @@ times and ``tol`` the success tolerance:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["metric_columns", "failed_columns"]
@@ -42,7 +44,7 @@ def metric_columns(result, tolerance: float) -> dict[str, np.ndarray]:
     after = np.arange(T) >= start[:, None]
     count = after.sum(axis=-1)
     with np.errstate(invalid="ignore"):
-        rms = np.sqrt(np.where(after, e**2, 0.0).sum(axis=-1) / count)
+        rms = np.sqrt(_sums(np.where(after, e**2, 0.0)) / count)
         peak = np.where(after, e, -np.inf).max(axis=-1)
         u = result.u
         cols = {
@@ -52,7 +54,7 @@ def metric_columns(result, tolerance: float) -> dict[str, np.ndarray]:
             "peak_error_settled": np.where(settled, peak, np.nan),
             "max_error": e.max(axis=-1),
             "final_error": e[:, -1],
-            "effort": (u**2).sum(axis=(-2, -1)) * float(t[1] - t[0] if len(t) > 1 else 0.0),
+            "effort": _sums((u**2).reshape(n, -1)) * float(t[1] - t[0] if len(t) > 1 else 0.0),
         }
         for j, name in enumerate(result.input_names):
             cols[f"peak_{name}"] = np.abs(u[..., j]).max(axis=-1)
@@ -64,6 +66,15 @@ def metric_columns(result, tolerance: float) -> dict[str, np.ndarray]:
         failure[f.index[0]] = str(f).replace(f"robot {f.index} ", "", 1)
     cols["failure"] = failure
     return cols
+
+
+def _sums(a: np.ndarray) -> np.ndarray:
+    """Row sums of ``(n, m)``, correctly rounded (``math.fsum``): the same bits whatever the batch around a row.
+
+    numpy's pairwise sums follow the array's layout, so a row's sum could
+    change in the last bit with the number of runs in its batch call.
+    """
+    return np.array([math.fsum(row) for row in a.tolist()]) if a.size else np.zeros(a.shape[0])
 
 
 def failed_columns(n: int, reason: str, inputs: tuple[str, ...] = ()) -> dict[str, np.ndarray]:

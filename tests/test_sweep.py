@@ -1,0 +1,298 @@
+"""varipole sweep: the sweep file, seeded draws, batch runs against single runs, backends, resume, failures.
+
+Oracles: numpy's generators seeded as the format documents, the scenario
+reader and ``simulate`` called on ONE robot with the row's values set by hand
+here, metrics recomputed here from that run's samples by plain loops, and
+hashes of the results of other backends and chunk sizes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import signal
+import zlib
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pyarrow")
+
+from varipole import scenarios, simulate  # noqa: E402
+from varipole._errors import OutputError, ScenarioError  # noqa: E402
+from varipole._outdir import OutputFolder  # noqa: E402
+from varipole.sweep import backends, load_sweep, read_results, run_sweep  # noqa: E402
+from varipole.sweep.driver import make_plan  # noqa: E402
+from varipole.sweep.run import run_chunk  # noqa: E402
+
+from conftest import PAPER_PAIR, PAPER_X, PAPER_Y  # noqa: E402
+
+#: A short paper-kinematic run (4 s), as a scenario file.
+BASE = f"""
+name = "short"
+model = "kinematic"
+duration = 4.0
+dt = 0.001
+sample_dt = 0.01
+[trajectory]
+x = "{PAPER_X}"
+y = "{PAPER_Y}"
+[poles]
+x = {PAPER_PAIR!r}
+[initial]
+x = -0.1
+y = 0.1
+theta = -0.5
+v = 0.05
+""".replace("'", '"')
+
+SWEEP = """
+base = "short.toml"
+runs = 6
+seed = 11
+[axes."initial.across"]
+uniform = [-0.5, 0.5]
+[axes."initial.heading"]
+values = [-0.6, 0.0, 0.6]
+[axes."poles.scale"]
+factor = { values = [0.8, 1.5] }
+[success]
+tolerance = 0.02
+"""
+
+
+def _files(tmp_path, sweep=SWEEP, base=BASE):
+    (tmp_path / "short.toml").write_text(base)
+    path = tmp_path / "study.toml"
+    path.write_text(sweep)
+    return path
+
+
+def _run(tmp_path, name="out", **options):
+    sweep = load_sweep(tmp_path / "study.toml")
+    out = OutputFolder(tmp_path / name, overwrite=options.pop("overwrite", False))
+    with out:
+        run_sweep(sweep, out, figures=False, progress=False, **options)
+    return read_results(tmp_path / name)
+
+
+def _csv_hash(folder) -> str:
+    return hashlib.sha256((folder / "results.csv").read_bytes()).hexdigest()
+
+
+def _col(table, name):
+    return np.asarray(table.column(name).to_pylist())
+
+
+# --- the file and the draws ---------------------------------------------------------------------
+
+def test_draws_follow_the_documented_seeding(tmp_path):
+    sweep = load_sweep(_files(tmp_path))
+    rng = np.random.default_rng(np.random.SeedSequence(11, spawn_key=(zlib.crc32(b"initial.across"),)))
+    expected = rng.uniform(-0.5, 0.5, 6)
+    rows = sweep.rows(0, sweep.count)
+    assert sweep.count == 3 * 2 * 6
+    for g in range(6):  # every grid point sees the same draws
+        np.testing.assert_array_equal(rows["initial.across"][g * 6 : (g + 1) * 6], expected)
+    heading = [-0.6, -0.6, 0.0, 0.0, 0.6, 0.6]  # the first grid axis is the slowest
+    np.testing.assert_array_equal(rows["initial.heading"][::6], heading)
+    np.testing.assert_array_equal(rows["poles.scale.factor"][::6], [0.8, 1.5] * 3)
+
+
+def test_bounded_normal_draws_stay_within_the_bounds(tmp_path):
+    text = SWEEP + '[axes."control.v_min"]\nnormal = [0.02, 0.05]\nbounds = [0.01, 0.03]\n'
+    sweep = load_sweep(_files(tmp_path, text))
+    v = sweep.rows(0, sweep.count)["control.v_min"]
+    assert v.min() >= 0.01 and v.max() <= 0.03 and len(np.unique(v)) == 6
+
+
+@pytest.mark.parametrize(
+    "extra, field",
+    [
+        ('[axes."robot.colour"]\nvalues = [1]\n', "axes.robot.colour"),
+        ('[axes."plant.mass"]\nvalues = [1.0]\nuniform = [1, 2]\n', "axes.plant.mass"),
+        ('[axes."plant.mass"]\nvalues = [-1.0]\n', "axes.plant.mass"),
+        ('[axes."limits.wheel_speed"]\nfactor = { values = [1.1] }\n', "axes.limits.wheel_speed.factor"),
+        ('[axes."plant.mass"]\nuniform = [2.0, 1.0]\n', "axes.plant.mass.uniform"),
+        ('[axes."control.delay"]\nuniform = [0, 2]\n', "axes.control.delay.uniform"),
+        ('[axes."initial.x"]\nvalues = [0.0]\n', "axes.initial.across"),
+        ('[success]\ntolerance = -1\n', "success"),
+    ],
+)
+def test_a_broken_rule_names_its_key(tmp_path, extra, field):
+    with pytest.raises(ScenarioError) as info:
+        load_sweep(_files(tmp_path, SWEEP.replace("[success]\ntolerance = 0.02\n", "") + extra))
+    assert info.value.field.startswith(field)
+
+
+def test_random_axes_need_a_seed(tmp_path):
+    with pytest.raises(ScenarioError, match="seed"):
+        load_sweep(_files(tmp_path, SWEEP.replace("seed = 11\n", "")))
+
+
+# --- rows against independent single runs ---------------------------------------------------------
+
+def _single(tmp_path, row):
+    """The run of one row, set up here by hand and simulated alone."""
+    data = scenarios._parse_toml(BASE, "base")
+    s = row["poles.scale.factor"]
+    data["poles"]["x"] = [f"{s!r}*({e})" for e in PAPER_PAIR]
+    sc = scenarios.from_dict(data)
+    # desired point and heading at t = 0 from the paper's trajectory, written out: x' = 0.15, y' = 0
+    theta_d = math.atan2(0.0, 0.15)
+    y0 = np.array([-row["initial.across"] * math.sin(theta_d), row["initial.across"] * math.cos(theta_d),
+                   theta_d + row["initial.heading"]])  # fmt: skip
+    return simulate(sc.plant(), sc.controller(), y0, np.array([0.05]), duration=4.0, dt=1e-3, sample_dt=0.01)
+
+
+@pytest.mark.parametrize("run", [0, 13, 35])
+def test_a_row_equals_its_single_run(tmp_path, run):
+    _files(tmp_path)
+    table = _run(tmp_path, chunk_size=16).to_pylist()
+    row = table[run]
+    assert row["run"] == run
+    one = _single(tmp_path, row)
+    e = np.hypot(one.signals["e1"], one.signals["e2"])
+    above = [k for k in range(len(e)) if not e[k] <= 0.02]
+    settled = not above or above[-1] < len(e) - 1
+    assert row["success"] == settled
+    if settled:
+        start = above[-1] + 1 if above else 0
+        assert row["settling_time"] == pytest.approx(one.t[start], abs=1e-12)
+        assert row["rms_error_settled"] == pytest.approx(math.sqrt(np.mean(e[start:] ** 2)), rel=1e-12)
+        assert row["peak_error_settled"] == pytest.approx(max(e[start:]), rel=1e-12)
+    assert row["max_error"] == pytest.approx(max(e), rel=1e-12)
+    assert row["effort"] == pytest.approx(float(np.sum(one.u**2)) * 0.01, rel=1e-12)
+    assert row["peak_omega"] == pytest.approx(float(np.max(np.abs(one.u[:, 1]))), rel=1e-12)
+
+
+# --- one bad robot ---------------------------------------------------------------------------------
+
+def test_simulate_stops_a_singular_robot_and_runs_the_others_on():
+    sc = scenarios.from_dict({**scenarios._parse_toml(BASE, "base"), "control": {"low_speed": "none"}})
+    y0 = np.array([[-0.1, 0.1, -0.5]] * 3)
+    c0 = np.array([[0.05], [0.0], [0.05]])  # robot 1 starts at zero speed: the law divides by it
+    batch = simulate(sc.plant(), sc.controller(), y0, c0, duration=1.0, on_failure="stop")
+    assert batch.info["failed"].tolist() == [False, True, False]
+    (failure,) = batch.info["failures"]
+    assert failure.index == (1,) and 0 < failure.time <= 0.01 and "speed" in failure.cause
+    alone = simulate(sc.plant(), sc.controller(), y0[2], c0[2], duration=1.0)
+    np.testing.assert_array_equal(batch.y[2], alone.y)
+    assert np.isnan(batch.y[1, 1:]).all()
+
+
+def test_a_failed_run_is_a_row_with_its_reason(tmp_path):
+    text = ('base = "short.toml"\n[axes."control.low_speed"]\nvalues = ["none"]\n'
+            '[axes."initial.v"]\nvalues = [0.05, 0.0]\n')  # fmt: skip
+    _files(tmp_path, text)
+    table = _run(tmp_path).to_pylist()
+    assert [r["failed"] for r in table] == [False, True]
+    assert table[0]["success"] and not table[1]["success"]
+    assert "singular at zero speed" in table[1]["failure"] and table[1]["failed_at"] <= 0.01
+
+
+# --- backends, chunking, resume --------------------------------------------------------------------
+
+def test_processes_and_chunk_sizes_give_the_same_bits(tmp_path):
+    _files(tmp_path)
+    _run(tmp_path, "a", chunk_size=100)
+    _run(tmp_path, "b", chunk_size=7, jobs=2)
+    assert _csv_hash(tmp_path / "a") == _csv_hash(tmp_path / "b")
+
+
+@pytest.mark.slow  # about 13 s: two worker processes start and load numba
+def test_local_dask_cluster_gives_the_same_bits(tmp_path):
+    pytest.importorskip("distributed")
+    _files(tmp_path)
+    _run(tmp_path, "a", chunk_size=100)
+    _run(tmp_path, "c", chunk_size=10, local_cluster=2)
+    assert _csv_hash(tmp_path / "a") == _csv_hash(tmp_path / "c")
+
+
+def test_a_killed_dask_worker_loses_no_chunk(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    sweep = load_sweep(_files(tmp_path))
+    plan = make_plan(sweep)
+    tasks = [(i, sweep.rows(6 * i, 6 * i + 6)) for i in range(6)]
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None) as cl:
+        with distributed.Client(cl) as client:
+            pids = list(client.run(os.getpid).values())
+            got = {}
+            for index, cols in backends.dask_cluster(plan, iter(tasks), scheduler=cl.scheduler_address,
+                                                     say=lambda _: None):  # fmt: skip
+                if not got:
+                    os.kill(pids[0], signal.SIGKILL)  # a worker dies with chunks in flight
+                got[index] = cols
+    assert sorted(got) == list(range(6))
+    for index, rows in tasks:
+        np.testing.assert_array_equal(got[index]["max_error"], run_chunk(plan, rows)["max_error"])
+
+
+def test_resume_runs_only_the_missing_chunks(tmp_path, monkeypatch):
+    _files(tmp_path)
+    _run(tmp_path, "whole", chunk_size=8)
+    calls = []
+    real = backends.in_process
+
+    def interrupted(plan, tasks):
+        for n, item in enumerate(real(plan, tasks)):
+            if n == 2:
+                raise KeyboardInterrupt
+            yield item
+
+    monkeypatch.setattr(backends, "in_process", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _run(tmp_path, "out", chunk_size=8)
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(OutputError, match="--resume"):
+        _run(tmp_path, "out", chunk_size=8)
+
+    def counting(plan, tasks):
+        for index, rows in tasks:
+            calls.append(index)
+            yield index, run_chunk(plan, rows)
+
+    monkeypatch.setattr(backends, "in_process", counting)
+    _run(tmp_path, "out", chunk_size=8, resume=True)
+    assert len(calls) == math.ceil(36 / 8) - 2
+    assert _csv_hash(tmp_path / "out") == _csv_hash(tmp_path / "whole")
+    assert not (tmp_path / ".out.sweep-partial").exists()
+
+
+def test_resume_refuses_chunks_of_another_chunk_size(tmp_path, monkeypatch):
+    _files(tmp_path)
+
+    def interrupted(plan, tasks):
+        raise KeyboardInterrupt
+        yield  # pragma: no cover
+
+    monkeypatch.setattr(backends, "in_process", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _run(tmp_path, "out", chunk_size=8)
+    monkeypatch.undo()
+    with pytest.raises(OutputError, match="chunk size"):
+        _run(tmp_path, "out", chunk_size=9, resume=True)
+
+
+# --- the command ----------------------------------------------------------------------------------
+
+def test_cli_sweep_writes_results_the_sweep_file_and_versions(tmp_path, capsys):
+    from varipole.cli import main
+
+    path = _files(tmp_path)
+    assert main(["sweep", str(path), "--out", str(tmp_path / "o")]) == 0
+    for name in ("results.parquet", "results.csv", "sweep.toml", "versions.json", "summary.json",
+                 "base-short.toml", "figures/distributions.png"):  # fmt: skip
+        assert (tmp_path / "o" / name).is_file(), name
+    assert (tmp_path / "o" / "sweep.toml").read_text() == SWEEP
+    assert "36 runs of short.toml (seed 11)" in capsys.readouterr().out
+
+
+def test_cli_bad_sweep_file_is_one_line_naming_the_key(tmp_path, capsys):
+    from varipole.cli import main
+
+    path = _files(tmp_path, SWEEP.replace("uniform = [-0.5, 0.5]", "uniform = [0.5, -0.5]"))
+    assert main(["sweep", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "axes.initial.across.uniform" in err[0]
