@@ -32,7 +32,7 @@ BLOCK = re.compile(r"^```(\w+)\n(.*?)^```", re.S | re.M)
 BLOCKS = [(lang, body, README[: m.start()].count("\n") + 1) for m in BLOCK.finditer(README) for lang, body in [m.groups()]]
 
 #: ``varipole`` sub-commands too long for the suite: their lines are parsed, not run.
-PARSED_ONLY = ("compare",)
+PARSED_ONLY = ("compare", "sweep")  # a sweep runs on a sweep file the README's python block writes
 
 
 def _blocks(lang: str) -> list[tuple[str, int]]:

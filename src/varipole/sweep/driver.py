@@ -52,7 +52,7 @@ class Progress:
         rate = (self.done - self.start_done) / max(now - self.start, 1e-9)
         left = (self.total - self.done) / rate if rate > 0 else math.inf
         eta = f"{int(left // 60)}m{int(left % 60):02d}s left" if math.isfinite(left) else "--"
-        line = f"sweep: {self.done}/{self.total} runs, {rate:.0f} runs/s, {eta}"
+        line = f"sweep: {self.done}/{self.total} runs, {rate:.3g} runs/s, {eta}"
         end = "\n" if not self.tty or self.done >= self.total else ""
         print(("\r" if self.tty else "") + line.ljust(60), end=end, file=self.stream, flush=True)
 

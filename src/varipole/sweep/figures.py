@@ -83,6 +83,7 @@ def save_figures(folder: Path, results, sweep) -> list[Path]:
             ax.set_xlabel(b)
             ax.set_ylabel(a)
             ax.set_title(f"{label} over {a} and {b}")
+            fig.subplots_adjust(bottom=0.17)
             fig.text(0.01, 0.01, caption, fontsize=7)
             path = folder / f"{name}_{a}_{b}.png".replace("/", "_")
             fig.savefig(path, dpi=110)
