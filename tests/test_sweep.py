@@ -229,19 +229,24 @@ def test_a_killed_dask_worker_loses_no_chunk(tmp_path):
         np.testing.assert_array_equal(got[index]["max_error"], run_chunk(plan, rows)["max_error"])
 
 
-def test_resume_runs_only_the_missing_chunks(tmp_path, monkeypatch):
-    _files(tmp_path)
-    _run(tmp_path, "whole", chunk_size=8)
-    calls = []
+def _interrupt_after(monkeypatch, n_chunks):
+    """The in-process backend interrupted (SIGINT's exception) after ``n_chunks`` chunks."""
     real = backends.in_process
 
     def interrupted(plan, tasks):
         for n, item in enumerate(real(plan, tasks)):
-            if n == 2:
+            if n == n_chunks:
                 raise KeyboardInterrupt
             yield item
 
     monkeypatch.setattr(backends, "in_process", interrupted)
+
+
+def test_resume_runs_only_the_missing_chunks(tmp_path, monkeypatch):
+    _files(tmp_path)
+    _run(tmp_path, "whole", chunk_size=8)
+    calls = []
+    _interrupt_after(monkeypatch, 2)
     with pytest.raises(KeyboardInterrupt):
         _run(tmp_path, "out", chunk_size=8)
     assert not (tmp_path / "out").exists()
@@ -262,17 +267,29 @@ def test_resume_runs_only_the_missing_chunks(tmp_path, monkeypatch):
 
 def test_resume_refuses_chunks_of_another_chunk_size(tmp_path, monkeypatch):
     _files(tmp_path)
-
-    def interrupted(plan, tasks):
-        raise KeyboardInterrupt
-        yield  # pragma: no cover
-
-    monkeypatch.setattr(backends, "in_process", interrupted)
+    _interrupt_after(monkeypatch, 1)
     with pytest.raises(KeyboardInterrupt):
         _run(tmp_path, "out", chunk_size=8)
     monkeypatch.undo()
     with pytest.raises(OutputError, match="chunk size"):
         _run(tmp_path, "out", chunk_size=9, resume=True)
+
+
+def test_an_interruption_before_any_chunk_leaves_nothing(tmp_path, monkeypatch):
+    _files(tmp_path)
+    _interrupt_after(monkeypatch, 0)
+    with pytest.raises(KeyboardInterrupt):
+        _run(tmp_path, "out", chunk_size=8)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["short.toml", "study.toml"]
+
+
+def test_saved_trajectories_start_at_the_initial_state(tmp_path):
+    _files(tmp_path)
+    rows = _run(tmp_path, save_every=50).to_pylist()
+    for row in rows[:3]:
+        t, x, y, theta, e1, e2 = row["trajectory"][0]
+        assert (t, x, theta) == (0.0, 0.0, row["initial.heading"]) and y == row["initial.across"]
+        assert len(row["trajectory"]) == 400 // 50 + 1
 
 
 # --- the command ----------------------------------------------------------------------------------

@@ -14,10 +14,13 @@ from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
-from .._errors import MissingDependency
+from .._errors import MissingDependency, SimulationError
 from .run import Plan, run_chunk
 
 __all__ = ["in_process", "processes", "dask_cluster"]
+
+#: Seconds to wait for a scheduler given by address.
+CONNECT_TIMEOUT = 10
 
 Task = tuple[int, dict]  # (chunk index, rows)
 Done = Iterator[tuple[int, dict[str, np.ndarray]]]
@@ -102,7 +105,10 @@ def dask_cluster(plan: Plan, tasks: Iterable[Task], *, scheduler: str | None = N
                                dashboard_address="127.0.0.1:0", env={"NUMBA_NUM_THREADS": "1"})  # fmt: skip
         client = Client(cluster)
     else:
-        client = Client(scheduler)
+        try:
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SimulationError(f"`--scheduler`: cannot reach a Dask scheduler at {scheduler!r}: {exc}") from None
     try:
         say(f"dask: {len(client.scheduler_info().get('workers', {}))} workers; dashboard {client.dashboard_link}")
         plan_future = client.scatter(plan, broadcast=True)

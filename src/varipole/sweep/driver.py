@@ -123,14 +123,19 @@ def run_sweep(
         done = backends.in_process(plan, tasks())
     bar = Progress(count, sum(bounds(i)[1] - bounds(i)[0] for i in skip)) if progress else None
     start = time.perf_counter()
-    for index, columns in done:
-        rows = sweep.rows(*bounds(index))
-        if not np.array_equal(rows["run"], columns["run"]):
-            raise RuntimeError(f"chunk {index} came back with other runs")  # a bug, never the user's
-        partial.write(index, {**rows, **{k: v for k, v in columns.items() if k != "run"}})
-        check_signals()
-        if bar is not None:
-            bar.update(len(rows["run"]))
+    try:
+        for index, columns in done:
+            rows = sweep.rows(*bounds(index))
+            if not np.array_equal(rows["run"], columns["run"]):
+                raise RuntimeError(f"chunk {index} came back with other runs")  # a bug, never the user's
+            partial.write(index, {**rows, **{k: v for k, v in columns.items() if k != "run"}})
+            check_signals()
+            if bar is not None:
+                bar.update(len(rows["run"]))
+    except BaseException:
+        if not partial.done():  # nothing finished: leave nothing behind
+            partial.remove()
+        raise
     wall = time.perf_counter() - start
     results = partial.read(n_chunks)
     summary = _summary(sweep, results, wall)

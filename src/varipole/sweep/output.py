@@ -79,7 +79,7 @@ class Partial:
                 raise OutputError("--out", f"{str(self.path)!r} exists and was not written by varipole sweep; "
                                   "move it away.")  # fmt: skip
             finished = self.done()
-            if restart:
+            if restart or not finished:  # nothing finished: nothing to keep
                 shutil.rmtree(self.path)
             elif not resume:
                 raise OutputError("--out", f"an interrupted run of a sweep left {len(finished)} finished chunks in "
