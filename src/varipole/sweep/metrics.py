@@ -20,8 +20,6 @@ times and ``tol`` the success tolerance:
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 __all__ = ["metric_columns", "failed_columns"]
@@ -69,12 +67,14 @@ def metric_columns(result, tolerance: float) -> dict[str, np.ndarray]:
 
 
 def _sums(a: np.ndarray) -> np.ndarray:
-    """Row sums of ``(n, m)``, correctly rounded (``math.fsum``): the same bits whatever the batch around a row.
+    """Row sums of ``(n, m)``, each of one contiguous row alone: the same bits whatever the batch around a row.
 
-    numpy's pairwise sums follow the array's layout, so a row's sum could
-    change in the last bit with the number of runs in its batch call.
+    numpy's sum over several axes, or over a whole batch, follows the array's
+    layout, so a row's sum could change in the last bit with the number of
+    runs in its batch call; one 1-D contiguous row at a time, it cannot.
     """
-    return np.array([math.fsum(row) for row in a.tolist()]) if a.size else np.zeros(a.shape[0])
+    a = np.ascontiguousarray(a)
+    return np.array([row.sum() for row in a]) if a.shape[0] else np.zeros(0)
 
 
 def failed_columns(n: int, reason: str, inputs: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
