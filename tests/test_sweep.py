@@ -167,6 +167,25 @@ def test_a_row_equals_its_single_run(tmp_path, run):
     assert row["peak_omega"] == pytest.approx(float(np.max(np.abs(one.u[:, 1]))), rel=1e-12)
 
 
+def test_a_dynamic_row_with_a_heavier_plant_equals_its_single_run(tmp_path):
+    (tmp_path / "study.toml").write_text('base = "paper-dynamic"\nruns = 2\nseed = 4\n'
+                                         '[axes."plant.mass"]\nfactor = { uniform = [0.7, 1.3] }\n'
+                                         '[axes."initial.speed"]\nvalues = [-0.05, 0.1]\n')  # fmt: skip
+    row = _run(tmp_path).to_pylist()[3]  # grid point 1 (speed 0.1), draw 1
+    rng = np.random.default_rng(np.random.SeedSequence(4, spawn_key=(zlib.crc32(b"plant.mass"),)))
+    factor = rng.uniform(0.7, 1.3, 2)[1]
+    assert row["plant.mass.factor"] == factor and row["plant.mass"] == pytest.approx(10.0 * factor, rel=1e-15)
+    data = dict(scenarios.builtin("paper-dynamic").source)
+    data["plant"] = {"mass": 10.0 * factor}
+    sc = scenarios.from_dict(data)
+    y0 = np.array([-0.1, 0.1, -0.5, 0.15 + 0.1, 0.0])  # desired speed at t = 0: x'(0) = 0.15, y'(0) = 0
+    one = simulate(sc.plant(), sc.controller(), y0, np.array([0.0]), duration=20.0, dt=1e-3, sample_dt=0.01)
+    e = np.hypot(one.signals["e1"], one.signals["e2"])
+    assert row["max_error"] == pytest.approx(e.max(), rel=1e-12)
+    assert row["final_error"] == pytest.approx(e[-1], rel=1e-9, abs=1e-15)
+    assert row["peak_tau_r"] == pytest.approx(np.abs(one.u[:, 0]).max(), rel=1e-12)
+
+
 # --- one bad robot ---------------------------------------------------------------------------------
 
 def test_simulate_stops_a_singular_robot_and_runs_the_others_on():
