@@ -186,6 +186,28 @@ def test_a_dynamic_row_with_a_heavier_plant_equals_its_single_run(tmp_path):
     assert row["peak_tau_r"] == pytest.approx(np.abs(one.u[:, 0]).max(), rel=1e-12)
 
 
+NOISY = BASE.replace("duration = 4.0", "duration = 2.0") + "[control]\nrate = 50.0\n[sensors]\nx = 0.002\ntheta = 0.01\n"
+
+
+def test_noisy_runs_batch_yet_each_equals_its_single_run_with_its_seed(tmp_path):
+    text = 'base = "short.toml"\nruns = 3\nseed = 9\n[axes."initial.across"]\nvalues = [0.0, 0.3]\n'
+    _files(tmp_path, text, NOISY)
+    whole = _run(tmp_path, "a", chunk_size=6).to_pylist()
+    _run(tmp_path, "b", chunk_size=4)
+    assert _csv_hash(tmp_path / "a") == _csv_hash(tmp_path / "b")
+    seeds = [r["sensors.seed"] for r in whole]
+    assert len(set(seeds)) == 6  # every run its own noise
+    row = whole[4]
+    sc = scenarios.from_dict({**scenarios._parse_toml(NOISY, "base"), "sensors": {"x": 0.002, "theta": 0.01,
+                                                                                  "seed": row["sensors.seed"]}})
+    y0 = np.array([0.0, 0.3, -0.5])  # the desired point at t = 0 plus 0.3 m across (desired heading 0); base theta
+    one = simulate(sc.plant(), sc.controller(), y0, np.array([0.05]), duration=2.0, dt=1e-3, sample_dt=0.01,
+                   control=sc.control, sensors=sc.sensors)  # fmt: skip
+    e = np.hypot(one.signals["e1"], one.signals["e2"])
+    assert row["max_error"] == pytest.approx(e.max(), rel=1e-12)
+    assert row["final_error"] == pytest.approx(e[-1], rel=1e-9)
+
+
 # --- one bad robot ---------------------------------------------------------------------------------
 
 def test_simulate_stops_a_singular_robot_and_runs_the_others_on():

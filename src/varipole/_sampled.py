@@ -111,6 +111,7 @@ class DigitalController:
         model: str | None,
         u0: Array | None = None,
         isolate: bool = False,
+        noise_seeds: NDArray[np.int64] | None = None,
     ) -> None:
         if limits.active and model is None:
             raise ScenarioError("limits", "need a plant of the kinematic or dynamic model.")
@@ -122,13 +123,14 @@ class DigitalController:
         self.c = np.broadcast_to(c0, batch + c0.shape[-1:]).astype(float)
         self.c_dot = np.zeros_like(self.c)
         self.t_ctrl = t0 + np.arange(n_ctrl) * period
-        self.seed = resolve_seed(sensors)
+        self.seed = resolve_seed(sensors) if noise_seeds is None or not sensors.active else noise_seeds.tolist()
         ny, nu = len(state_names), len(controller.input_names)
-        self.noise = (
-            np.random.default_rng(self.seed).normal(size=(n_ctrl,) + batch + (ny,)) * sensors.sigma(state_names)
-            if sensors.active
-            else None
-        )
+        if not sensors.active:
+            self.noise = None
+        elif noise_seeds is None:
+            self.noise = np.random.default_rng(self.seed).normal(size=(n_ctrl,) + batch + (ny,)) * sensors.sigma(state_names)
+        else:
+            self.noise = robot_noise(noise_seeds, n_ctrl, batch, ny) * sensors.sigma(state_names)
         self.adaptation = getattr(controller, "adaptation", None)
         if self.adaptation is not None:
             self.adaptation.reset(batch, t0)
@@ -230,6 +232,7 @@ def run_sampled(
     model: str | None,
     u0: Array | None = None,
     isolate: bool = False,
+    noise_seeds: NDArray[np.int64] | None = None,
 ) -> dict:
     """Integrate the sampled-data loop; return the recorded arrays (see :func:`varipole.simulation.simulate`).
 
@@ -237,11 +240,12 @@ def run_sampled(
     """
     with np.errstate(all="ignore") if isolate else contextlib.nullcontext():
         return _run_sampled(plant, controller, y0, c0, t0=t0, dt=dt, steps=steps, stride=stride, control=control,
-                            sensors=sensors, limits=limits, geometry=geometry, model=model, u0=u0, isolate=isolate)
+                            sensors=sensors, limits=limits, geometry=geometry, model=model, u0=u0, isolate=isolate,
+                            noise_seeds=noise_seeds)
 
 
 def _run_sampled(plant, controller, y0, c0, *, t0, dt, steps, stride, control, sensors, limits, geometry, model,
-                 u0=None, isolate=False) -> dict:
+                 u0=None, isolate=False, noise_seeds=None) -> dict:
     period, sub = control_grid(control.period, dt)
     batch = np.broadcast_shapes(y0.shape[:-1], c0.shape[:-1])
     y = np.broadcast_to(y0, batch + y0.shape[-1:]).astype(float)
@@ -249,6 +253,7 @@ def _run_sampled(plant, controller, y0, c0, *, t0, dt, steps, stride, control, s
     digital = DigitalController(
         controller, c0, batch=batch, state_names=plant.state_names, n_ctrl=n_ctrl, t0=t0, period=period,
         control=control, sensors=sensors, limits=limits, geometry=geometry, model=model, u0=u0, isolate=isolate,
+        noise_seeds=noise_seeds,
     )  # fmt: skip
     scalar = len(batch) == 0 and plant.kernel is not None  # component kernel on Python floats
     step = _plant_step(plant, scalar)
@@ -277,6 +282,20 @@ def _run_sampled(plant, controller, y0, c0, *, t0, dt, steps, stride, control, s
                                     ~np.isfinite(y).all(axis=-1))  # fmt: skip
             raise SimulationError(f"the plant state became non-finite by t = {t0 + i * dt:.6g} s: {cause}")
     return {"y": out_y, "c": out_c, "n_rhs": 4 * steps, **digital.records()}
+
+
+def robot_noise(seeds: NDArray[np.int64], n_ctrl: int, batch: tuple[int, ...], ny: int) -> Array:
+    """Unit Gaussian noise, shape ``(n_ctrl, *batch, ny)``, each robot's from its own seed.
+
+    Robot ``b`` gets ``default_rng(seeds[b]).normal(size=(n_ctrl, ny))``:
+    what a run of that robot alone with ``sensors.seed = seeds[b]`` draws, so
+    its noise does not depend on the batch it is in.
+    """
+    seeds = np.broadcast_to(seeds, batch)
+    out = np.empty((n_ctrl,) + batch + (ny,))
+    for idx in np.ndindex(*batch):
+        out[(slice(None),) + idx] = np.random.default_rng(int(seeds[idx])).normal(size=(n_ctrl, ny))
+    return out
 
 
 def low_speed_message(

@@ -474,6 +474,7 @@ def simulate(
     u0: ArrayLike | None = None,
     max_memory: int | str | None = None,
     on_failure: str = "raise",
+    noise_seeds: ArrayLike | None = None,
     **options: float,
 ) -> SimulationResult:
     """Simulate the closed loop of ``plant`` and ``controller``.
@@ -530,6 +531,11 @@ def simulate(
         ``(...)``), ``failed_at`` (s, NaN for robots that ran to the end) and
         ``failures`` (:class:`~varipole._failures.RobotFailure` records:
         index, time, cause).
+    noise_seeds : array_like of int, shape (...), optional
+        A noise seed per robot (broadcast against the batch), instead of
+        ``sensors.seed``: robot ``b``'s noise is then that of a run of it
+        alone with ``sensors.seed = noise_seeds[b]``, whatever the batch
+        (``result.info["seed"]`` lists them).
     **options
         ``rtol`` and ``atol`` for ``dop853``.
 
@@ -572,6 +578,7 @@ def simulate(
             plant, controller, y0, c0, t0=float(t0), dt=float(dt), steps=steps, stride=stride,
             control=control, sensors=sensors, limits=limits, geometry=geometry, model=_model_of(plant),
             u0=None if u0 is None else np.asarray(u0, dtype=float), isolate=isolate,
+            noise_seeds=_noise_seeds(noise_seeds, batch),
         )  # fmt: skip
         traj_y, traj_c, n_rhs = rec["y"], rec["c"], rec["n_rhs"]
         engine = "numpy"  # the sampled loop runs in Python
@@ -605,6 +612,20 @@ def simulate(
         wall_time=wall,
         info=info,
     )
+
+
+def _noise_seeds(seeds: ArrayLike | None, batch: tuple[int, ...]) -> NDArray[np.int64] | None:
+    """``noise_seeds`` as whole numbers >= 0 of the batch's shape, or None."""
+    if seeds is None:
+        return None
+    from ._numbers import whole
+
+    arr = np.asarray(seeds, dtype=object)
+    try:
+        arr = np.broadcast_to(arr, batch)
+    except ValueError:
+        raise ScenarioError("noise_seeds", f"its shape {arr.shape} does not broadcast against the batch {batch}.") from None
+    return np.array([whole(v, "noise_seeds", minimum=0) for v in arr.reshape(-1)], dtype=np.int64).reshape(batch)
 
 
 def _isolating(on_failure: str) -> bool:

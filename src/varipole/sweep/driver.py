@@ -27,7 +27,8 @@ def make_plan(sweep: Sweep, *, save_every: int = 0) -> Plan:
     from .spec import _plain
 
     columns = list(sweep.rows(0, 1))
-    structure = tuple(c for c in columns if c != "run" and not c.startswith("initial.") and not c.endswith(".factor"))
+    per_robot = ("run", "sensors.seed")  # a noise seed is given per robot (simulate's noise_seeds): runs still batch
+    structure = tuple(c for c in columns if c not in per_robot and not c.startswith("initial.") and not c.endswith(".factor"))
     initial = tuple(c for c in columns if c.startswith("initial.") and not c.endswith(".factor"))
     return Plan(source=_plain(sweep.scenario.source), tolerance=sweep.tolerance, structure=structure,
                 initial=initial, digest=sweep.digest, inputs=tuple(sweep.scenario.controller().input_names),

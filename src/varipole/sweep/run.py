@@ -5,8 +5,9 @@ differ only in their initial state share a scenario (time grid, controller,
 robot, settings) and go through one batch call; every other column (robot and
 plant parameters, control rate, limits, poles) makes a scenario of its own,
 built by the scenario reader from the base's table with those values set.
-Runs with sensor noise run one per call, each with its own seed, so that a
-run's result depends on its row only, never on the chunk it was in.
+Runs with sensor noise batch too, each with its own noise seed
+(``simulate(..., noise_seeds=...)``), so that a run's result depends on its
+row only, never on the chunk it was in.
 
 :func:`run_chunk` is what a worker executes (in this process, another
 process or a Dask worker); it returns the metric columns, never trajectories
@@ -18,7 +19,7 @@ from __future__ import annotations
 import copy
 import json
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
@@ -179,13 +180,7 @@ def run_chunk(plan: Plan, rows: Mapping[str, np.ndarray]) -> dict[str, np.ndarra
         if isinstance(scenario, VaripoleError):
             parts.append((index, failed_columns(len(index), f"invalid scenario: {scenario}", plan.inputs)))
             continue
-        if scenario.sensors.active:  # noise: one call per run, with that run's seed
-            seeds = rows.get("sensors.seed")
-            for i in index:
-                noisy = replace(scenario, sensors=replace(scenario.sensors, seed=int(seeds[i])))
-                parts.append((np.array([i]), _simulate(noisy, rows, np.array([i]), plan)))
-        else:
-            parts.append((index, _simulate(scenario, rows, index, plan)))
+        parts.append((index, _simulate(scenario, rows, index, plan)))
     return _assemble(n, rows["run"], parts)
 
 
@@ -193,11 +188,14 @@ def _simulate(scenario, rows, index: np.ndarray, plan: Plan) -> dict[str, np.nda
     from ..simulation import simulate
 
     y0, c0 = initial_states(scenario, rows, index)
+    seeds = None
+    if scenario.sensors.active:  # each run's own noise seed: its noise does not depend on its batch
+        seeds = np.asarray(rows["sensors.seed"])[index] if "sensors.seed" in rows else None
     try:
         result = simulate(
             scenario.plant(), scenario.controller(), y0, c0, duration=scenario.duration, dt=scenario.dt,
             sample_dt=scenario.sample_dt, control=scenario.control, sensors=scenario.sensors,
-            limits=scenario.limits, geometry=scenario.robot, on_failure="stop",
+            limits=scenario.limits, geometry=scenario.robot, on_failure="stop", noise_seeds=seeds,
         )  # fmt: skip
     except (SimulationError, ScenarioError) as exc:  # e.g. the low-speed "error" policy: the whole call
         return failed_columns(len(index), str(exc), plan.inputs)
