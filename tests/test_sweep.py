@@ -354,3 +354,22 @@ def test_cli_bad_sweep_file_is_one_line_naming_the_key(tmp_path, capsys):
     assert main(["sweep", str(path), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "axes.initial.across.uniform" in err[0]
+
+
+def test_a_missing_pyarrow_is_named_before_anything_runs(tmp_path, monkeypatch):
+    import builtins
+
+    from varipole._errors import MissingDependency
+
+    sweep = load_sweep(_files(tmp_path))
+    real_import = builtins.__import__
+
+    def no_pyarrow(name, *args, **kwargs):
+        if name.split(".")[0] == "pyarrow":
+            raise ImportError(name)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_pyarrow)
+    with OutputFolder(tmp_path / "o") as out, pytest.raises(MissingDependency, match=r"varipole\[sweep\]"):
+        run_sweep(sweep, out, figures=False, progress=False)
+    assert not (tmp_path / ".o.sweep-partial").exists()

@@ -12,7 +12,7 @@ import numpy as np
 from .._numbers import whole
 from .._outdir import OutputFolder, check_signals
 from . import backends
-from .output import Partial, versions, write_results
+from .output import Partial, _pyarrow, versions, write_results
 from .run import Plan
 from .spec import Sweep
 
@@ -98,6 +98,7 @@ def run_sweep(
     chunk_size = whole(chunk_size, "--chunk-size", minimum=1)
     count = sweep.count
     n_chunks = -(-count // chunk_size)
+    _pyarrow()  # a missing pyarrow is said before anything runs
     plan = make_plan(sweep, save_every=save_every)
     partial = Partial(out.path, sweep.digest, chunk_size, count)
     skip = partial.open(resume=resume, restart=out.overwrite and not resume)
