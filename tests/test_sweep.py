@@ -373,3 +373,40 @@ def test_a_missing_pyarrow_is_named_before_anything_runs(tmp_path, monkeypatch):
     with OutputFolder(tmp_path / "o") as out, pytest.raises(MissingDependency, match=r"varipole\[sweep\]"):
         run_sweep(sweep, out, figures=False, progress=False)
     assert not (tmp_path / ".o.sweep-partial").exists()
+
+
+def test_heat_map_cells_hold_the_success_rate_of_their_runs(tmp_path):
+    from varipole.sweep.figures import heat_map_data
+
+    _files(tmp_path)
+    table = _run(tmp_path)
+    sweep = load_sweep(tmp_path / "study.toml")
+    data = heat_map_data(table, sweep, "initial.heading", "poles.scale")
+    rows = table.to_pylist()
+    assert data["rows"].tolist() == [-0.6, 0.0, 0.6]
+    for i, h in enumerate([-0.6, 0.0, 0.6]):
+        for j, s in enumerate(sorted({r["poles.scale"] for r in rows})):
+            cell = [r["success"] for r in rows if r["initial.heading"] == h and r["poles.scale"] == s]
+            assert len(cell) == 6 and data["success_rate"][i, j] == sum(cell) / 6
+
+
+def test_figures_name_the_count_and_seed(tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    from varipole.sweep.figures import save_figures
+
+    _files(tmp_path)
+    table = _run(tmp_path)
+    sweep = load_sweep(tmp_path / "study.toml")
+    captions = []
+    import matplotlib.figure
+
+    real = matplotlib.figure.Figure.savefig
+
+    def keep(fig, *args, **kwargs):
+        captions.append(" ".join(t.get_text() for t in fig.texts))
+        return real(fig, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
+    written = save_figures(tmp_path / "figs", table, sweep)
+    assert len(written) == 3 and all(p.stat().st_size > 0 for p in written)
+    assert all("36 runs" in c and "seed 11" in c for c in captions)
