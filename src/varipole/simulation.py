@@ -475,6 +475,7 @@ def simulate(
     max_memory: int | str | None = None,
     on_failure: str = "raise",
     noise_seeds: ArrayLike | None = None,
+    signals: bool = True,
     **options: float,
 ) -> SimulationResult:
     """Simulate the closed loop of ``plant`` and ``controller``.
@@ -536,6 +537,11 @@ def simulate(
         ``sensors.seed``: robot ``b``'s noise is then that of a run of it
         alone with ``sensors.seed = noise_seeds[b]``, whatever the batch
         (``result.info["seed"]`` lists them).
+    signals : bool
+        ``False``: of the named signals keep only the errors ``e1`` and
+        ``e2`` (continuous loops of the built-in laws; the same values), which
+        saves one evaluation of the law at every sample (what a sweep's
+        metrics need).
     **options
         ``rtol`` and ``atol`` for ``dop853``.
 
@@ -597,7 +603,7 @@ def simulate(
     if isolate:
         info.update(_stop_failed(controller, plant, t, y, c, rec if sampled else None))
     with np.errstate(all="ignore") if isolate else contextlib.nullcontext():
-        u, signals = _outputs(plant, controller, t, y, c, rec if sampled else None, control, info)
+        u, signals = _outputs(plant, controller, t, y, c, rec if sampled else None, control, info, signals)
     return SimulationResult(
         t=t,
         y=y,
@@ -646,8 +652,11 @@ def _stop_failed(controller, plant, t, y, c, rec) -> dict:
     return stop_failed(controller, plant.state_names, t, y, c, rec["t_ctrl"], rec["u_ctrl"])
 
 
-def _outputs(plant, controller, t, y, c, rec, control, info) -> tuple:
-    """``(u, signals)`` at the sample times; ``info`` gains the sampled loop's records."""
+def _outputs(plant, controller, t, y, c, rec, control, info, named=True) -> tuple:
+    """``(u, signals)`` at the sample times; ``info`` gains the sampled loop's records.
+
+    ``named=False``: only ``e1, e2`` of the signals, where the law's reference holds the desired point.
+    """
     if rec is not None:
         u, signals = _sampled_signals(plant, controller, t, y, rec)
         ratio = np.moveaxis(rec["ratio"], 0, -1)  # (..., K)
@@ -661,7 +670,11 @@ def _outputs(plant, controller, t, y, c, rec, control, info) -> tuple:
         ref = controller.reference(t)  # once for the commands and, by Controller.signals' contract, the signals
         u, _ = controller.law(ref, y, c)
         own = type(controller).signals is not Controller.signals
-        signals = controller.signals(t, y, c) if own else controller.signals_at(ref, y, c)
+        if not named and not own and hasattr(controller, "split_reference"):
+            zd = controller.split_reference(ref)[0][..., 0, :]  # the desired point, as signals_at takes it
+            signals = {"e1": y[..., 0] - zd[..., 0], "e2": y[..., 1] - zd[..., 1]}
+        else:
+            signals = controller.signals(t, y, c) if own else controller.signals_at(ref, y, c)
         if control.low_speed == "error" and hasattr(controller, "speed"):
             _check_speed(controller, t, y, c, control.v_min, plant)
     return u, signals

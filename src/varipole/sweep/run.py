@@ -195,7 +195,7 @@ def _simulate(scenario, rows, index: np.ndarray, plan: Plan) -> dict[str, np.nda
         result = simulate(
             scenario.plant(), scenario.controller(), y0, c0, duration=scenario.duration, dt=scenario.dt,
             sample_dt=scenario.sample_dt, control=scenario.control, sensors=scenario.sensors,
-            limits=scenario.limits, geometry=scenario.robot, on_failure="stop", noise_seeds=seeds,
+            limits=scenario.limits, geometry=scenario.robot, on_failure="stop", noise_seeds=seeds, signals=False,
         )  # fmt: skip
     except (SimulationError, ScenarioError) as exc:  # e.g. the low-speed "error" policy: the whole call
         return failed_columns(len(index), str(exc), plan.inputs)
