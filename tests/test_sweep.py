@@ -223,6 +223,38 @@ def test_simulate_stops_a_singular_robot_and_runs_the_others_on():
     assert np.isnan(batch.y[1, 1:]).all()
 
 
+def test_simulate_on_failure_names_its_values():
+    sc = scenarios.from_dict(scenarios._parse_toml(BASE, "base"))
+    with pytest.raises(ScenarioError, match="`on_failure`: must be one of 'raise', 'stop'; got 'skip'"):
+        simulate(sc.plant(), sc.controller(), *sc.initial_state(), duration=0.1, on_failure="skip")
+
+
+def test_noise_seeds_give_each_robot_the_noise_of_its_seed_alone():
+    import dataclasses
+
+    sc = scenarios.from_dict(scenarios._parse_toml(NOISY, "base"))
+    y0, c0 = sc.initial_state()
+    kw = dict(duration=0.5, control=sc.control)
+    batch = simulate(sc.plant(), sc.controller(), np.tile(y0, (3, 1)), c0, sensors=sc.sensors,
+                     noise_seeds=[3, 4, 5], **kw)  # fmt: skip
+    assert batch.info["seed"] == [3, 4, 5]
+    for i, seed in enumerate([3, 4, 5]):
+        alone = simulate(sc.plant(), sc.controller(), y0, c0, sensors=dataclasses.replace(sc.sensors, seed=seed), **kw)
+        np.testing.assert_allclose(batch.y[i], alone.y, rtol=0, atol=1e-15)
+    assert not np.array_equal(batch.y[0], batch.y[1])
+
+
+def test_signals_false_keeps_the_errors_and_commands():
+    sc = scenarios.from_dict(scenarios._parse_toml(BASE, "base"))
+    y0 = np.array([[-0.1, 0.1, -0.5], [0.2, -0.3, 0.4]])
+    full = simulate(sc.plant(), sc.controller(), y0, np.array([0.05]), duration=1.0)
+    lean = simulate(sc.plant(), sc.controller(), y0, np.array([0.05]), duration=1.0, signals=False)
+    assert sorted(lean.signals) == ["e1", "e2"]
+    for k in ("e1", "e2"):
+        np.testing.assert_array_equal(lean.signals[k], full.signals[k])
+    np.testing.assert_array_equal(lean.u, full.u)
+
+
 def test_a_failed_run_is_a_row_with_its_reason(tmp_path):
     text = ('base = "short.toml"\n[axes."control.low_speed"]\nvalues = ["none"]\n'
             '[axes."initial.v"]\nvalues = [0.05, 0.0]\n')  # fmt: skip
