@@ -4,6 +4,8 @@ Run from the repository root (not part of the test suite; needs numba, pyarrow, 
 
     python benchmarks/bench_sweep.py [--runs 100000] [--ratio-runs 10000] [--repeats 3]
 
+(``--runs 0`` skips the first part.)
+
 1. A ``--runs`` sweep of ``paper-kinematic`` (20 s at 1 kHz, metrics only,
    random start offset and heading: one batch call per chunk of 1000 runs)
    in-process, in a fresh process: wall time, runs/s, robot-steps/s and the
@@ -80,8 +82,8 @@ def main() -> None:
         folder = Path(tmp)
         sweep_once(folder, 200, "warm")  # numba's cache filled before anything is timed
 
-        r = sweep_once(folder, args.runs, "big")
-        print(f"1. in-process, {r['count']} runs of paper-kinematic (metrics only, chunks of 1000): "
+        r = sweep_once(folder, args.runs, "big") if args.runs else None
+        print("1. skipped (--runs 0)") if r is None else print(f"1. in-process, {r['count']} runs of paper-kinematic (metrics only, chunks of 1000): "
               f"{r['wall']:.1f} s (target < 150 s for 1e5), {r['count'] / r['wall']:.0f} runs/s, "
               f"{r['count'] * STEPS / r['wall']:.3g} robot-steps/s, peak memory {r['peak'] / 2**30:.2f} GiB "
               f"(target < 1.5 GiB), success {100 * r['success']:.1f} %")  # fmt: skip
