@@ -32,8 +32,8 @@ BLOCK = re.compile(r"^```(\w+)\n(.*?)^```", re.S | re.M)
 BLOCKS = [(lang, body, README[: m.start()].count("\n") + 1) for m in BLOCK.finditer(README) for lang, body in [m.groups()]]
 
 #: ``varipole`` sub-commands too long for the suite (or nodes that wait for peers on the network, or that read
-#: a folder an earlier line wrote): their lines are parsed, not run.
-PARSED_ONLY = ("compare", "ros", "bag")
+#: a folder or file an earlier block wrote): their lines are parsed, not run.
+PARSED_ONLY = ("compare", "ros", "bag", "sweep")
 
 
 def _blocks(lang: str) -> list[tuple[str, int]]:

@@ -15,6 +15,7 @@ a frozen :class:`SampledRecord` that builds its own signals.
 
 from __future__ import annotations
 
+import contextlib
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -210,6 +211,8 @@ class DigitalController:
         hardware: Hardware,
         model: str | None,
         u0: Array | None = None,
+        isolate: bool = False,
+        noise_seeds: NDArray[np.int64] | None = None,
     ) -> None:
         control, sensors, limits = hardware.control, hardware.sensors, hardware.limits
         if limits.active and model is None:
@@ -218,16 +221,18 @@ class DigitalController:
             controller, control, limits, hardware.robot, model
         )  # fmt: skip
         self.state_names, self.batch, self.period = state_names, batch, period
+        self.isolate = isolate  # a non-finite command is left for varipole._failures to stop its robot
         self.c = np.broadcast_to(c0, batch + c0.shape[-1:]).astype(float)
         self.c_dot = np.zeros_like(self.c)
         self.t_ctrl = t0 + np.arange(n_ctrl) * period
-        self.seed = resolve_seed(sensors)
+        self.seed = resolve_seed(sensors) if noise_seeds is None or not sensors.active else noise_seeds.tolist()
         ny, nu = len(state_names), len(controller.input_names)
-        self.noise = (
-            np.random.default_rng(self.seed).normal(size=(n_ctrl,) + batch + (ny,)) * sensors.sigma(state_names)
-            if sensors.active
-            else None
-        )
+        if not sensors.active:
+            self.noise = None
+        elif noise_seeds is None:
+            self.noise = np.random.default_rng(self.seed).normal(size=(n_ctrl,) + batch + (ny,)) * sensors.sigma(state_names)
+        else:
+            self.noise = robot_noise(noise_seeds, n_ctrl, batch, ny) * sensors.sigma(state_names)
         self.adaptation = getattr(controller, "adaptation", None)
         if self.adaptation is not None:
             self.adaptation.reset(batch, t0)
@@ -293,7 +298,7 @@ class DigitalController:
             self.scale[k] = self.adaptation.state[..., 0]
             self.adaptation.observe(ratio, self.period)
         self.meas[k], self.c_ctrl[k], self.u[k], self.ratio[k] = meas, c, u, ratio
-        if not np.all(np.isfinite(u)):
+        if not self.isolate and not np.all(np.isfinite(u)):
             cause = nonfinite_cause(ctrl, meas, c_law, self.state_names, ~np.isfinite(u).all(axis=-1))
             raise SimulationError(f"the command became non-finite at t = {t:.6g} s: {cause}")
         self.u_prev = u
@@ -434,13 +439,17 @@ def run_sampled(
     hardware: Hardware,
     model: str | None,
     u0: Array | None = None,
+    isolate: bool = False,
+    noise_seeds: NDArray[np.int64] | None = None,
 ) -> SampledRecord:
     """The one sampled-data loop: drive ``stepper`` with a digital ``controller`` over ``grid``.
 
     Every control period the controller samples the stepper's true state
     (:class:`DigitalController`), the command is held while the stepper
     takes the period's steps, and the stepper's records and the controller
-    state are logged every ``stride`` steps.
+    state are logged every ``stride`` steps. With ``isolate`` a robot gone
+    non-finite does not stop the loop (``simulate(..., on_failure="stop")``);
+    ``noise_seeds`` gives each robot its own noise seed.
 
     Raises
     ------
@@ -449,20 +458,26 @@ def run_sampled(
         the likely cause), or the speed fell below ``control.v_min`` under
         the ``error`` policy.
     """
-    dt, steps, stride, period, sub = grid.dt, grid.steps, grid.stride, grid.period, grid.sub
-    batch = stepper.batch
-    n_ctrl = grid.control_samples
     digital = DigitalController(
-        controller, c0, batch=batch, state_names=stepper.state_names, n_ctrl=n_ctrl, t0=t0, period=period,
-        hardware=hardware, model=model, u0=u0,
+        controller, c0, batch=stepper.batch, state_names=stepper.state_names, n_ctrl=grid.control_samples, t0=t0,
+        period=grid.period,
+        hardware=hardware, model=model, u0=u0, isolate=isolate, noise_seeds=noise_seeds,
     )  # fmt: skip
+    with np.errstate(all="ignore") if isolate else contextlib.nullcontext():
+        return _loop(stepper, digital, controller, t0, grid, isolate)
+
+
+def _loop(stepper: Stepper, digital: DigitalController, controller: Controller, t0: float, grid: TimeGrid,
+          isolate: bool) -> SampledRecord:  # fmt: skip
+    """:func:`run_sampled`'s loop proper."""
+    dt, steps, stride, sub, batch = grid.dt, grid.steps, grid.stride, grid.sub, stepper.batch
     n_out = steps // stride + 1
     first = stepper.record()
     out_y = np.empty((n_out,) + first.shape)
     out_c = np.empty((n_out,) + digital.c.shape)
     out_y[0], out_c[0] = first, digital.c
     y, i = stepper.state(), 0
-    for k in range(n_ctrl):
+    for k in range(grid.control_samples):
         stepper.hold(digital.sample(k, y))
         for _ in range(min(sub, steps - i)):
             stepper.step(dt)
@@ -471,11 +486,25 @@ def run_sampled(
             if i % stride == 0:
                 out_y[i // stride], out_c[i // stride] = stepper.record(), digital.c
         y, y_before = stepper.state(), y
-        if stepper.diverged() or not np.all(np.isfinite(y)):
+        if stepper.diverged() or (not isolate and not np.all(np.isfinite(y))):
             bad = ~np.isfinite(y).all(axis=-1) if not stepper.diverged() else np.ones(batch, dtype=bool)
             cause = nonfinite_cause(controller, y_before, digital.c_ctrl[k], stepper.state_names, bad)
             raise SimulationError(f"{stepper.what} became non-finite by t = {t0 + i * dt:.6g} s: {cause}")
     return SampledRecord(y=out_y, c=out_c, n_steps=steps, **digital.records())
+
+
+def robot_noise(seeds: NDArray[np.int64], n_ctrl: int, batch: tuple[int, ...], ny: int) -> Array:
+    """Unit Gaussian noise, shape ``(n_ctrl, *batch, ny)``, each robot's from its own seed.
+
+    Robot ``b`` gets ``default_rng(seeds[b]).normal(size=(n_ctrl, ny))``:
+    what a run of that robot alone with ``sensors.seed = seeds[b]`` draws, so
+    its noise does not depend on the batch it is in.
+    """
+    seeds = np.broadcast_to(seeds, batch)
+    out = np.empty((n_ctrl,) + batch + (ny,))
+    for idx in np.ndindex(*batch):
+        out[(slice(None),) + idx] = np.random.default_rng(int(seeds[idx])).normal(size=(n_ctrl, ny))
+    return out
 
 
 def low_speed_message(

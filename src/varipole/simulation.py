@@ -18,6 +18,7 @@ shape ``(..., T, n)``, time the last axis before the components.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import time
 from dataclasses import dataclass, field
@@ -40,7 +41,7 @@ from ._memory import (  # noqa: F401  (public here)
     estimate_run,
     scenario_size,
 )
-from ._numbers import describe, finite_array
+from ._numbers import describe, finite_array, whole
 from ._rk4 import rk4_step
 from .controllers import Controller
 from .hardware import ControlSettings, Hardware, Limits, SensorNoise
@@ -153,8 +154,8 @@ def _closed_loop(plant: Plant, controller: Controller, ny: int) -> Callable[[Arr
     return f
 
 
-def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto"):
-    engine, runner = _select_backend(plant, controller, s0, steps, backend)
+def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto", isolate=False):
+    engine, runner = _select_backend(plant, controller, s0, steps, backend, isolate)
     out = np.empty((steps // stride + 1,) + s0.shape)
     out[0] = s0
     s = s0
@@ -177,7 +178,7 @@ def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto"):
         else:
             s, bad = runner(ref, s, dt, n, stride, rows)
             ref = None if later is None else reference(later)
-        if bad >= 0:
+        if bad >= 0 and not isolate:  # with `isolate` the failed robots are found afterwards (_failures.stop_failed)
             k = step + bad
             last, ny = out[k // stride - 1], plant.n_state
             cause = nonfinite_cause(controller, last[..., :ny], last[..., ny:], plant.state_names,
@@ -214,8 +215,11 @@ def _overlapped(integrate: Callable[[], tuple], prepare: Callable[[], Array]) ->
     return (*future.result(), nxt)
 
 
-def _select_backend(plant, controller, s0, steps, backend):
-    """``(name, runner)``: the engine that will integrate, ``"numba"`` or ``"numpy"``, and its loop."""
+def _select_backend(plant, controller, s0, steps, backend, isolate=False):
+    """``(name, runner)``: the engine that will integrate, ``"numba"`` or ``"numpy"``, and its loop.
+
+    With ``isolate`` the numpy loops integrate on past a non-finite robot (the compiled loop always does).
+    """
     has_kernels = plant.kernel is not None and controller.kernel is not None
     if backend not in BACKENDS:
         raise ScenarioError("backend", f"must be one of {sorted(BACKENDS)}; got {backend!r}.")
@@ -230,15 +234,15 @@ def _select_backend(plant, controller, s0, steps, backend):
     elif backend == "numba":
         raise ScenarioError("backend", "'numba' needs a plant and controller with kernels (the built-ins).")
     if has_kernels:
-        return "numpy", _kernel_runner(plant, controller, s0.ndim == 1)
-    return "numpy", _array_runner(plant, controller)
+        return "numpy", _kernel_runner(plant, controller, s0.ndim == 1, isolate)
+    return "numpy", _array_runner(plant, controller, isolate)
 
 
 #: Values of :func:`simulate`'s ``backend``.
 BACKENDS = ("auto", "numba", "numpy")
 
 
-def _kernel_runner(plant, controller, scalar):
+def _kernel_runner(plant, controller, scalar, isolate=False):
     """RK4 on component tuples: Python floats for one robot, arrays for a batch."""
     law, rhs = controller.kernel, plant.kernel
     pc, pp = controller.kernel_params, plant.kernel_params
@@ -259,14 +263,14 @@ def _kernel_runner(plant, controller, scalar):
                 if (i + 1) % stride == 0:
                     row = out[(i + 1) // stride - 1]
                     row[...] = s if scalar else np.stack(np.broadcast_arrays(*s), axis=-1)
-                    if not np.all(np.isfinite(row)):
+                    if not isolate and not np.all(np.isfinite(row)):
                         return row, i + 1
         return np.array(s) if scalar else np.stack(np.broadcast_arrays(*s), axis=-1), -1
 
     return run
 
 
-def _array_runner(plant, controller):
+def _array_runner(plant, controller, isolate=False):
     """RK4 on stacked arrays, for controllers without a kernel."""
     closed = _closed_loop(plant, controller, plant.n_state)
 
@@ -274,12 +278,13 @@ def _array_runner(plant, controller):
         return (closed(r, s[0]),)
 
     def run(ref, s, h, n, stride, out):
-        for i in range(n):
-            (s,) = rk4_step(f, (s,), h, (ref[2 * i], ref[2 * i + 1], ref[2 * i + 2]))
-            if (i + 1) % stride == 0:
-                out[(i + 1) // stride - 1] = s
-                if not np.all(np.isfinite(s)):
-                    return s, i + 1
+        with np.errstate(all="ignore") if isolate else contextlib.nullcontext():
+            for i in range(n):
+                (s,) = rk4_step(f, (s,), h, (ref[2 * i], ref[2 * i + 1], ref[2 * i + 2]))
+                if (i + 1) % stride == 0:
+                    out[(i + 1) // stride - 1] = s
+                    if not isolate and not np.all(np.isfinite(s)):
+                        return s, i + 1
         return s, -1
 
     return run
@@ -327,6 +332,9 @@ def simulate(
     hardware: Hardware | None = None,
     u0: ArrayLike | None = None,
     max_memory: int | str | None = None,
+    on_failure: str = "raise",
+    noise_seeds: ArrayLike | None = None,
+    signals: bool = True,
     **options: float,
 ) -> SimulationResult:
     """Simulate the closed loop of ``plant`` and ``controller``.
@@ -382,6 +390,24 @@ def simulate(
         Refuse (:class:`~varipole.ResourceError`) a run whose estimated peak
         memory (:func:`estimate_run`) exceeds this many bytes (or a text such
         as ``"2GiB"``); default the memory available now (MemAvailable).
+    on_failure : {"raise", "stop"}
+        A robot whose state (or sampled command) turns non-finite: ``raise``
+        a :class:`~varipole.SimulationError` for the run (default), or
+        ``stop`` that robot (its samples from then on are NaN), run the
+        others on, and report it in ``result.info``: ``failed`` (bool, shape
+        ``(...)``), ``failed_at`` (s, NaN for robots that ran to the end) and
+        ``failures`` (:class:`~varipole._failures.RobotFailure` records:
+        index, time, cause).
+    noise_seeds : array_like of int, shape (...), optional
+        A noise seed per robot (broadcast against the batch), instead of
+        ``sensors.seed``: robot ``b``'s noise is then that of a run of it
+        alone with ``sensors.seed = noise_seeds[b]``, whatever the batch
+        (``result.info["seed"]`` lists them).
+    signals : bool
+        ``False``: of the named signals keep only the errors ``e1`` and
+        ``e2`` (continuous loops of the built-in laws; the same values), which
+        saves one evaluation of the law at every sample (what a sweep's
+        metrics need).
     **options
         ``rtol`` and ``atol`` for ``dop853``.
 
@@ -405,6 +431,7 @@ def simulate(
     from ._sampled import SteppedPlant
 
     y0, c0, batch = _entry_checks(plant, controller, y0, c0, float(t0))
+    isolate = _isolating(on_failure)
     if method not in METHODS:
         raise ScenarioError("method", f"must be one of {sorted(METHODS)}; got {method!r}.")
     hardware = _hardware(hardware, control, sensors, limits, controller)
@@ -426,7 +453,8 @@ def simulate(
         stepper = plant.stepper(y0, batch=batch, dt=float(dt)) if stepped else ModelStepper(plant, y0, batch)
         rec = run_sampled(
             stepper, controller, c0, t0=float(t0), grid=grid, hardware=hardware, model=model_of(plant),
-            u0=None if u0 is None else np.asarray(u0, dtype=float),
+            u0=None if u0 is None else np.asarray(u0, dtype=float), isolate=isolate,
+            noise_seeds=_noise_seeds(noise_seeds, batch),
         )  # fmt: skip
         traj_y, traj_c, n_rhs = rec.y, rec.c, (rec.n_steps if stepped else 4 * steps)
         engine = plant.method if stepped else "numpy"  # the sampled loop runs in Python
@@ -436,7 +464,7 @@ def simulate(
             [np.broadcast_to(y0, batch + y0.shape[-1:]), np.broadcast_to(c0, batch + c0.shape[-1:])], axis=-1
         )
         if method == "rk4":
-            options = {**options, "backend": backend}
+            options = {**options, "backend": backend, "isolate": isolate}
         traj, n_rhs, engine = METHODS[method](plant, controller, s0, float(t0), float(dt), steps, stride, **options)
         traj_y, traj_c = traj[..., : plant.n_state], traj[..., plant.n_state :]
     wall = time.perf_counter() - start
@@ -444,18 +472,17 @@ def simulate(
     t = t0 + np.arange(y.shape[-2]) * sample_dt
     info.update(backend=engine, method=method)
     if sampled:
-        u, signals = rec.signals(controller, t, stepper.state_names, stepper.record_names)
-        y = y[..., : plant.n_state]
+        y = y[..., : plant.n_state]  # a view: stopping a failed robot below also stops its records
         info.update(rec.info())
         if stepped:
             info.update(plant.info(stepper))
-    else:
-        ref = controller.reference(t)  # once for the commands and, by Controller.signals' contract, the signals
-        u, _ = controller.law(ref, y, c)
-        own = type(controller).signals is not Controller.signals
-        signals = controller.signals(t, y, c) if own else controller.signals_at(ref, y, c)
-        if hardware.control.low_speed == "error" and hasattr(controller, "speed"):
-            _check_speed(controller, t, y, c, hardware.control.v_min, plant)
+    if isolate:
+        info.update(_stop_failed(controller, plant, t, y, c, rec if sampled else None))
+    with np.errstate(all="ignore") if isolate else contextlib.nullcontext():
+        if sampled:
+            u, signals = rec.signals(controller, t, stepper.state_names, stepper.record_names)
+        else:
+            u, signals = _continuous_outputs(plant, controller, t, y, c, hardware.control, signals)
     return SimulationResult(
         t=t,
         y=y,
@@ -470,6 +497,54 @@ def simulate(
         wall_time=wall,
         info=info,
     )
+
+
+def _noise_seeds(seeds: ArrayLike | None, batch: tuple[int, ...]) -> NDArray[np.int64] | None:
+    """``noise_seeds`` as whole numbers >= 0 of the batch's shape, or None."""
+    if seeds is None:
+        return None
+    arr = np.asarray(seeds, dtype=object)
+    try:
+        arr = np.broadcast_to(arr, batch)
+    except ValueError:
+        raise ScenarioError("noise_seeds", f"its shape {arr.shape} does not broadcast against the batch {batch}.") from None
+    return np.array([whole(v, "noise_seeds", minimum=0) for v in arr.reshape(-1)], dtype=np.int64).reshape(batch)
+
+
+def _isolating(on_failure: str) -> bool:
+    """Whether :func:`simulate` stops failed robots (``on_failure="stop"``) instead of raising."""
+    from ._failures import ON_FAILURE
+
+    if on_failure not in ON_FAILURE:
+        raise ScenarioError("on_failure", f"must be one of {', '.join(map(repr, ON_FAILURE))}; got {on_failure!r}.")
+    return on_failure == "stop"
+
+
+def _stop_failed(controller, plant, t, y, c, rec) -> dict:
+    """``info`` entries of the robots stopped by a failure (:func:`varipole._failures.stop_failed`)."""
+    from ._failures import stop_failed
+
+    if rec is None:
+        return stop_failed(controller, plant.state_names, t, y, c)
+    return stop_failed(controller, plant.state_names, t, y, c, rec.t_ctrl, rec.u_ctrl)
+
+
+def _continuous_outputs(plant, controller, t, y, c, control, named=True) -> tuple:
+    """``(u, signals)`` of a continuous loop at the sample times; the low-speed rule checked.
+
+    ``named=False``: only ``e1, e2`` of the signals, where the law's reference holds the desired point.
+    """
+    ref = controller.reference(t)  # once for the commands and, by Controller.signals' contract, the signals
+    u, _ = controller.law(ref, y, c)
+    own = type(controller).signals is not Controller.signals
+    if not named and not own and hasattr(controller, "split_reference"):
+        zd = controller.split_reference(ref)[0][..., 0, :]  # the desired point, as signals_at takes it
+        signals = {"e1": y[..., 0] - zd[..., 0], "e2": y[..., 1] - zd[..., 1]}
+    else:
+        signals = controller.signals(t, y, c) if own else controller.signals_at(ref, y, c)
+    if control.low_speed == "error" and hasattr(controller, "speed"):
+        _check_speed(controller, t, y, c, control.v_min, plant)
+    return u, signals
 
 
 def _hardware(hardware, control, sensors, limits, controller) -> Hardware:
