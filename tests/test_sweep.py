@@ -12,13 +12,15 @@ import hashlib
 import math
 import os
 import signal
-import tomllib
 import zlib
 
 import numpy as np
 import pytest
+import tomllib
 
 pytest.importorskip("pyarrow")
+
+from conftest import PAPER_PAIR, PAPER_X, PAPER_Y  # noqa: E402
 
 from varipole import scenarios, simulate  # noqa: E402
 from varipole._errors import OutputError, ScenarioError  # noqa: E402
@@ -26,8 +28,6 @@ from varipole._outdir import OutputFolder  # noqa: E402
 from varipole.sweep import backends, load_sweep, read_results, run_sweep  # noqa: E402
 from varipole.sweep.driver import make_plan  # noqa: E402
 from varipole.sweep.run import run_chunk  # noqa: E402
-
-from conftest import PAPER_PAIR, PAPER_X, PAPER_Y  # noqa: E402
 
 #: A short paper-kinematic run (4 s), as a scenario file.
 BASE = f"""
@@ -290,14 +290,13 @@ def test_a_killed_dask_worker_loses_no_chunk(tmp_path):
     plan = make_plan(sweep)
     tasks = [(i, sweep.rows(6 * i, 6 * i + 6)) for i in range(6)]
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None) as cl:
-        with distributed.Client(cl) as client:
-            pids = list(client.run(os.getpid).values())
-            got = {}
-            for index, cols in backends.dask_cluster(plan, iter(tasks), scheduler=cl.scheduler_address,
-                                                     say=lambda _: None):  # fmt: skip
-                if not got:
-                    os.kill(pids[0], signal.SIGKILL)  # a worker dies with chunks in flight
-                got[index] = cols
+        pids = [nanny.pid for nanny in cl.workers.values()]  # no second client in this process: one event loop
+        got = {}
+        for index, cols in backends.dask_cluster(plan, iter(tasks), scheduler=cl.scheduler_address,
+                                                 say=lambda _: None):  # fmt: skip
+            if not got:
+                os.kill(pids[0], signal.SIGKILL)  # a worker dies with chunks in flight
+            got[index] = cols
     assert sorted(got) == list(range(6))
     for index, rows in tasks:
         np.testing.assert_array_equal(got[index]["max_error"], run_chunk(plan, rows)["max_error"])

@@ -14,10 +14,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from ._diagnosis import nonfinite_cause
+from ._errors import ScenarioError
+from ._numbers import whole
 
-__all__ = ["RobotFailure", "ON_FAILURE", "stop_failed"]
+__all__ = ["RobotFailure", "ON_FAILURE", "stop_failed", "isolating", "robot_seeds"]
 
 #: Values of :func:`varipole.simulate`'s ``on_failure``: ``raise`` a :class:`~varipole.SimulationError`
 #: for the whole batch, or ``stop`` the failed robots and run the others on.
@@ -89,3 +92,27 @@ def stop_failed(controller, state_names, t, y, c, t_ctrl=None, u_ctrl=None) -> d
         y[index + (slice(k, None),)] = np.nan
         c[index + (slice(k, None),)] = np.nan
     return {"failed": failed, "failed_at": failed_at, "failures": tuple(failures)}
+
+
+def isolating(on_failure: str) -> bool:
+    """Whether :func:`varipole.simulate` stops failed robots (``on_failure="stop"``) instead of raising."""
+    if on_failure not in ON_FAILURE:
+        raise ScenarioError("on_failure", f"must be one of {', '.join(map(repr, ON_FAILURE))}; got {on_failure!r}.")
+    return on_failure == "stop"
+
+
+def robot_seeds(seeds: ArrayLike | None, batch: tuple[int, ...]) -> NDArray[np.int64] | None:
+    """``simulate``'s ``noise_seeds``: whole numbers >= 0 broadcast to the batch's shape, or None.
+
+    Robots with their own seeds keep their noise whatever batch they run
+    in, so a batch that stops one failed robot reproduces the others alone.
+    """
+    if seeds is None:
+        return None
+    arr = np.asarray(seeds, dtype=object)
+    try:
+        arr = np.broadcast_to(arr, batch)
+    except ValueError:
+        raise ScenarioError("noise_seeds", f"its shape {arr.shape} does not broadcast against the batch {batch}.") from None
+    return np.array([whole(v, "noise_seeds", minimum=0) for v in arr.reshape(-1)], dtype=np.int64).reshape(batch)
+

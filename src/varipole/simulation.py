@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._diagnosis import nonfinite_cause
 from ._errors import MissingDependency, ScenarioError, SimulationError
+from ._failures import isolating, robot_seeds, stop_failed
 from ._grid import MAX_STEPS, TimeGrid, sample_grid  # noqa: F401  (MAX_STEPS, sample_grid: public here)
 from ._kernels import heading
 from ._memory import (  # noqa: F401  (public here)
@@ -41,7 +42,7 @@ from ._memory import (  # noqa: F401  (public here)
     estimate_run,
     scenario_size,
 )
-from ._numbers import describe, finite_array, whole
+from ._numbers import describe, finite_array
 from ._rk4 import rk4_step
 from .controllers import Controller
 from .hardware import ControlSettings, Hardware, Limits, SensorNoise
@@ -431,7 +432,7 @@ def simulate(
     from ._sampled import SteppedPlant
 
     y0, c0, batch = _entry_checks(plant, controller, y0, c0, float(t0))
-    isolate = _isolating(on_failure)
+    isolate = isolating(on_failure)
     if method not in METHODS:
         raise ScenarioError("method", f"must be one of {sorted(METHODS)}; got {method!r}.")
     hardware = _hardware(hardware, control, sensors, limits, controller)
@@ -454,7 +455,7 @@ def simulate(
         rec = run_sampled(
             stepper, controller, c0, t0=float(t0), grid=grid, hardware=hardware, model=model_of(plant),
             u0=None if u0 is None else np.asarray(u0, dtype=float), isolate=isolate,
-            noise_seeds=_noise_seeds(noise_seeds, batch),
+            noise_seeds=robot_seeds(noise_seeds, batch),
         )  # fmt: skip
         traj_y, traj_c, n_rhs = rec.y, rec.c, (rec.n_steps if stepped else 4 * steps)
         engine = plant.method if stepped else "numpy"  # the sampled loop runs in Python
@@ -477,7 +478,8 @@ def simulate(
         if stepped:
             info.update(plant.info(stepper))
     if isolate:
-        info.update(_stop_failed(controller, plant, t, y, c, rec if sampled else None))
+        failed = stop_failed(controller, plant.state_names, t, y, c, *((rec.t_ctrl, rec.u_ctrl) if sampled else ()))
+        info.update(failed)
     with np.errstate(all="ignore") if isolate else contextlib.nullcontext():
         if sampled:
             u, signals = rec.signals(controller, t, stepper.state_names, stepper.record_names)
@@ -497,36 +499,6 @@ def simulate(
         wall_time=wall,
         info=info,
     )
-
-
-def _noise_seeds(seeds: ArrayLike | None, batch: tuple[int, ...]) -> NDArray[np.int64] | None:
-    """``noise_seeds`` as whole numbers >= 0 of the batch's shape, or None."""
-    if seeds is None:
-        return None
-    arr = np.asarray(seeds, dtype=object)
-    try:
-        arr = np.broadcast_to(arr, batch)
-    except ValueError:
-        raise ScenarioError("noise_seeds", f"its shape {arr.shape} does not broadcast against the batch {batch}.") from None
-    return np.array([whole(v, "noise_seeds", minimum=0) for v in arr.reshape(-1)], dtype=np.int64).reshape(batch)
-
-
-def _isolating(on_failure: str) -> bool:
-    """Whether :func:`simulate` stops failed robots (``on_failure="stop"``) instead of raising."""
-    from ._failures import ON_FAILURE
-
-    if on_failure not in ON_FAILURE:
-        raise ScenarioError("on_failure", f"must be one of {', '.join(map(repr, ON_FAILURE))}; got {on_failure!r}.")
-    return on_failure == "stop"
-
-
-def _stop_failed(controller, plant, t, y, c, rec) -> dict:
-    """``info`` entries of the robots stopped by a failure (:func:`varipole._failures.stop_failed`)."""
-    from ._failures import stop_failed
-
-    if rec is None:
-        return stop_failed(controller, plant.state_names, t, y, c)
-    return stop_failed(controller, plant.state_names, t, y, c, rec.t_ctrl, rec.u_ctrl)
 
 
 def _continuous_outputs(plant, controller, t, y, c, control, named=True) -> tuple:
