@@ -39,7 +39,8 @@ class Stepper(ABC):
 
     The model plants integrate their ODE (:class:`ModelStepper`); a MuJoCo
     body steps its physics (:mod:`varipole.mujoco_plant`). One small
-    abstract method per job; :func:`run_sampled` is the only caller.
+    abstract method per job; :func:`run_sampled` drives it (and the ROS
+    simulated robot, :mod:`varipole.ros.sim`, one period at a time).
 
     Attributes
     ----------
