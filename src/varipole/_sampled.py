@@ -168,6 +168,52 @@ def resolve_seed(sensors: SensorNoise) -> int | None:
     return int(np.random.SeedSequence().entropy % (2**63))
 
 
+def sensor_noise(
+    sensors: SensorNoise, state_names: tuple[str, ...], count: int, batch: tuple[int, ...] = (), *,
+    seed: int | None, noise_seeds: NDArray[np.int64] | None = None,
+) -> Array | None:
+    """The measurement noise of ``count`` samples, shape ``(count, *batch, n_state)``; ``None`` without noise.
+
+    Drawn from ``seed`` in one stream (or each robot from its own
+    ``noise_seeds`` entry, :func:`robot_noise`), scaled by the standard
+    deviations of ``sensors`` for ``state_names``.
+    """
+    if not sensors.active:
+        return None
+    ny = len(state_names)
+    if noise_seeds is None:
+        unit = np.random.default_rng(seed).normal(size=(count,) + batch + (ny,))
+    else:
+        unit = robot_noise(noise_seeds, count, batch, ny)
+    return unit * sensors.sigma(state_names)
+
+
+class Measurement:
+    """What a digital controller reads at sample ``k``: the true state ``delay`` samples old, plus noise row ``k``.
+
+    Used by :class:`DigitalController` and by the ROS simulated robot, which
+    publishes what the controller would measure.
+
+    Parameters
+    ----------
+    delay : int
+        Samples of measurement delay (the first samples read the oldest state there is).
+    noise : ndarray, shape (K, ..., n_state), or None
+        From :func:`sensor_noise`.
+    """
+
+    def __init__(self, delay: int, noise: Array | None) -> None:
+        self.delay, self.noise = delay, noise
+        self.history: list[Array] = []  # true states at the last samples, for the delay
+
+    def __call__(self, k: int, y_true: Array) -> Array:
+        self.history.append(np.array(y_true, dtype=float))
+        if len(self.history) > self.delay + 1:
+            self.history.pop(0)
+        meas = self.history[max(0, len(self.history) - 1 - self.delay)]
+        return meas if self.noise is None else meas + self.noise[k]
+
+
 class DigitalController:
     """The controller side of a sampled-data loop, whatever the plant.
 
@@ -227,13 +273,9 @@ class DigitalController:
         self.c_dot = np.zeros_like(self.c)
         self.t_ctrl = t0 + np.arange(n_ctrl) * period
         self.seed = resolve_seed(sensors) if noise_seeds is None or not sensors.active else noise_seeds.tolist()
-        ny, nu = len(state_names), len(controller.input_names)
-        if not sensors.active:
-            self.noise = None
-        elif noise_seeds is None:
-            self.noise = np.random.default_rng(self.seed).normal(size=(n_ctrl,) + batch + (ny,)) * sensors.sigma(state_names)
-        else:
-            self.noise = robot_noise(noise_seeds, n_ctrl, batch, ny) * sensors.sigma(state_names)
+        nu = len(controller.input_names)
+        self.measure = Measurement(control.delay, sensor_noise(sensors, state_names, n_ctrl, batch, seed=self.seed,
+                                                               noise_seeds=noise_seeds))  # fmt: skip
         self.adaptation = getattr(controller, "adaptation", None)
         if self.adaptation is not None:
             self.adaptation.reset(batch, t0)
@@ -244,8 +286,7 @@ class DigitalController:
             self.u_prev[...] = u0
         elif model == "kinematic" and controller.state_names[:1] == ("v",):  # the speed the robot already has
             self.u_prev[..., 0] = self.c[..., 0]
-        self.history: list[Array] = []  # true states at control instants, for the delay
-        self.meas = np.empty((n_ctrl,) + batch + (ny,))
+        self.meas = np.empty((n_ctrl,) + batch + (len(state_names),))
         self.c_ctrl = np.empty((n_ctrl,) + self.c.shape)
         self.u = np.empty((n_ctrl,) + batch + (nu,))
         self.ratio = np.zeros((n_ctrl,) + batch)
@@ -272,12 +313,7 @@ class DigitalController:
     def sample(self, k: int, y_true: Array) -> Array:
         """The command applied from control sample ``k``, given the true state then."""
         ctrl, t = self.controller, self.t_ctrl[k]
-        self.history.append(np.array(y_true, dtype=float))
-        if len(self.history) > self.control.delay + 1:
-            self.history.pop(0)
-        meas = self.history[max(0, len(self.history) - 1 - self.control.delay)]
-        if self.noise is not None:
-            meas = meas + self.noise[k]
+        meas = self.measure(k, y_true)
         c = c_law = self.c
         if self.check_speed:
             v = ctrl.speed(meas, c)

@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 
 from .._errors import ScenarioError, SimulationError
-from .._grid import control_grid, sample_grid
-from .._sampled import ModelStepper, Stepper, resolve_seed
+from .._grid import TimeGrid
+from .._sampled import Measurement, ModelStepper, Stepper, resolve_seed, sensor_noise
 from . import messages as msg
 from ._node import NodeOptions, Wire, percentiles_ms, scenario_for, settle_garbage, stop_on_signals
 from .wire import Participant, matched
@@ -137,12 +137,12 @@ class SimNode:
         if sc.plant_kind not in ("model", "mujoco"):
             raise ScenarioError("plant", f"must be 'model' or 'mujoco' for the simulated robot; got {sc.plant_kind!r}.")
         self.plant = _Plant(sc)
-        _, self.sub = control_grid(self.period, sc.dt)
-        self.steps, _ = sample_grid(sc.duration, sc.dt, sc.dt)
-        self.n_ctrl = -(-self.steps // self.sub)
+        grid = TimeGrid(sc.duration, sc.dt, sc.dt, self.period)
+        self.sub, self.steps, self.n_ctrl = grid.sub, grid.steps, grid.control_samples
         self.seed = resolve_seed(sc.sensors)
-        self._rng = np.random.default_rng(self.seed) if sc.sensors.active else None
-        self._sigma = sc.sensors.sigma(sc.plant().state_names)
+        # the odometry is what the controller would measure; one sample more: the final odometry
+        noise = sensor_noise(sc.sensors, sc.plant().state_names, self.n_ctrl + 1, seed=self.seed)
+        self._measure = Measurement(sc.control.delay, noise)
         self.wire = Wire(sc.model, options)
         self.node = Participant(options.domain)
         self.odom = self.node.writer(options.topics.odom, msg.Odometry, field="--odom-topic")
@@ -152,12 +152,6 @@ class SimNode:
                                     field="--cmd-topic")  # fmt: skip
 
     # --- the robot --------------------------------------------------------------
-
-    def _measure(self, history: list[np.ndarray]) -> np.ndarray:
-        meas = history[max(0, len(history) - 1 - self.scenario.control.delay)]
-        if self._rng is not None:
-            meas = meas + self._rng.normal(size=meas.shape) * self._sigma
-        return meas
 
     def _covariance(self, a: str, b: str) -> list[float]:
         cov = [0.0] * 36
@@ -216,7 +210,7 @@ class SimNode:
         settle_garbage()
         sc, period_ns = self.scenario, round(self.period * 1e9)
         u, last_cmd = (0.0, 0.0), None
-        history, ts, ys, us, latency = [], [], [], [], []
+        ts, ys, us, latency = [], [], [], []
         missed = late = 0
         reason = "end of scenario"
         with stop_on_signals() as stop:
@@ -228,12 +222,10 @@ class SimNode:
                     reason = stop.signum  # type: ignore[attr-defined]
                     break
                 y = self.plant.state()
-                history.append(y)
-                del history[: -sc.control.delay - 1]
                 ts.append(k * self.period)
                 ys.append(y)
                 sent = time.perf_counter_ns()
-                meas = self._measure(history)
+                meas = self._measure(k, y)
                 self._publish(base_ns + k * period_ns, meas, u)
                 # the first odometry is a handshake: sent again until its command comes (a reader that has not
                 # matched this writer yet drops it), and the real-time clock starts then
@@ -270,8 +262,7 @@ class SimNode:
                 y = self.plant.state()
                 ts.append(sc.duration)
                 ys.append(y)
-                history.append(y)
-                final = self._measure(history)
+                final = self._measure(self.n_ctrl, y)
                 for _ in range(FINAL_COPIES):  # the last odometry ends the controller: a best-effort reader may lose one
                     self._publish(base_ns + round(sc.duration * 1e9), final, u)
                     time.sleep(0.02)
