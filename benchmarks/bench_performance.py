@@ -6,7 +6,8 @@ Run from the repository root (not part of the test suite)::
     python benchmarks/bench_performance.py [--repeats 5] [--quick]
 
 1. ``paper-kinematic`` and ``paper-dynamic`` (20 s, 1 kHz): varipole's RK4
-   (compiled) against scipy ``solve_ivp`` (DOP853, rtol 1e-9) and
+   (the default backend, which a fresh process picks: the C extension; numba
+   beside it) against scipy ``solve_ivp`` (DOP853, rtol 1e-9) and
    python-control ``input_output_response`` (plant and controller as
    interconnected nonlinear I/O systems, same solver settings) on the same
    closed loop, each with its error against the analytic solution of the
@@ -17,10 +18,16 @@ Run from the repository root (not part of the test suite)::
 2. Batch throughput: robot-steps per second for 1, 100, 10^4 and 10^5
    robots simulated together (kinematic loop, compiled, both cores).
 3. The cost of one control-law call from Python, per controller: the numpy
-   law on one robot, and the compiled law (``Controller.compiled_law``),
-   checked and unchecked; the mean over 10^4 calls, median of repeats.
-4. Whole-process time of ``varipole run paper-kinematic --no-plots`` and of
-   ``python -c "import varipole"``.
+   law on one robot, and the compiled law (``Controller.compiled_law``): the
+   default (the C extension), and numba's, checked and unchecked; the mean
+   over 10^4 calls, median of repeats.
+4. Whole-process times and peak memory of ``varipole run paper-kinematic``
+   and ``paper-dynamic``, without and with figures, with the default backend
+   (``auto``) on an empty cache (a new ``NUMBA_CACHE_DIR`` and a new
+   ``PYTHONPYCACHEPREFIX`` per run: what a first run after an install does)
+   and a warm one, beside ``--backend numba`` and ``--backend numpy``; and
+   ``python -c "import varipole"``. ``PYTHONDONTWRITEBYTECODE`` is removed
+   from the children's environment (a user's shell does not set it).
 """
 
 from __future__ import annotations
@@ -210,13 +217,20 @@ def section1(repeats: int) -> dict[str, dict[str, float]]:
     print("\n1. Paper scenarios, 20 s (median wall time; error = max |e - e_ode| in m; ratio = time / varipole)")
     print(f"{'scenario':<16} {'engine':<38} {'time s':>9} {'ratio':>8} {'error m':>10}")
     ratios: dict[str, dict[str, float]] = {}
+    default = {}
+    for name in ("paper-kinematic", "paper-dynamic"):  # the default first: in a process that has not loaded numba
+        sc = builtin(name)
+        sc.simulate()
+        default[name] = median_time(sc.simulate, repeats)
     for name in ("paper-kinematic", "paper-dynamic"):
         ratios[name] = {}
         sc = builtin(name)
+        med, res = default[name]
         sc.simulate(backend="numba")  # compile or load from cache, outside the timing
-        med, res = median_time(lambda: sc.simulate(backend="numba"), repeats)
+        numba_time, _ = median_time(lambda: sc.simulate(backend="numba"), repeats)
         err = np.abs(res.position_error - analytic_error(sc, res.t)).max()
-        print(f"{name:<16} {'varipole rk4 1 kHz (numba)':<38} {med:>9.4f} {1.0:>8.1f} {err:>10.1e}")
+        print(f"{name:<16} {'varipole rk4 1 kHz (' + res.info['backend'] + ', the default)':<38} {med:>9.4f} {1.0:>8.1f} {err:>10.1e}")
+        print(f"{name:<16} {'varipole rk4 1 kHz (numba)':<38} {numba_time:>9.4f} {numba_time / med:>8.1f}")
         for label, fn in (("scipy solve_ivp DOP853 rtol 1e-9", scipy_run), ("python-control i/o DOP853 rtol 1e-9", control_run)):
             try:
                 reps = max(1, repeats // 2) if "control" in label else repeats
@@ -279,50 +293,88 @@ def per_call(fn, calls: int = 10_000, repeats: int = 7) -> float:
 
 def section3() -> dict[str, float]:
     print("\n3. One control-law call from Python, one robot, reference row precomputed (µs per call)")
-    print(f"{'controller':<34} {'numpy law':>10} {'compiled':>10} {'unchecked':>10}")
+    print(f"{'controller':<34} {'numpy law':>10} {'default':>10} {'numba':>10} {'unchecked':>10}")
     best: dict[str, float] = {}
     for label, ctrl, y0, c0, ny in _controllers():
         ref = ctrl.reference(1.0)
-        checked, unchecked = ctrl.compiled_law(ny), ctrl.compiled_law(ny, checked=False)
-        row = [per_call(lambda: ctrl.law(ref, y0, c0), calls=1000),
+        c0 = np.ascontiguousarray(c0, dtype=float)
+        default = ctrl.compiled_law(ny)  # the C extension's where built
+        checked, unchecked = ctrl.compiled_law(ny, backend="numba"), ctrl.compiled_law(ny, checked=False, backend="numba")
+        row = [per_call(lambda: ctrl.law(ref, y0, c0), calls=1000), per_call(lambda: default(ref, y0, c0)),
                per_call(lambda: checked(ref, y0, c0)), per_call(lambda: unchecked(ref, y0, c0))]  # fmt: skip
-        best[label] = row[2]
-        print(f"{label:<34} {row[0]:>10.2f} {row[1]:>10.3f} {row[2]:>10.3f}")
+        best[label] = row[1]
+        print(f"{label:<34} {row[0]:>10.2f} {row[1]:>10.3f} {row[2]:>10.3f} {row[3]:>10.3f}")
     return best
 
 
+def _whole_process(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """Wall time (s) and peak resident memory (MiB) of one child process."""
+    start = time.perf_counter()
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - start
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed: {proc.stderr.read().decode()}")
+    return wall, usage.ru_maxrss / 1024
+
+
 def section4(repeats: int) -> dict[str, float]:
-    print("\n4. Whole-process times (median)")
+    print("\n4. Whole-process times (median of repeats) and peak memory; 'empty' = a new numba and bytecode cache per run")
     exe = [sys.executable]
+    base = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     times = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for label, cmd in (
-            ("python -c 'import varipole'", exe + ["-c", "import varipole"]),
-            ("varipole run paper-kinematic --no-plots", exe + ["-m", "varipole", "run", "paper-kinematic",
-                                                                "--no-plots", "--out", os.path.join(tmp, "o")]),
-        ):  # fmt: skip
-            times[label], _ = median_time(lambda: subprocess.run(cmd, check=True, capture_output=True), repeats)
-            print(f"{label:<42} {times[label]:>8.3f} s")
+        warm = {**base, "NUMBA_CACHE_DIR": os.path.join(tmp, "numba"), "PYTHONPYCACHEPREFIX": os.path.join(tmp, "pyc")}
+
+        def cases():
+            yield "python -c 'import varipole'", exe + ["-c", "import varipole"], "", repeats
+            for name in ("paper-kinematic", "paper-dynamic"):
+                for plots, flag in (("--no-plots", ["--no-plots"]), ("figures", [])):
+                    run = exe + ["-m", "varipole", "run", name, *flag, "--overwrite", "--out", os.path.join(tmp, "o")]
+                    yield f"run {name} {plots}", run, "", repeats
+                yield f"run {name} --no-plots numba", run[:-4] + ["--no-plots", "--backend", "numba"] + run[-3:], "", repeats
+                yield f"run {name} --no-plots numpy", run[:-4] + ["--no-plots", "--backend", "numpy"] + run[-3:], "", 1
+
+        for label, cmd, _, reps in cases():
+            for cache in ("empty", "warm"):
+                if cache == "empty" and label.endswith("numpy"):
+                    continue
+                results = []
+                for k in range(reps if cache == "warm" or not label.endswith("numba") else 1):
+                    env = warm if cache == "warm" else {**base, "NUMBA_CACHE_DIR": os.path.join(tmp, f"n{k}{label}"),
+                                                        "PYTHONPYCACHEPREFIX": os.path.join(tmp, f"p{k}{label}")}  # fmt: skip
+                    if cache == "warm" and k == 0:
+                        _whole_process(cmd, env)  # fill the caches
+                    results.append(_whole_process(cmd, env))
+                wall = statistics.median(r[0] for r in results)
+                mem = max(r[1] for r in results)
+                times[f"{label} ({cache})"] = wall
+                print(f"{label + ' (' + cache + ')':<52} {wall:>8.3f} s {mem:>8.0f} MiB   (n={len(results)})")
     return times
 
 
 def targets(one, batch, call, process) -> None:
-    """The issue's targets beside this run's figures."""
+    """The issues' targets beside this run's figures (issue 12's where it raised them)."""
     print("\nTargets (this run)")
-    rows = [
-        (f"vs scipy DOP853, {n}", ">= 10x", r.get("scipy", math.nan), 10.0) for n, r in one.items()
-    ] + [
-        (f"vs python-control, {n}", ">= 100x", r.get("python-control", math.nan), 100.0) for n, r in one.items()
-    ]  # fmt: skip
-    for label, goal, value, bound in rows:
-        print(f"{label:<42} {goal:>9} {value:>10.1f}x  {'met' if value >= bound else 'NOT met'}")
+    goals = {"paper-kinematic": {"scipy": 20.0, "python-control": 300.0},
+             "paper-dynamic": {"scipy": 40.0, "python-control": 300.0}}  # fmt: skip
+    for n, r in one.items():
+        for peer, bound in goals[n].items():
+            value = r.get(peer, math.nan)
+            label = f"vs {peer}, {n}"
+            print(f"{label:<52} {'>= ' + format(bound, 'g') + 'x':>9} {value:>10.1f}x  {'met' if value >= bound else 'NOT met'}")
     if 10_000 in batch:
         r = batch[10_000]
-        print(f"{'batch 10^4 robots, robot-steps/s':<42} {'>= 2e7':>9} {r:>11.3e}  {'met' if r >= 2e7 else 'NOT met'}")
+        print(f"{'batch 10^4 robots, robot-steps/s':<52} {'>= 3e7':>9} {r:>11.3e}  {'met' if r >= 3e7 else 'NOT met'}")
     worst = max(call.values())
-    print(f"{'slowest compiled law call (unchecked), µs':<42} {'< 1':>9} {worst:>11.3f}  {'met' if worst < 1 else 'NOT met'}")
-    imp = process["python -c 'import varipole'"]
-    print(f"{'import varipole, s':<42} {'< 0.25':>9} {imp:>11.3f}  {'met' if imp < 0.25 else 'NOT met'}")
+    print(f"{'slowest compiled law call (default), µs':<52} {'< 0.5':>9} {worst:>11.3f}  {'met' if worst < 0.5 else 'NOT met'}")
+    for key, bound in process.items():
+        if key.startswith("run") and "numba" not in key and "numpy" not in key:
+            goal = 1.5 if "figures" in key else 0.5
+            print(f"{key + ', s':<52} {'<= ' + format(goal, 'g'):>9} {bound:>11.3f}  {'met' if bound <= goal else 'NOT met'}")
+    imp = process["python -c 'import varipole' (warm)"]
+    print(f"{'import varipole, s':<52} {'< 0.25':>9} {imp:>11.3f}  {'met' if imp < 0.25 else 'NOT met'}")
 
 
 def main() -> None:

@@ -187,7 +187,10 @@ def test_summary_records_versions_and_run(written):
     assert data["versions"]["numpy"] == np.__version__
     assert data["versions"]["python"] == platform.python_version()
     assert data["run"]["method"] == "rk4" and data["run"]["backend_requested"] == "auto"
-    assert data["run"]["backend"] == r.info["backend"] == ("numba" if importlib.util.find_spec("numba") else "numpy")
+    from varipole import _cbackend
+
+    ran = "c" if _cbackend.load() is not None else ("numba" if importlib.util.find_spec("numba") else "numpy")
+    assert data["run"]["backend"] == r.info["backend"] == ran
     assert data["run"]["samples"] == r.t.size == int(round(DURATION / 0.01)) + 1
     assert data["run"]["n_rhs"] == r.n_rhs
 

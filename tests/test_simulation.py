@@ -36,7 +36,7 @@ METRIC_TOL = 1e-15
 TIME_TOL = 1e-9
 
 MODELS = ["kinematic", "dynamic"]
-BACKENDS = ["numba", "numpy"]
+BACKENDS = ["c", "numba", "numpy"]
 SHORT = 1.0  # s: runs where only shapes or equality matter
 
 
@@ -155,7 +155,7 @@ def test_numba_stages_turning_beyond_the_small_angle_agree_with_numpy(tmp_path, 
     dt = 0.2
     assert 0.5 * dt * 10.0 > 5 * SMALL_ANGLE
     runs = [simulate(KinematicPlant(), FastSpin(), [0.0, 0.0, 0.3], [0.0], duration=4.0, dt=dt, sample_dt=dt,
-                     backend=backend) for backend in BACKENDS]  # fmt: skip
+                     backend=backend) for backend in ("numba", "numpy")]  # fmt: skip
     np.testing.assert_allclose(runs[0].y, runs[1].y, rtol=0, atol=BACKEND_TOL)
 
 
@@ -594,7 +594,8 @@ def test_numba_loop_cache_follows_edits_of_the_kernels(tmp_path):
 
 
 @pytest.mark.parametrize(("asked", "sampled", "ran"), [
-    ("auto", False, "numba"), ("numba", False, "numba"), ("numpy", False, "numpy"), ("auto", True, "numpy"),
+    ("auto", False, "c"), ("c", False, "c"), ("numba", False, "numba"), ("numpy", False, "numpy"),
+    ("auto", True, "numpy"),
 ])  # fmt: skip
 def test_result_info_records_the_engine_that_ran_not_the_one_asked(asked, sampled, ran):
     pytest.importorskip("numba")

@@ -467,15 +467,22 @@ def test_solve_small_does_not_modify_inputs():
 
 
 # ------------------------------------------------------ compiled synthesis
-@pytest.fixture
-def jit(monkeypatch):
-    """varipole._jit loaded (so numba), and a spy on the compiled loops it hands out."""
-    pytest.importorskip("numba")
-    from varipole import _jit
+@pytest.fixture(params=["c", "numba"])
+def jit(request, monkeypatch):
+    """A compiled synthesis (the C extension's, or numba's with C switched off), and a spy on the loops handed out."""
+    from varipole import _backends, _cbackend
 
-    runner = _jit.synthesis_runner
+    if request.param == "c":
+        if _cbackend.load() is None:
+            pytest.skip("the C extension was not built")
+    else:
+        pytest.importorskip("numba")
+        from varipole import _jit  # noqa: F401 (registers numba)
+
+        monkeypatch.setattr(_backends, "_OFF", _backends._OFF | {"c"})
+    runner = spectral._runner
     orders: list[int] = []
-    monkeypatch.setattr(_jit, "synthesis_runner", lambda n: orders.append(n) or runner(n))
+    monkeypatch.setattr(spectral, "_runner", lambda n: orders.append(n) or runner(n))
     return orders
 
 
@@ -577,10 +584,10 @@ def test_compiled_synthesis_waits_for_the_threshold(monkeypatch, jit):
     assert jit == [2]
 
 
-def test_compiled_synthesis_only_once_the_simulator_loaded_numba(jit):
+def test_compiled_synthesis_only_with_a_compiled_backend(jit):
     from varipole import _backends
 
-    with _backends.disabled("numba"):  # as before the simulator imported varipole._jit
+    with _backends.disabled("numba"), _backends.disabled("c"):  # no extension built, numba not loaded yet
         gains(paper_poles(3), np.linspace(0.0, 20.0, 40001))
     assert jit == []
     gains(paper_poles(3), np.linspace(0.0, 20.0, 40001))

@@ -19,12 +19,14 @@ import functools
 import hashlib
 import math
 import sys
+import time
 import types
 import warnings
 from pathlib import Path
 from typing import Callable
 
 import numba
+import numba.core.event
 import numpy as np
 from numba.cpython.unsafe.tuple import tuple_setitem  # builds the stage tuples without heap memory
 
@@ -32,7 +34,7 @@ from . import _backends, _synthesis
 from ._errors import ScenarioError, VaripoleWarning
 from ._kernels import HEADING, heading
 
-__all__ = ["jitted", "rk4_runner", "one_robot_law", "synthesis_runner"]
+__all__ = ["jitted", "rk4_runner", "one_robot_law", "synthesis_runner", "compile_notices"]
 
 _NAMESPACES: dict[str, dict[str, object]] = {}
 
@@ -47,6 +49,48 @@ NO_CACHE_WARNING = (
 
 #: Options of every compiled function; part of the cache tag.
 _OPTIONS = {"cache": True, "error_model": "numpy"}
+
+
+#: Expected length of one of varipole's numba compilations on a 2-core machine, s (measured: 8 to 15).
+COMPILE_SECONDS = 15
+
+_NOTICES = {"on": sys.stderr.isatty(), "depth": 0, "start": 0.0}
+
+
+def compile_notices(on: bool) -> None:
+    """Say on stderr when numba compiles (not when it loads from its cache): on by default on a terminal."""
+    _NOTICES["on"] = bool(on)
+
+
+#: What the compiled functions are, by the start of their qualified names (see :func:`_loop` and others).
+_WHAT = {"rk4__": "the simulator's RK4 loop", "synthesis__": "the PD-spectral synthesis",
+         "one__": "the law of one robot", "tape_vm__": "the expression evaluator"}  # fmt: skip
+
+
+class _CompileNotice(numba.core.event.Listener):
+    """One line on stderr when a compilation starts that is not nested in another, and one when it ends.
+
+    numba fires ``numba:compile`` only for real compilations: a function
+    loaded from the disk cache says nothing.
+    """
+
+    def on_start(self, event: object) -> None:
+        _NOTICES["depth"] += 1
+        if _NOTICES["depth"] == 1 and _NOTICES["on"]:
+            _NOTICES["start"] = time.perf_counter()
+            fn = getattr(event.data.get("dispatcher"), "py_func", None)  # type: ignore[attr-defined]
+            name = getattr(fn, "__qualname__", "")
+            what = next((v for k, v in _WHAT.items() if name.startswith(k)), f"{getattr(fn, '__name__', 'code')}")
+            print(f"varipole: compiling {what} with numba, once (about {COMPILE_SECONDS} s; later runs load it "
+                  "from the disk cache)...", file=sys.stderr, flush=True)  # fmt: skip
+
+    def on_end(self, event: object) -> None:
+        _NOTICES["depth"] -= 1
+        if _NOTICES["depth"] == 0 and _NOTICES["on"]:
+            print(f"varipole: compiled in {time.perf_counter() - _NOTICES['start']:.1f} s", file=sys.stderr, flush=True)
+
+
+numba.core.event.register("numba:compile", _CompileNotice())
 
 
 def _tag(*modules: types.ModuleType, extra: str = "") -> str:

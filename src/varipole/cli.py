@@ -344,8 +344,9 @@ def _parser() -> argparse.ArgumentParser:
                      help='render a MuJoCo run (plant = "mujoco") offscreen into figures/run.gif')  # fmt: skip
     run.add_argument("--method", choices=("rk4", "dop853"), default="rk4",
                      help="fixed-step RK4 at the scenario's dt (default) or adaptive DOP853")  # fmt: skip
-    run.add_argument("--backend", choices=("auto", "numba", "numpy"), default="auto",
-                     help="RK4 engine: compiled (numba, if installed) or pure numpy (default auto)")  # fmt: skip
+    run.add_argument("--backend", choices=("auto", "c", "numba", "numpy"), default="auto",
+                     help="RK4 engine: the C extension built at install, numba's compiled loop, or numpy; "
+                          "auto (default) picks the fastest for the run, loading included")  # fmt: skip
     run.add_argument("--max-memory", metavar="SIZE",
                      help="refuse a run estimated to need more memory, e.g. 2GiB or 500MB "
                           "(default: the memory available now)")  # fmt: skip

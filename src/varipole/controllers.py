@@ -95,9 +95,9 @@ class Controller(ABC):
         """
 
     def compiled_law(
-        self, n_plant_state: int | None = None, *, checked: bool = True
+        self, n_plant_state: int | None = None, *, checked: bool = True, backend: str = "auto"
     ) -> Callable[..., tuple[float, ...]]:
-        """The law of one robot compiled by numba, for a control loop written in Python.
+        """The law of one robot, compiled, for a control loop written in Python.
 
         Parameters
         ----------
@@ -106,10 +106,14 @@ class Controller(ABC):
             dynamic model); default :attr:`plant_state_size`, which every
             built-in law declares.
         checked : bool
-            Call through numba's dispatcher, which refuses anything but 1-D
-            contiguous float64 arrays (``TypeError``). ``False`` enters the
-            compiled code directly, about 0.3 µs faster per call, and leaves
-            those types to the caller (other dtypes are misread).
+            numba only: call through numba's dispatcher, which refuses
+            anything but 1-D contiguous float64 arrays (``TypeError``).
+            ``False`` enters the compiled code directly, about 0.3 µs faster
+            per call, and leaves those types to the caller (other dtypes are
+            misread). The C law always checks them, and is faster still.
+        backend : {"auto", "c", "numba"}
+            The C extension built at install (``"auto"`` where it holds this
+            law) or numba.
 
         Returns
         -------
@@ -117,25 +121,35 @@ class Controller(ABC):
             ``f(ref_row, y, c)`` with ``ref_row`` a row of :meth:`reference`
             (shape ``(n_ref,)``), ``y`` shape ``(n_plant_state,)``, ``c`` shape
             ``(n_state,)``; returns ``u`` followed by ``c'`` as one tuple of
-            floats. Other sizes raise :class:`~varipole.ScenarioError`.
+            floats. Other sizes raise ``ValueError``.
 
         Raises
         ------
         ScenarioError
-            The controller has no kernel, or numba is not installed.
+            The controller has no kernel, the backend is unknown or not
+            available for it, or numba is not installed.
         """
+        from . import _cbackend
+
         if self.kernel is None:
             raise ScenarioError("controller", f"{type(self).__name__} has no kernel to compile (it is written with arrays).")
-        try:
-            from . import _jit
-        except ImportError:
-            raise MissingDependency("a compiled law", "numba", "fast") from None
+        if backend not in ("auto", "c", "numba"):
+            raise ScenarioError("backend", f"must be one of ['auto', 'c', 'numba']; got {backend!r}.")
         if n_plant_state is None:
             if self.plant_state_size is None:
                 raise ScenarioError("n_plant_state", f"{type(self).__name__} declares no plant_state_size: give it.")
             n_plant_state = self.plant_state_size
         ny = whole(n_plant_state, "n_plant_state", minimum=1)
         sizes = (int(np.shape(self.reference(0.0))[-1]), ny, self.n_state)
+        ext = _cbackend.load()
+        if backend != "numba" and ext is not None and f"{self.kernel.__module__}.{self.kernel.__name__}" in ext.LAWS:
+            return _cbackend.one_robot_law(self.kernel, self.kernel_params, sizes)
+        if backend == "c":
+            raise ScenarioError("backend", f"'c': the C extension does not hold {self.kernel.__name__} (or was not built).")
+        try:
+            from . import _jit
+        except ImportError:
+            raise MissingDependency("a compiled law", "numba", "fast") from None
         return _jit.one_robot_law(self.kernel, self.kernel_params, sizes, checked=checked)
 
     def initial_state(self, y0: ArrayLike, t0: float = 0.0) -> Array:

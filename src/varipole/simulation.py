@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib.util
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
@@ -27,6 +28,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import _cbackend
 from ._diagnosis import nonfinite_cause
 from ._errors import MissingDependency, ScenarioError, SimulationError
 from ._failures import isolating, robot_seeds, stop_failed
@@ -217,13 +219,28 @@ def _overlapped(integrate: Callable[[], tuple], prepare: Callable[[], Array]) ->
 
 
 def _select_backend(plant, controller, s0, steps, backend, isolate=False):
-    """``(name, runner)``: the engine that will integrate, ``"numba"`` or ``"numpy"``, and its loop.
+    """``(name, runner)``: the engine that will integrate, ``"c"``, ``"numba"`` or ``"numpy"``, and its loop.
 
-    With ``isolate`` the numpy loops integrate on past a non-finite robot (the compiled loop always does).
+    ``"auto"`` picks by the whole job's time, loading included: the C
+    extension (about 1 ms to load) for a built-in pair, unless the batch is
+    big enough (:data:`NUMBA_FROM` robot-steps) for numba's parallel loop to
+    repay its load (most of a second, and a one-time compile); numba where
+    the extension is missing; else numpy. With ``isolate`` the numpy loops
+    integrate on past a non-finite robot (the compiled loops always do).
     """
-    has_kernels = plant.kernel is not None and controller.kernel is not None
     if backend not in BACKENDS:
         raise ScenarioError("backend", f"must be one of {sorted(BACKENDS)}; got {backend!r}.")
+    has_kernels = plant.kernel is not None and controller.kernel is not None
+    if backend != "numpy" and not has_kernels:
+        if backend != "auto":
+            raise ScenarioError("backend", f"{backend!r} needs a plant and controller with kernels (the built-ins).")
+    elif backend in ("auto", "c") and _cbackend.covers(plant, controller):
+        work = steps * int(np.prod(s0.shape[:-1], dtype=int))
+        if backend == "c" or work < NUMBA_FROM or importlib.util.find_spec("numba") is None:
+            return "c", _cbackend.rk4_runner(plant, controller, s0.shape)
+    elif backend == "c":
+        why = "was not built (no C compiler at install)" if _cbackend.load() is None else "does not hold this pair"
+        raise ScenarioError("backend", f"'c': the C extension varipole._ckernels {why}; use 'numba' or 'numpy'.")
     if backend in ("auto", "numba") and has_kernels:
         try:
             from . import _jit
@@ -232,15 +249,16 @@ def _select_backend(plant, controller, s0, steps, backend, isolate=False):
                 raise MissingDependency("backend 'numba'", "numba", "fast") from None
         else:
             return "numba", _jit.rk4_runner(plant, controller, s0.shape)
-    elif backend == "numba":
-        raise ScenarioError("backend", "'numba' needs a plant and controller with kernels (the built-ins).")
     if has_kernels:
         return "numpy", _kernel_runner(plant, controller, s0.ndim == 1, isolate)
     return "numpy", _array_runner(plant, controller, isolate)
 
 
 #: Values of :func:`simulate`'s ``backend``.
-BACKENDS = ("auto", "numba", "numpy")
+BACKENDS = ("auto", "c", "numba", "numpy")
+
+#: Robot-steps from which ``backend="auto"`` prefers numba's parallel loop to the C extension's serial one.
+NUMBA_FROM = 20_000_000
 
 
 def _kernel_runner(plant, controller, scalar, isolate=False):
@@ -369,8 +387,13 @@ def simulate(
         Start time.
     method : {"rk4", "dop853"}
         ``dop853`` only for continuous control.
-    backend : {"auto", "numba", "numpy"}
-        Engine of the continuous ``rk4`` loop (see :data:`BACKENDS`).
+    backend : {"auto", "c", "numba", "numpy"}
+        Engine of the continuous ``rk4`` loop (see :data:`BACKENDS`): the C
+        extension built at install, numba's compiled loop, or numpy. ``"auto"``
+        picks the fastest for the whole job, loading and compiling included:
+        C for a built-in pair, numba for batches of more than
+        :data:`NUMBA_FROM` robot-steps, numpy for other plants and laws.
+        ``result.info["backend"]`` says which ran.
     control : ControlSettings, optional
         Control rate, measurement delay and low-speed policy.
     sensors : SensorNoise, optional

@@ -25,12 +25,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import _backends
+from . import _backends, _cbackend
 from . import _synthesis as _s
 from ._errors import ScenarioError, SingularityError
 from ._numbers import real
@@ -109,9 +109,10 @@ def gains_from_spectrum(
 ) -> NDArray[np.float64]:
     """Solve for the real gains ``α_1 … α_n`` of a PD-spectrum.
 
-    Runs the compiled loop of :mod:`varipole._synthesis` from
-    :data:`COMPILED_FROM` time points on when :mod:`varipole._jit` is loaded,
-    the vectorised numpy path otherwise; both give the same bits.
+    Runs :mod:`varipole._synthesis` compiled: in the C extension (built at
+    install, orders up to :data:`C_MAX_ORDER`), else by numba from
+    :data:`COMPILED_FROM` time points on when :mod:`varipole._jit` is loaded;
+    otherwise the vectorised numpy path. All give the same bits.
 
     Parameters
     ----------
@@ -148,17 +149,36 @@ def gains_from_spectrum(
 
 
 def _compiles(count: int) -> bool:
-    """Whether a batch of ``count`` points runs compiled: big enough, and numba already loaded."""
-    return count >= COMPILED_FROM and _backends.get("numba") is not None
+    """Whether a batch of ``count`` points runs compiled: the C extension, or numba if already loaded."""
+    return count >= COMPILED_FROM and (_cbackend.load() is not None or _backends.get("numba") is not None)
+
+
+def _runner(n: int) -> Callable[..., None] | None:
+    """The compiled synthesis loop of order ``n``: the C extension's, else numba's if loaded; else None.
+
+    Both take ``(rho, alpha_r, alpha_i, flags)``, see :func:`varipole._jit.synthesis_runner`.
+    """
+    ext = _cbackend.load()
+    if ext is not None and n <= C_MAX_ORDER:
+        return ext.synthesis
+    jit = _backends.get("numba")
+    return None if jit is None else jit.synthesis_runner(n)
 
 
 def _compiled(rho: NDArray[np.complex128]) -> tuple[NDArray, NDArray, NDArray]:
-    """:func:`_vectorised`'s results from the compiled loop of :func:`varipole._jit.synthesis_runner`."""
+    """:func:`_vectorised`'s results from the compiled loop of :func:`_runner`."""
     count, n = rho.shape[:2]
+    run = _runner(n)
+    if run is None:
+        return _vectorised(rho)
     alpha_r, alpha_i = np.empty((count, n)), np.empty((count, n))
     flags = np.empty(count, dtype=np.uint8)
-    _backends.get("numba").synthesis_runner(n)(np.ascontiguousarray(rho), alpha_r, alpha_i, flags)
+    run(np.ascontiguousarray(rho), alpha_r, alpha_i, flags)
     return alpha_r, alpha_i, flags
+
+
+#: Largest order the C extension's synthesis takes (its ``MAX_ORDER``).
+C_MAX_ORDER = 16
 
 
 def _vectorised(rho: NDArray[np.complex128]) -> tuple[NDArray, NDArray, NDArray]:

@@ -1,0 +1,102 @@
+"""The C backend: the built-in plants and laws compiled ahead of time (``varipole._ckernels``).
+
+The extension is built when varipole is installed (it needs a C compiler; see
+``setup.py``) from the kernels translated by :mod:`varipole._cgen`. It loads
+in about a millisecond, where numba takes most of a second, so a single run
+of a built-in pair is compiled from its first run on. :func:`rk4_runner`
+has the contract of ``simulation._kernel_runner`` and of
+:func:`varipole._jit.rk4_runner`; :func:`one_robot_law` that of
+:func:`varipole._jit.one_robot_law`.
+
+``load()`` answers None when the extension was not built (no compiler at
+install) or the kernel pair is not in it; callers then fall back to numba or
+numpy.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from . import _backends
+from ._errors import ScenarioError
+
+__all__ = ["load", "covers", "rk4_runner", "one_robot_law"]
+
+_MODULE: list[ModuleType | None] = []
+
+
+def load() -> ModuleType | None:
+    """The extension module, or None if it was not built or is switched off (``_backends.disabled("c")``)."""
+    if not _MODULE:
+        try:
+            from . import _ckernels
+        except ImportError:
+            _ckernels = None  # type: ignore[assignment]
+        else:
+            _backends.register("c", _ckernels)
+        _MODULE.append(_ckernels)
+    return None if _MODULE[0] is None else _backends.get("c")
+
+
+def _key(fn: Callable) -> str:
+    return f"{fn.__module__}.{fn.__name__}"
+
+
+def covers(plant: Any, controller: Any) -> bool:
+    """Whether the extension holds both kernels of this pair, and they fit each other."""
+    ext = load()
+    if ext is None or plant.kernel is None or controller.kernel is None:
+        return False
+    law, rhs = ext.LAWS.get(_key(controller.kernel)), ext.PLANTS.get(_key(plant.kernel))
+    if law is None or rhs is None:
+        return False
+    _, _, _, law_y, law_c, law_u, law_cd = law
+    _, _, rhs_y, rhs_u, ny = rhs
+    return ny == plant.n_state and law_y <= ny and rhs_y <= ny and rhs_u <= law_u and law_c <= law_cd
+
+
+def rk4_runner(plant: Any, controller: Any, shape: tuple[int, ...]) -> Callable:
+    """``run(ref, s0, h, n, stride, out) -> (s, bad)``: RK4 of the pair in C, releasing the GIL.
+
+    ``s0`` has shape ``(..., ns)`` (``shape``); ``out`` the rows ``(n // stride, ..., ns)``;
+    ``bad`` is the first step after which a sampled state was not finite, or -1.
+    """
+    ext = load()
+    law, rhs = ext.LAWS[_key(controller.kernel)], ext.PLANTS[_key(plant.kernel)]
+    if shape[-1] != plant.n_state + law[6]:
+        raise ScenarioError("c0", f"{controller.kernel.__name__} has {law[6]} internal states; the state given has "
+                                  f"{shape[-1] - plant.n_state}")  # fmt: skip
+    pc = np.ascontiguousarray(controller.kernel_params, dtype=float)
+    pp = np.ascontiguousarray(plant.kernel_params, dtype=float)
+
+    def run(ref, s0, h, n, stride, out):
+        s = np.array(s0, dtype=float, order="C")
+        ref = np.ascontiguousarray(ref, dtype=float)
+        rows = out if out.flags.c_contiguous else np.empty(out.shape)
+        bad = ext.rk4(law[0], rhs[0], pc, pp, ref, s, float(h), int(n), int(stride), rows, int(ref.shape[-1]))
+        if rows is not out:
+            out[...] = rows
+        return s, bad
+
+    run.releases_gil = True  # type: ignore[attr-defined]
+    return run
+
+
+def one_robot_law(law: Callable, params: np.ndarray, sizes: tuple[int, int, int]) -> Callable:
+    """``f(r, y, c) -> u + c'`` for one robot in C, with the contract of :func:`varipole._jit.one_robot_law`.
+
+    ``r``, ``y`` and ``c`` must be 1-D contiguous float64 arrays (others raise
+    ``TypeError``) of exactly the ``sizes`` (others raise ``ValueError``).
+    """
+    ext = load()
+    index, _, n_r, n_y, n_c, _, n_cd = ext.LAWS[_key(law)]
+    n_ref, ny, nc = sizes
+    if n_ref < n_r or ny < max(n_y, 3) or nc != n_cd:
+        raise ScenarioError("", f"the compiled {law.__name__} takes a reference row, a plant state and an internal "
+                                f"state of sizes {n_r}, {max(n_y, 3)} and {n_cd}")  # fmt: skip
+    return functools.partial(ext.law, index, n_ref, ny, nc, np.ascontiguousarray(params, dtype=float))

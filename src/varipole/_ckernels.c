@@ -1,0 +1,336 @@
+/* The C backend: the RK4 loop and the one-robot law over the kernels of _ckernels_gen.h.
+ *
+ * The models and laws are not written here: _ckernels_gen.h is generated from
+ * the Python kernels (varipole/_kernels.py and the baselines') by
+ * varipole/_cgen.py. This file holds what numba's loop holds in varipole/_jit.py:
+ * the classical RK4 step, in the order of varipole/_rk4.py's rk4_step, over a
+ * batch of robots, and the entry points Python calls with numpy arrays (read
+ * through numpy's C API: the buffer protocol costs about 0.3 us per array).
+ *
+ * Built with -ffp-contract=off: no fused multiply-add, so the results do not
+ * depend on the processor (AVX-512 or not).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
+#include <math.h>
+
+typedef void (*law_fn)(const double *, const double *, const double *, const double *, double, double,
+                       double *, double *);
+typedef void (*plant_fn)(const double *, const double *, const double *, double, double, double *);
+
+/* A law, with how many entries it reads of p, r, y, c and writes of u and c'. */
+typedef struct {
+    const char *name;
+    law_fn f;
+    int n_p, n_r, n_y, n_c, n_u, n_cd;
+} law_entry;
+
+/* A plant, with how many entries it reads of p, y, u and writes of y'. */
+typedef struct {
+    const char *name;
+    plant_fn f;
+    int n_p, n_y, n_u, n_dy;
+} plant_entry;
+
+/* An array as the translated synthesis sees it: data, shape and strides (in elements), up to 3 axes. */
+typedef struct {
+    double *p;
+    long sh[3];
+    long st[3];
+} arr;
+
+/* numpy's maximum and minimum: NaN in, NaN out (C's fmax would drop it). */
+static inline double np_maximum(double a, double b) { return (a >= b || a != a) ? a : b; }
+static inline double np_minimum(double a, double b) { return (a <= b || a != a) ? a : b; }
+
+#include "_ckernels_gen.h"
+
+/* Largest state (plant and law) one robot may have. */
+#define MAX_STATE 64
+#if MAX_STATE < MAX_U
+#error MAX_STATE must hold the largest command
+#endif
+
+/* s' of the closed loop at state x with reference row r: the law, then the plant (cos and sin once). */
+static inline void closed_loop(const law_entry *law, const plant_entry *plant, const double *pc, const double *pp,
+                               const double *r, const double *x, int ny, double *dx) {
+    double u[MAX_U];
+    const double cs0 = cos(x[HEADING]), cs1 = sin(x[HEADING]);
+    law->f(pc, r, x, x + ny, cs0, cs1, u, dx + ny);
+    plant->f(pp, x, u, cs0, cs1, dx);
+}
+
+/* n RK4 steps of every robot of s (batch x ns, updated in place); every stride-th state into
+ * out (n / stride x batch x ns). Returns the first step after which a sampled state was not
+ * finite, or -1. Robots that turn non-finite are integrated on (their NaN stays theirs). */
+static Py_ssize_t rk4_loop(const law_entry *law, const plant_entry *plant, const double *pc, const double *pp,
+                           const double *ref, Py_ssize_t n_ref, double *s, Py_ssize_t batch, int ns, double h,
+                           Py_ssize_t n, Py_ssize_t stride, double *out) {
+    const int ny = plant->n_dy;
+    const double h2 = 0.5 * h, h6 = h / 6.0;
+    Py_ssize_t bad = -1;
+    for (Py_ssize_t b = 0; b < batch; b++) {
+        double x[MAX_STATE], tmp[MAX_STATE], k1[MAX_STATE], k2[MAX_STATE], k3[MAX_STATE], k4[MAX_STATE];
+        for (int j = 0; j < ns; j++) x[j] = s[b * ns + j];
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const double *r0 = ref + 2 * i * n_ref, *rh = r0 + n_ref, *r1 = rh + n_ref;
+            closed_loop(law, plant, pc, pp, r0, x, ny, k1);
+            for (int j = 0; j < ns; j++) tmp[j] = x[j] + h2 * k1[j];
+            closed_loop(law, plant, pc, pp, rh, tmp, ny, k2);
+            for (int j = 0; j < ns; j++) tmp[j] = x[j] + h2 * k2[j];
+            closed_loop(law, plant, pc, pp, rh, tmp, ny, k3);
+            for (int j = 0; j < ns; j++) tmp[j] = x[j] + h * k3[j];
+            closed_loop(law, plant, pc, pp, r1, tmp, ny, k4);
+            for (int j = 0; j < ns; j++) x[j] = x[j] + h6 * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j]);
+            if ((i + 1) % stride == 0) {
+                double *row = out + (((i + 1) / stride - 1) * batch + b) * ns;
+                int finite = 1;
+                for (int j = 0; j < ns; j++) {
+                    row[j] = x[j];
+                    finite &= isfinite(x[j]) != 0;
+                }
+                if (!finite && (bad < 0 || i + 1 < bad)) bad = i + 1;
+            }
+        }
+        for (int j = 0; j < ns; j++) s[b * ns + j] = x[j];
+    }
+    return bad;
+}
+
+/* The data of a 1-D or n-D C-contiguous float64 array (writable if asked), its size in *count; NULL and a
+ * TypeError naming the argument otherwise. The array stays owned by the caller. */
+static double *get_doubles(PyObject *obj, Py_ssize_t *count, int writable, const char *what) {
+    if (!PyArray_Check(obj)) {
+        PyErr_Format(PyExc_TypeError, "%s: must be a numpy array; got %s", what, Py_TYPE(obj)->tp_name);
+        return NULL;
+    }
+    PyArrayObject *a = (PyArrayObject *)obj;
+    if (PyArray_TYPE(a) != NPY_DOUBLE || !PyArray_IS_C_CONTIGUOUS(a) || (writable && !PyArray_ISWRITEABLE(a))) {
+        PyErr_Format(PyExc_TypeError, "%s: must be a C-contiguous%s float64 array", what, writable ? " writable" : "");
+        return NULL;
+    }
+    *count = PyArray_SIZE(a);
+    return (double *)PyArray_DATA(a);
+}
+
+static PyObject *bad_size(const char *what, Py_ssize_t need, Py_ssize_t got) {
+    PyErr_Format(PyExc_ValueError, "%s: needs %zd float64 values; got %zd", what, need, got);
+    return NULL;
+}
+
+static int entry_index(PyObject *obj, int count, const char *what) {
+    long i = PyLong_AsLong(obj);
+    if (i == -1 && PyErr_Occurred()) return -1;
+    if (i < 0 || i >= count) {
+        PyErr_Format(PyExc_ValueError, "%s: no entry %ld", what, i);
+        return -1;
+    }
+    return (int)i;
+}
+
+/* rk4(law, plant, pc, pp, ref, s, h, n, stride, out, n_ref) -> first bad step or -1 */
+static PyObject *py_rk4(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 11) {
+        PyErr_SetString(PyExc_TypeError, "rk4 takes 11 arguments");
+        return NULL;
+    }
+    int li = entry_index(args[0], N_LAWS, "law"), pi = li < 0 ? -1 : entry_index(args[1], N_PLANTS, "plant");
+    if (pi < 0) return NULL;
+    const law_entry *law = &LAWS[li];
+    const plant_entry *plant = &PLANTS[pi];
+    double h = PyFloat_AsDouble(args[6]);
+    Py_ssize_t n = PyLong_AsSsize_t(args[7]), stride = PyLong_AsSsize_t(args[8]), n_ref = PyLong_AsSsize_t(args[10]);
+    if (PyErr_Occurred()) return NULL;
+    if (n < 0 || stride < 1 || n % stride != 0 || n_ref < law->n_r) {
+        PyErr_SetString(PyExc_ValueError, "rk4: needs n >= 0, stride >= 1 dividing n, n_ref >= the law's reference");
+        return NULL;
+    }
+    Py_ssize_t n_pc, n_pp, n_rf, n_s, n_out;
+    const double *pc = get_doubles(args[2], &n_pc, 0, "pc"), *pp = pc ? get_doubles(args[3], &n_pp, 0, "pp") : NULL;
+    const double *ref = pp ? get_doubles(args[4], &n_rf, 0, "ref") : NULL;
+    double *s = ref ? get_doubles(args[5], &n_s, 1, "s") : NULL, *out = s ? get_doubles(args[9], &n_out, 1, "out") : NULL;
+    if (out == NULL) return NULL;
+    const int ny = plant->n_dy;
+    const int ns = ny + law->n_cd;
+    Py_ssize_t batch = ns > 0 ? n_s / ns : 0;
+    if (ns > MAX_STATE || ny < plant->n_y || ny < law->n_y || ny <= HEADING || law->n_c > law->n_cd ||
+        plant->n_u > law->n_u) {
+        PyErr_Format(PyExc_ValueError, "rk4: %s does not fit %s", law->name, plant->name);
+        return NULL;
+    }
+    if (n_s != batch * ns || batch == 0) {
+        PyErr_Format(PyExc_ValueError, "s: needs a positive multiple of %d float64 values; got %zd", ns, n_s);
+        return NULL;
+    }
+    if (n_pc < law->n_p) return bad_size("pc", law->n_p, n_pc);
+    if (n_pp < plant->n_p) return bad_size("pp", plant->n_p, n_pp);
+    if (n_rf < (2 * n + 1) * n_ref) return bad_size("ref", (2 * n + 1) * n_ref, n_rf);
+    if (n_out < (n / stride) * batch * ns) return bad_size("out", (n / stride) * batch * ns, n_out);
+    Py_ssize_t bad;
+    Py_BEGIN_ALLOW_THREADS
+    bad = rk4_loop(law, plant, pc, pp, ref, n_ref, s, batch, ns, h, n, stride, out);
+    Py_END_ALLOW_THREADS
+    return PyLong_FromSsize_t(bad);
+}
+
+/* law(law, n_r, n_y, n_c, p, r, y, c) -> (u..., c'...) as one tuple of floats (heading taken from y).
+ * r, y and c must have exactly n_r, n_y and n_c entries (the sizes the caller declared, checked
+ * against the law's own when the caller was built); p at least what the law reads. */
+static PyObject *py_law(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 8) {
+        PyErr_SetString(PyExc_TypeError, "law takes 8 arguments");
+        return NULL;
+    }
+    int li = entry_index(args[0], N_LAWS, "law");
+    if (li < 0) return NULL;
+    const law_entry *law = &LAWS[li];
+    Py_ssize_t n_r = PyLong_AsSsize_t(args[1]), n_y = PyLong_AsSsize_t(args[2]), n_c = PyLong_AsSsize_t(args[3]);
+    if (PyErr_Occurred()) return NULL;
+    if (n_r < law->n_r || n_y < law->n_y || n_y <= HEADING || n_c != law->n_cd) {
+        PyErr_Format(PyExc_ValueError, "law: %s cannot take sizes %zd, %zd and %zd", law->name, n_r, n_y, n_c);
+        return NULL;
+    }
+    Py_ssize_t np_, nr_, ny_, nc_;
+    const double *p = get_doubles(args[4], &np_, 0, "p"), *r = p ? get_doubles(args[5], &nr_, 0, "r") : NULL;
+    const double *y = r ? get_doubles(args[6], &ny_, 0, "y") : NULL, *c = y ? get_doubles(args[7], &nc_, 0, "c") : NULL;
+    if (c == NULL) return NULL;
+    if (np_ < law->n_p) return bad_size("p", law->n_p, np_);
+    if (nr_ != n_r || ny_ != n_y || nc_ != n_c) {
+        const char *name = strrchr(law->name, '.');
+        PyErr_Format(PyExc_ValueError,
+                     "the compiled %s takes a reference row, a plant state and an internal state of sizes %zd, %zd "
+                     "and %zd; got %zd, %zd and %zd", name ? name + 1 : law->name, n_r, n_y, n_c, nr_, ny_, nc_);
+        return NULL;
+    }
+    double u[MAX_U + MAX_STATE];
+    law->f(p, r, y, c, cos(y[HEADING]), sin(y[HEADING]), u, u + law->n_u);
+    PyObject *result = PyTuple_New(law->n_u + law->n_cd);
+    for (int j = 0; result != NULL && j < law->n_u + law->n_cd; j++) {
+        PyObject *v = PyFloat_FromDouble(u[j]);
+        if (v == NULL) {
+            Py_CLEAR(result);
+            break;
+        }
+        PyTuple_SET_ITEM(result, j, v);
+    }
+    return result;
+}
+
+/* Largest order of the compiled synthesis (larger ones stay on numpy). */
+#define MAX_ORDER 16
+
+/* The synthesis of `count` points of order n (see py_synthesis). */
+static inline __attribute__((always_inline)) void synthesis_points(const double *z, double *alpha_r, double *alpha_i,
+                                                                   unsigned char *flags, npy_intp count, const long n) {
+    double tr_[MAX_ORDER * (MAX_ORDER + 1) * (MAX_ORDER + 1)] = {0}, ti_[MAX_ORDER * (MAX_ORDER + 1) * (MAX_ORDER + 1)] = {0};
+    double xr_[MAX_ORDER], xi_[MAX_ORDER];
+    const long n1 = n + 1;
+    arr tr = {tr_, {n, n1, n1}, {n1 * n1, n1, 1}}, ti = {ti_, {n, n1, n1}, {n1 * n1, n1, 1}};
+    arr ar = {tr_, {n, n1, 0}, {n1 * n1, 1, 0}}, ai = {ti_, {n, n1, 0}, {n1 * n1, 1, 0}}; /* tr[:, 0] */
+    arr xr = {xr_, {n, 0, 0}, {1, 0, 0}}, xi = {xi_, {n, 0, 0}, {1, 0, 0}};
+    for (npy_intp p = 0; p < count; p++) {
+        for (long k = 0; k < n; k++) {
+            for (long i = 0; i < n; i++) {
+                const double *zk = z + 2 * ((p * n + k) * n + i);
+                tr_[k * n1 * n1 + i * n1 + 1] = zk[0];
+                ti_[k * n1 * n1 + i * n1 + 1] = zk[1];
+            }
+        }
+        int ok, bad;
+        synthesise_c(tr, ti, ar, ai, xr, xi, &ok, &bad);
+        for (long j = 0; j < n; j++) {
+            alpha_r[p * n + j] = -xr_[j];
+            alpha_i[p * n + j] = -xi_[j];
+        }
+        flags[p] = (unsigned char)((ok ? 0 : SYNTHESIS_SINGULAR) | (bad ? SYNTHESIS_COMPLEX : 0));
+    }
+}
+
+/* synthesis(rho, alpha_r, alpha_i, flags): the gains at every point, as varipole._jit's _synthesis_loop.
+ * rho (N, n, n) complex128 with rho[p, k, i] the i-th derivative of the k-th PD-eigenvalue; alpha_r and
+ * alpha_i (N, n) float64 receive -x (the gains); flags (N,) uint8 the SINGULAR (1) and COMPLEX (2) bits. */
+static PyObject *py_synthesis(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "synthesis takes 4 arguments");
+        return NULL;
+    }
+    for (int a = 0; a < 4; a++) {
+        if (!PyArray_Check(args[a]) || !PyArray_IS_C_CONTIGUOUS((PyArrayObject *)args[a])) {
+            PyErr_Format(PyExc_TypeError, "synthesis: argument %d must be a C-contiguous numpy array", a);
+            return NULL;
+        }
+    }
+    PyArrayObject *rho = (PyArrayObject *)args[0], *ar_ = (PyArrayObject *)args[1], *ai_ = (PyArrayObject *)args[2],
+                  *fl = (PyArrayObject *)args[3];
+    if (PyArray_TYPE(rho) != NPY_CDOUBLE || PyArray_NDIM(rho) != 3 || PyArray_TYPE(ar_) != NPY_DOUBLE ||
+        PyArray_TYPE(ai_) != NPY_DOUBLE || PyArray_TYPE(fl) != NPY_UINT8 || !PyArray_ISWRITEABLE(ar_) ||
+        !PyArray_ISWRITEABLE(ai_) || !PyArray_ISWRITEABLE(fl)) {
+        PyErr_SetString(PyExc_TypeError, "synthesis: needs rho complex128 (N, n, n), writable float64 alphas, uint8 flags");
+        return NULL;
+    }
+    const npy_intp count = PyArray_DIM(rho, 0), n = PyArray_DIM(rho, 1);
+    if (PyArray_DIM(rho, 2) != n || n < 1 || n > MAX_ORDER || PyArray_SIZE(ar_) != count * n ||
+        PyArray_SIZE(ai_) != count * n || PyArray_SIZE(fl) != count) {
+        PyErr_Format(PyExc_ValueError, "synthesis: needs rho (N, n, n) with 1 <= n <= %d, alphas (N, n), flags (N,)",
+                     MAX_ORDER);
+        return NULL;
+    }
+    const double *z = (const double *)PyArray_DATA(rho);
+    double *alpha_r = PyArray_DATA(ar_), *alpha_i = PyArray_DATA(ai_);
+    unsigned char *flags = PyArray_DATA(fl);
+    Py_BEGIN_ALLOW_THREADS
+    switch (n) { /* the order a constant: the compiler unrolls the synthesis's loops for the usual orders */
+    case 2: synthesis_points(z, alpha_r, alpha_i, flags, count, 2); break;
+    case 3: synthesis_points(z, alpha_r, alpha_i, flags, count, 3); break;
+    case 4: synthesis_points(z, alpha_r, alpha_i, flags, count, 4); break;
+    default: synthesis_points(z, alpha_r, alpha_i, flags, count, (long)n); break;
+    }
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"synthesis", (PyCFunction)(void (*)(void))py_synthesis, METH_FASTCALL,
+     "synthesis(rho, alpha_r, alpha_i, flags): the PD-spectral gains at every point"},
+    {"rk4", (PyCFunction)(void (*)(void))py_rk4, METH_FASTCALL,
+     "rk4(law, plant, pc, pp, ref, s, h, n, stride, out, n_ref) -> first non-finite step or -1"},
+    {"law", (PyCFunction)(void (*)(void))py_law, METH_FASTCALL, "law(law, n_r, n_y, n_c, p, r, y, c) -> u + c' as a tuple"},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_ckernels", "The generated C kernels and their RK4 loop.",
+                                    -1, methods};
+
+PyMODINIT_FUNC PyInit__ckernels(void) {
+    import_array();
+    PyObject *m = PyModule_Create(&module);
+    if (m == NULL) return NULL;
+    PyObject *laws = PyDict_New(), *plants = PyDict_New();
+    if (laws == NULL || plants == NULL) goto fail;
+    for (int i = 0; i < N_LAWS; i++) {
+        const law_entry *e = &LAWS[i];
+        PyObject *v = Py_BuildValue("(iiiiiii)", i, e->n_p, e->n_r, e->n_y, e->n_c, e->n_u, e->n_cd);
+        if (v == NULL || PyDict_SetItemString(laws, e->name, v) < 0) goto fail;
+        Py_DECREF(v);
+    }
+    for (int i = 0; i < N_PLANTS; i++) {
+        const plant_entry *e = &PLANTS[i];
+        PyObject *v = Py_BuildValue("(iiiii)", i, e->n_p, e->n_y, e->n_u, e->n_dy);
+        if (v == NULL || PyDict_SetItemString(plants, e->name, v) < 0) goto fail;
+        Py_DECREF(v);
+    }
+    if (PyModule_AddObject(m, "LAWS", laws) < 0) goto fail;
+    laws = NULL;
+    if (PyModule_AddObject(m, "PLANTS", plants) < 0) goto fail;
+    return m;
+fail:
+    Py_XDECREF(laws);
+    Py_XDECREF(plants);
+    Py_DECREF(m);
+    return NULL;
+}

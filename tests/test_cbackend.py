@@ -1,0 +1,167 @@
+"""Tests of the C backend: the kernels translated by varipole._cgen, run by varipole._ckernels.
+
+Oracles: the Python kernels themselves (the numpy backend runs them on floats;
+the controllers' ``law`` on arrays), and the committed header against what the
+translator writes today.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from varipole import _cbackend, _cgen
+from varipole._errors import ScenarioError
+from varipole.baselines import baseline_suite
+from varipole.registry import MODELS
+from varipole.scenarios import builtin
+from varipole.simulation import simulate
+
+ext = _cbackend.load()
+needs_ext = pytest.mark.skipif(ext is None, reason="the C extension was not built (no C compiler at install)")
+
+#: C against the Python kernels on floats: the same operations in the same order; only cos and sin may differ (ulps).
+C_TOL = 1e-12
+
+
+def test_the_committed_header_is_what_the_translator_writes():
+    assert _cgen.OUTPUT.read_text(encoding="utf-8") == _cgen.c_source(), "run python -m varipole._cgen"
+
+
+def test_every_builtin_law_and_plant_is_translated():
+    names = {f"{k.module}.{k.name}" for k in _cgen.kernels()}
+    for name in ("paper-kinematic", "paper-dynamic"):
+        sc = builtin(name)
+        for ctrl in [sc.controller(), *baseline_suite(sc).values()]:
+            if ctrl.kernel is not None:
+                assert f"{ctrl.kernel.__module__}.{ctrl.kernel.__name__}" in names
+        assert f"{sc.plant().kernel.__module__}.{sc.plant().kernel.__name__}" in names
+    assert {m.name for m in MODELS.values()} == {"kinematic", "dynamic"}
+
+
+def test_the_translator_refuses_what_c_cannot_take_naming_file_and_line(tmp_path):
+    bad = tmp_path / "bad_kernels.py"
+    bad.write_text("import numpy as np\n\n\ndef law(p, r, y, c, cs):\n    if y[0] > 0:\n        return (1.0, 2.0), (), ()\n"
+                   "    return (0.0, 0.0), (), ()\n", encoding="utf-8")  # fmt: skip
+    with pytest.raises(_cgen.TranslationError, match=r"bad_kernels\.py:5: the statement If cannot be translated"):
+        _cgen.translate(bad, "varipole.bad_kernels")
+    bad.write_text("import numpy as np\n\n\ndef rhs(p, y, u, cs):\n    return (np.fft(y[0]),)\n", encoding="utf-8")
+    with pytest.raises(_cgen.TranslationError, match=r"bad_kernels\.py:5: np\.fft cannot be translated"):
+        _cgen.translate(bad, "varipole.bad_kernels")
+
+
+@needs_ext
+@pytest.mark.parametrize("name", ["paper-kinematic", "paper-dynamic"])
+def test_c_runs_equal_the_python_kernels_for_every_builtin_law(name):
+    """The paper's law and every baseline with a kernel, one robot and a batch, against the numpy backend."""
+    sc = builtin(name)
+    y0, _ = sc.initial_state()
+    rng = np.random.default_rng(3)
+    batch = y0 + rng.normal(scale=0.02, size=(3, y0.size))
+    for ctrl in [sc.controller(), *baseline_suite(sc).values()]:
+        if ctrl.kernel is None:
+            continue
+        for y in (y0, batch):
+            c0 = ctrl.initial_state(y)
+            a = simulate(sc.plant(), ctrl, y, c0, duration=2.0, sample_dt=0.1, backend="c")
+            b = simulate(sc.plant(), ctrl, y, c0, duration=2.0, sample_dt=0.1, backend="numpy")
+            assert a.info["backend"] == "c" and b.info["backend"] == "numpy"
+            np.testing.assert_allclose(a.y, b.y, rtol=0, atol=C_TOL, err_msg=ctrl.kernel.__name__)
+            np.testing.assert_allclose(a.c, b.c, rtol=0, atol=C_TOL, err_msg=ctrl.kernel.__name__)
+
+
+@needs_ext
+def test_auto_runs_single_robots_in_c_and_big_batches_on_numba(monkeypatch):
+    sc = builtin("paper-kinematic")
+    y0, c0 = sc.initial_state()
+    assert simulate(sc.plant(), sc.controller(), y0, c0, duration=0.5, sample_dt=0.1).info["backend"] == "c"
+    pytest.importorskip("numba")
+    from varipole import simulation
+
+    monkeypatch.setattr(simulation, "NUMBA_FROM", 1000)  # 500 steps x 4 robots is then "big"
+    many = np.tile(y0, (4, 1))
+    assert simulate(sc.plant(), sc.controller(), many, c0, duration=0.5, sample_dt=0.1).info["backend"] == "numba"
+
+
+@needs_ext
+def test_without_the_extension_auto_falls_back_and_c_is_refused(monkeypatch):
+    monkeypatch.setattr(_cbackend, "_MODULE", [None])
+    sc = builtin("paper-kinematic")
+    y0, c0 = sc.initial_state()
+    r = simulate(sc.plant(), sc.controller(), y0, c0, duration=0.2, sample_dt=0.1)
+    assert r.info["backend"] in ("numba", "numpy")
+    with pytest.raises(ScenarioError, match=r"^`backend`: 'c': the C extension varipole\._ckernels was not built"):
+        simulate(sc.plant(), sc.controller(), y0, c0, duration=0.2, sample_dt=0.1, backend="c")
+
+
+@needs_ext
+@pytest.mark.parametrize("name", ["paper-kinematic", "paper-dynamic"])
+def test_the_c_law_of_one_robot_equals_the_array_law(name):
+    sc = builtin(name)
+    ctrl = sc.controller()
+    law = ctrl.compiled_law(backend="c")
+    rng = np.random.default_rng(5)
+    y0, c0 = sc.initial_state()
+    for t in rng.uniform(0, sc.duration, 5):
+        y = y0 + rng.normal(scale=0.1, size=y0.size)
+        c = np.asarray(c0, dtype=float) + 0.1
+        ref = ctrl.reference(t)
+        u, c_dot = ctrl.law(ref, y, c)
+        np.testing.assert_allclose(law(ref, y, c), np.concatenate([u, c_dot]), rtol=1e-14, atol=1e-14)
+
+
+@needs_ext
+def test_the_c_law_refuses_wrong_sizes_types_and_short_parameters():
+    sc = builtin("paper-kinematic")
+    ctrl = sc.controller()
+    law = ctrl.compiled_law(backend="c")
+    ref, y, c = ctrl.reference(1.0), np.array([0.1, 0.0, 0.2]), np.array([0.1])
+    with pytest.raises(ValueError, match=r"sizes 10, 3 and 1; got 10, 2 and 1"):
+        law(ref, y[:2], c)
+    with pytest.raises(TypeError, match=r"^y: must be a C-contiguous float64 array"):
+        law(ref, y.astype(np.int64), c)
+    with pytest.raises(TypeError, match=r"^y: must be a numpy array; got list"):
+        law(ref, [0.1, 0.0, 0.2], c)
+    index = ext.LAWS["varipole._kernels.kinematic_flatness_law"][0]
+    with pytest.raises(ValueError, match=r"^p: needs 1 float64 values; got 0"):
+        ext.law(index, 10, 3, 1, np.empty(0), ref, y, c)
+
+
+@needs_ext
+def test_the_c_loop_refuses_buffers_too_small_for_the_run():
+    law, plant = ext.LAWS["varipole._kernels.kinematic_flatness_law"][0], ext.PLANTS["varipole._kernels.unicycle_rhs"][0]
+    pc, pp, s = np.array([0.02]), np.empty(0), np.zeros((1, 4))
+    ref, out = np.zeros((21, 10)), np.zeros((10, 1, 4))
+    assert ext.rk4(law, plant, pc, pp, ref, s, 0.01, 10, 1, out, 10) == -1
+    with pytest.raises(ValueError, match=r"^ref: needs 210 float64 values; got 200"):
+        ext.rk4(law, plant, pc, pp, ref[:20], s, 0.01, 10, 1, out, 10)
+    with pytest.raises(ValueError, match=r"^out: needs 40 float64 values; got 36"):
+        ext.rk4(law, plant, pc, pp, ref, s, 0.01, 10, 1, out[:9], 10)
+    with pytest.raises(TypeError, match=r"^s: must be a C-contiguous writable float64 array"):
+        ext.rk4(law, plant, pc, pp, ref, s[:, ::2], 0.01, 10, 1, out, 10)
+    with pytest.raises(ValueError, match=r"^s: needs a positive multiple of 6 float64 values; got 4"):
+        ext.rk4(law, ext.PLANTS["varipole._kernels.dynamic_rhs"][0], np.zeros(6), pp, ref, s, 0.01, 10, 1, out, 10)
+    dynamic_law = ext.LAWS["varipole._kernels.dynamic_flatness_law"][0]
+    with pytest.raises(ValueError, match=r"dynamic_flatness_law does not fit varipole\._kernels\.unicycle_rhs"):
+        ext.rk4(dynamic_law, plant, np.zeros(6), pp, np.zeros((21, 14)), s, 0.01, 10, 1, out, 14)
+
+
+def test_a_numba_compilation_says_so_on_stderr_unless_turned_off(tmp_path, monkeypatch, capsys):
+    """numba fires the event only when it compiles (a function loaded from its disk cache is silent)."""
+    pytest.importorskip("numba")
+    from varipole import _jit
+
+    (tmp_path / "notice_kernel.py").write_text("def twice(x):\n    return 2.0 * x\n", encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import notice_kernel
+
+    monkeypatch.setitem(_jit._NOTICES, "on", True)
+    first = _jit._njit(notice_kernel.twice)
+    assert first(1.5) == 3.0
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and err[0].startswith("varipole: compiling twice with numba, once (about")
+    assert err[1].startswith("varipole: compiled in ")
+    assert first(2.0) == 4.0 and capsys.readouterr().err == ""  # compiled already
+    _jit.compile_notices(False)
+    assert _jit._njit(lambda x: x - 1.0)(1.0) == 0.0
+    assert capsys.readouterr().err == ""
