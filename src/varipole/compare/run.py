@@ -307,7 +307,8 @@ def run_suite(
     jobs : int
         Worker processes (1: in this process).
     progress : callable, optional
-        Called as ``progress(done, total, what)`` after each job.
+        Called as ``progress(0, total, "")`` before the first job, then as
+        ``progress(done, total, what)`` after each job (``what`` names it).
 
     Returns
     -------
@@ -340,6 +341,8 @@ def run_suite(
             progress(len(done), len(tasks), f"{task.trajectory.name} {task.model} "
                      f"{task.controller}{'/' + task.rule if task.rule else ''}")  # fmt: skip
 
+    if progress is not None:
+        progress(0, len(tasks), "")
     if jobs == 1:
         for task in tasks:
             done.append(_run_task(task))

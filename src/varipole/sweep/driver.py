@@ -5,12 +5,13 @@ from __future__ import annotations
 import math
 import sys
 import time
-from typing import Any, Callable, TextIO
+from typing import Any, Callable
 
 import numpy as np
 
 from .._numbers import whole
 from .._outdir import OutputFolder, check_signals
+from .._progress import Progress
 from . import backends
 from .output import Partial, _pyarrow, versions, write_results
 from .run import Plan
@@ -33,29 +34,6 @@ def make_plan(sweep: Sweep, *, save_every: int = 0) -> Plan:
     return Plan(source=_plain(sweep.scenario.source), tolerance=sweep.tolerance, structure=structure,
                 initial=initial, digest=sweep.digest, inputs=tuple(sweep.scenario.controller().input_names),
                 save_every=save_every)  # fmt: skip
-
-
-class Progress:
-    """Runs done, runs/s and time left on stderr: one updated line on a terminal, else a line every 10 s."""
-
-    def __init__(self, total: int, done: int, stream: TextIO | None = None) -> None:
-        self.total, self.done, self.start_done = total, done, done
-        self.stream = stream or sys.stderr
-        self.tty = self.stream.isatty()
-        self.start = self.last = time.perf_counter()
-
-    def update(self, n: int) -> None:
-        self.done += n
-        now = time.perf_counter()
-        if not self.tty and now - self.last < 10 and self.done < self.total:
-            return
-        self.last = now
-        rate = (self.done - self.start_done) / max(now - self.start, 1e-9)
-        left = (self.total - self.done) / rate if rate > 0 else math.inf
-        eta = f"{int(left // 60)}m{int(left % 60):02d}s left" if math.isfinite(left) else "--"
-        line = f"sweep: {self.done}/{self.total} runs, {rate:.3g} runs/s, {eta}"
-        end = "\n" if not self.tty or self.done >= self.total else ""
-        print(("\r" if self.tty else "") + line.ljust(60), end=end, file=self.stream, flush=True)
 
 
 def run_sweep(
@@ -93,6 +71,9 @@ def run_sweep(
         Also keep every ``save_every``-th sample of each trajectory (0: none).
     figures : bool
         Draw the figures (:mod:`varipole.sweep.figures`).
+    progress : bool
+        Show a :class:`varipole._progress.Progress` bar on stderr (drawn only
+        on a terminal and not under ``varipole --quiet``).
     """
     say = say or (lambda text: print(f"varipole: {text}", file=sys.stderr, flush=True))
     chunk_size = whole(chunk_size, "--chunk-size", minimum=1)
@@ -123,7 +104,7 @@ def run_sweep(
     else:
         name = "in-process"
         done = backends.in_process(plan, tasks())
-    bar = Progress(count, sum(bounds(i)[1] - bounds(i)[0] for i in skip)) if progress else None
+    bar = Progress(count, label="sweep", done=sum(bounds(i)[1] - bounds(i)[0] for i in skip)) if progress else None
     start = time.perf_counter()
     try:
         for index, columns in done:
@@ -135,6 +116,8 @@ def run_sweep(
             if bar is not None:
                 bar.update(len(rows["run"]))
     except BaseException:
+        if bar is not None:
+            bar.close()
         if not partial.done():  # nothing finished: leave nothing behind
             partial.remove()
         raise
