@@ -69,7 +69,7 @@ def test_run_from_a_toml_path(tmp_path):
     out = tmp_path / "out"
     assert main(["run", str(DATA / "circle-dynamic.toml"), "--out", str(out), "--no-plots", "--backend", "numpy"]) == 0
     header = (out / "trajectory.csv").read_text(encoding="utf-8").splitlines()[0]
-    assert header.endswith("a,w1,u2bar,tau_r,tau_l")
+    assert "a,w1,u2bar,tau_r,tau_l" in header
 
 
 def test_run_failure_exits_1_with_one_line_naming_the_time(tmp_path, capsys):

@@ -16,7 +16,7 @@ import pytest
 
 import varipole
 from varipole import OutputError
-from varipole.export import columns, trajectory_table, write_run
+from varipole.export import columns, run_table, trajectory_table, write_run
 from varipole.scenarios import from_dict
 from varipole.simulation import simulate
 
@@ -27,6 +27,12 @@ COMMON = ["t", "x", "y", "theta", "v", "omega", "x_d", "y_d", "e1", "e2"]
 EXPECTED_COLUMNS = {
     "kinematic": COMMON + ["u1", "u2"],
     "dynamic": COMMON + ["a", "w1", "u2bar", "tau_r", "tau_l"],
+}
+#: The whole trajectory.csv header of a continuous run: signals, e and the desired motion, the law, the gains.
+EXPECTED_HEADER = {
+    "kinematic": COMMON + ["e", "theta_d", "v_d", "u1", "u2", "alpha_x1", "alpha_x2", "alpha_y1", "alpha_y2"],
+    "dynamic": COMMON + ["e", "theta_d", "v_d", "a", "w1", "u2bar", "tau_r", "tau_l",
+                         "alpha_x1", "alpha_x2", "alpha_x3", "alpha_y1", "alpha_y2", "alpha_y3"],
 }
 EXPECTED_PEAKS = {
     "kinematic": {"v", "omega", "u1", "u2"},
@@ -69,7 +75,8 @@ def test_csv_header_is_the_specified_order(run, tmp_path):
     _, sc, r = run
     write_run(tmp_path / "out", sc, r)
     header, _ = _read_csv(tmp_path / "out" / "trajectory.csv")
-    assert header == EXPECTED_COLUMNS[sc.model]
+    assert header == EXPECTED_HEADER[sc.model]
+    assert list(run_table(sc, r)[0]) == header
 
 
 def test_csv_values_round_trip(run, tmp_path):
@@ -79,7 +86,8 @@ def test_csv_values_round_trip(run, tmp_path):
     assert table.shape == (r.t.size, len(header))
     np.testing.assert_array_equal(table[:, 0], r.t)
     for j, name in enumerate(header[1:], start=1):
-        np.testing.assert_array_equal(table[:, j], r.signals[name], err_msg=name)
+        if name in r.signals:
+            np.testing.assert_array_equal(table[:, j], r.signals[name], err_msg=name)
 
 
 def test_csv_state_columns_are_the_simulated_state(run, tmp_path):
@@ -146,12 +154,12 @@ def test_summary_error_metrics_match_signals(written):
     late = dist[r.t >= sc.settle_time - 1e-9]
     assert m["max_error"] == pytest.approx(dist.max(), rel=METRIC_RTOL)
     assert m["rms_error"] == pytest.approx(np.sqrt(np.mean(dist**2)), rel=METRIC_RTOL)
-    assert m["settle_time"] == 1.0
-    assert m["max_error_after_settle"] == pytest.approx(late.max(), rel=METRIC_RTOL)
-    assert m["rms_error_after_settle"] == pytest.approx(np.sqrt(np.mean(late**2)), rel=METRIC_RTOL)
+    assert m["after_window_start"] == 1.0
+    assert m["max_error_after_window"] == pytest.approx(late.max(), rel=METRIC_RTOL)
+    assert m["rms_error_after_window"] == pytest.approx(np.sqrt(np.mean(late**2)), rel=METRIC_RTOL)
     assert m["max_abs_e1"] == pytest.approx(np.abs(r.signals["e1"]).max(), rel=METRIC_RTOL)
     assert m["max_abs_e2"] == pytest.approx(np.abs(r.signals["e2"]).max(), rel=METRIC_RTOL)
-    assert m["final_error"] == {"e1": r.signals["e1"][-1], "e2": r.signals["e2"][-1]}
+    assert m["final_error"] == {"e1": r.signals["e1"][-1], "e2": r.signals["e2"][-1], "e": dist[-1]}
 
 
 def test_summary_error_at_report_times(written):
@@ -160,7 +168,7 @@ def test_summary_error_at_report_times(written):
     assert [e["t"] for e in got] == [0.0, 0.5, 2.0]
     for e in got:
         k = int(np.argmin(np.abs(r.t - e["t"])))
-        assert (e["e1"], e["e2"]) == (r.signals["e1"][k], r.signals["e2"][k])
+        assert (e["e1"], e["e2"], e["e"]) == (r.signals["e1"][k], r.signals["e2"][k], _distance(r)[k])
 
 
 def test_summary_peaks_match_signals(written):

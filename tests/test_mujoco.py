@@ -398,14 +398,16 @@ def test_frictionless_caster_closes_the_gap_to_wheel_inertia_alone():
 def test_result_carries_what_export_needs(paper_run, tmp_path):
     import json
 
-    from varipole.export import columns, write_run
+    from varipole.export import run_table, write_run
 
     scenario, res = paper_run
     write_run(tmp_path / "out", scenario, res)
     header = (tmp_path / "out" / "trajectory.csv").read_text().splitlines()[0].split(",")
-    assert tuple(header) == columns("dynamic")
+    assert tuple(header) == run_table(scenario, res)[0]
+    assert {"wheel_speed_r", "wheel_speed_l", "slip_r", "slip_l", "slip_lateral"} <= set(header)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
-    assert summary["metrics"]["max_error_after_settle"] == pytest.approx(float(res.max_error(after=10.0)))
+    assert summary["metrics"]["max_error_after_window"] == pytest.approx(float(res.max_error(after=10.0)))
+    assert summary["versions"]["mujoco"] == res.info["mujoco_version"]
     assert res.method == "mujoco" and res.info["plant"] == "mujoco"
     assert res.y.shape == (res.t.size, 5) and res.u.shape == (res.t.size, 2)
     np.testing.assert_allclose(res.signals["e1"], res.y[:, 0] - scenario.trajectory(res.t)[:, 0], atol=1e-15)

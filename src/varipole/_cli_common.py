@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
+import time
 from pathlib import Path
 from typing import Iterator, Sequence
 
@@ -12,6 +13,7 @@ from ._errors import OutputError, VaripoleError
 from ._outdir import OutputFolder
 
 EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+_IMPORTED = time.perf_counter()
 
 
 class _BadInput(Exception):
@@ -55,6 +57,27 @@ def _print_rows(rows: list[tuple[str, str]]) -> None:
 
 def _warn(text: str) -> None:
     print(f"varipole: warning: {text}", file=sys.stderr)
+
+
+def command_seconds(started: float | None) -> float:
+    """Wall time of the command so far, s.
+
+    ``started`` (a ``time.perf_counter()``) when :func:`varipole.cli.main`
+    was called from Python with its arguments: since then. ``None`` for the
+    process's own command (``varipole ...``, ``python -m varipole``): since
+    the process started (on Linux from /proc: interpreter start and imports
+    included; elsewhere since this module was imported).
+    """
+    import os
+
+    if started is not None:
+        return time.perf_counter() - started
+    try:
+        with open("/proc/self/stat", encoding="ascii") as fh:
+            start_ticks = int(fh.read().rsplit(")", 1)[1].split()[19])  # field 22, starttime, after the name
+        return time.clock_gettime(time.CLOCK_BOOTTIME) - start_ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, AttributeError):
+        return time.perf_counter() - _IMPORTED
 
 
 def _num(value: object, spec: str, *, scale: float = 1.0) -> str:

@@ -16,6 +16,7 @@ import contextlib
 import shlex
 import signal
 import sys
+import time
 import traceback
 import warnings
 from pathlib import Path
@@ -24,11 +25,13 @@ from typing import Iterator, Sequence
 from . import __version__
 from ._errors import OutputError, ResourceError, SimulationError, VaripoleError, VaripoleWarning
 from ._outdir import Terminated, catch_signals, check_signals, received, scratch_folder
+from ._progress import note, set_quiet
 
 __all__ = ["main"]
 
 from ._cli_common import (
     _OUT_HELP,
+    command_seconds,
     _OVERWRITE_HELP,
     EXIT_BAD_INPUT,
     EXIT_FAILED,
@@ -63,9 +66,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     scenario = _load(args.scenario)
     out = _out_folder(args, Path("varipole-out") / scenario.name, [args.scenario])
-    if args.gif and (scenario.plant_kind != "mujoco" or args.no_plots):
-        raise _BadInput('`--gif`: renders a run on MuJoCo (plant = "mujoco") into figures/run.gif; '
-                        "not with `--no-plots`.")  # fmt: skip
+    if args.gif and scenario.plant_kind != "mujoco":
+        raise _BadInput(f'`--gif`: renders a run on MuJoCo (plant = "mujoco") into figures/run.gif; '
+                        f"{scenario.name!r} is simulated on the {scenario.model} model (plant = "
+                        f"{scenario.plant_kind!r}): run a MuJoCo scenario (`varipole scenarios` lists "
+                        f"{', '.join(_mujoco_names())}).")  # fmt: skip
+    if args.gif and args.no_plots:
+        raise _BadInput("`--gif`: the GIF goes into figures/, which `--no-plots` skips; drop one of the two.")
     max_memory = _max_memory(args.max_memory)
     _note_long_run(scenario, max_memory)
     ideal = None  # the ideal-model run of a scenario simulated on another plant
@@ -105,30 +112,46 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for keys, verdict in _unstable(stability):
         _warn(f"the PD-eigenvalues of {keys} are {verdict}")
     m = data["metrics"]
+    whole = command_seconds(getattr(args, "started", None))
+    window = f"max |e| t>={m['after_window_start']:g} s (m)"
+    settled = (f"{_num(m['settling_time'], '.3g')} s (|e| < {m['settle_tolerance']:g} m from then on)"
+               if m["settled"] else f"never (|e| >= {m['settle_tolerance']:g} m at the end)")  # fmt: skip
     rows = [
-        ("scenario", f"{scenario.name} ({scenario.model}, {scenario.duration:g} s, {result.method})"),
+        ("scenario", f"{scenario.name} ({scenario.model}, {scenario.duration:g} s, {result.method}, "
+                     f"{data['run']['backend']} backend)"),
         ("max |e| (m)", _num(m["max_error"], ".3e")),
         ("rms |e| (m)", _num(m["rms_error"], ".3e")),
-        (f"max |e| t>={m['settle_time']:g} s (m)", _num(m["max_error_after_settle"], ".3e")),
+        ("settling time", settled),
+        (window, _num(m["max_error_after_window"], ".3e")),
         ("final (e1, e2) (m)", f"({_num(m['final_error']['e1'], '.3e')}, {_num(m['final_error']['e2'], '.3e')})"),
         ("peaks", ", ".join(f"{k} {_num(v, '.3g')}" for k, v in m["peaks"].items())),
+        *([("control", _control_row(data))] if data["run"]["sampled"] else []),
         *(
-            [("control", f"sampled, period {data['run']['control_period_s']:g} s, saturated "
-                         f"{_num(m['saturated_fraction'], '.1f', scale=100)} % of samples, noise seed {data['run']['seed']}")]
-            if data["run"]["sampled"] else []
-        ),  # fmt: skip
-        *(
-            [(f"ideal model: max |e| t>={m['settle_time']:g} s (m)",
-              _num(ideal.max_error(after=scenario.settle_time), ".3e"))]
+            [(f"ideal model: {window}", _num(ideal.max_error(after=scenario.settle_time), ".3e"))]
             if ideal is not None else []
         ),  # fmt: skip
         ("stability", ", ".join(f"{axis} {'stable' if r['stable'] else 'NOT shown stable'}"
                                 for axis, r in stability.items()) + f" on [0, {scenario.duration:g}] s"),
-        ("wall time (s)", f"{result.wall_time:.3f}"),
+        ("wall time (s)", f"{result.wall_time:.3f} simulation, {whole:.2f} whole command"),
         ("written to", out.shown),
     ]  # fmt: skip
     _print_rows(rows)
     return EXIT_OK
+
+
+def _control_row(data: dict) -> str:
+    """The summary's ``control`` row: period, saturation, and the noise seed only when there is noise."""
+    run, m = data["run"], data["metrics"]
+    noise = f"noise seed {run['seed']}" if run["noise"] else "no noise"
+    return (f"sampled, period {run['control_period_s']:g} s, saturated "
+            f"{_num(m['saturated_fraction'], '.1f', scale=100)} % of samples, {noise}")  # fmt: skip
+
+
+def _mujoco_names() -> list[str]:
+    """The built-in scenarios simulated on MuJoCo (read from their files, not simulated)."""
+    from .scenarios import builtin, builtin_names
+
+    return [n for n in builtin_names() if builtin(n).plant_kind == "mujoco"]
 
 
 def _unstable(stability: dict) -> list[tuple[str, str]]:
@@ -189,8 +212,7 @@ def _note_long_run(scenario, max_memory: int | None) -> None:
     size = scenario_size(scenario)
     size.check(max_memory)
     if size.steps > LONG_RUN_STEPS:
-        print(f"varipole: note: a long run, {size.describe()} (raise `dt` or `sample_dt`, or shorten `duration`, "
-              "for a quicker one)", file=sys.stderr, flush=True)  # fmt: skip
+        note(f"a long run, {size.describe()} (raise `dt` or `sample_dt`, or shorten `duration`, for a quicker one)")
 
 
 def _time(value: float, option: str, message: str) -> float:
@@ -290,18 +312,21 @@ def _cmd_compare(args: argparse.Namespace) -> int:
             import casadi  # noqa: F401
         except ImportError:
             raise _BadInput("`--with-mpc`: the NMPC needs CasADi: pip install 'varipole[mpc]'.") from None
-    interactive = sys.stderr.isatty()
+    from ._progress import Progress
+
+    bar = Progress(0, label="compare", unit="jobs")  # its total comes with the first call
 
     def progress(done: int, total: int, what: str) -> None:
-        if interactive:
-            print(f"\r[{done}/{total}] {what:<60}", end="" if done < total else "\n", file=sys.stderr, flush=True)
+        bar.total = total
+        bar.update(done - bar.done, what or "starting")
 
     with out:
-        suite = compare.run_suite(
-            trajectories=[available[n] for n in trajs], conditions=[conditions[n] for n in conds],
-            models=models[args.model], controllers=keys, rules=None if args.rules is None else rules,
-            quick=args.quick, seed=seed, jobs=jobs, progress=progress,
-        )  # fmt: skip
+        with bar:  # the line ends before any error is said
+            suite = compare.run_suite(
+                trajectories=[available[n] for n in trajs], conditions=[conditions[n] for n in conds],
+                models=models[args.model], controllers=keys, rules=None if args.rules is None else rules,
+                quick=args.quick, seed=seed, jobs=jobs, progress=progress,
+            )  # fmt: skip
         check_signals()
         figures = None
         if not args.no_plots:
@@ -332,6 +357,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"varipole {__version__}")
     p.add_argument("--debug", action="store_true",
                    help="on an error, print the full traceback too (for bug reports); show warnings as Python does")  # fmt: skip
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bars and no notes on stderr (warnings and errors are still said); "
+                        "progress is drawn only on a terminal anyway")  # fmt: skip
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     run = sub.add_parser("run", help="simulate a scenario and write its outputs",
@@ -421,9 +449,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     SIGINT and SIGTERM stop the run (also one a library swallowed: the
     command checks for it before writing): exit 130 or 143, one line.
     """
+    started = None if argv is None else time.perf_counter()  # the process's command: timed from its start
     words = list(sys.argv[1:] if argv is None else argv)
     args = _parser().parse_args(_protect_negative_times(words))
     args.command_line = shlex.join(["varipole", *words])
+    args.started = started
+    set_quiet(args.quiet)
     with warnings.catch_warnings():
         if not args.debug:
             warnings.simplefilter("ignore", RuntimeWarning)  # numpy's floating-point warnings

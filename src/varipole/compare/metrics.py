@@ -2,19 +2,17 @@
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._errors import ScenarioError
+from .._settle import SETTLE_TOLERANCE, settle_time  # noqa: F401  (the compare API's names)
 from ..controllers import Controller, ControlLoop
 
 Array = NDArray[np.float64]
 
-#: A run has settled when the distance ``|(e1, e2)|`` stays below this until the end, m.
-SETTLE_TOLERANCE = 0.01
 #: ``ControlLoop.step`` calls before timing starts (first-call caches).
 WARMUP_STEPS = 5
 #: Consecutive control samples, from the start of the run, whose ``ControlLoop.step`` is timed.
@@ -22,31 +20,6 @@ TIMING_STEPS = 200
 
 
 # --- the metrics ------------------------------------------------------------------------------
-
-
-def settle_time(t: ArrayLike, distance: ArrayLike, tolerance: float = SETTLE_TOLERANCE) -> float:
-    """The first sample time after which ``distance`` stays below ``tolerance`` until the end.
-
-    Parameters
-    ----------
-    t : array_like, shape (T,)
-        Sample times, increasing.
-    distance : array_like, shape (T,)
-        ``|(e1, e2)|`` at those times.
-    tolerance : float
-
-    Returns
-    -------
-    float
-        ``t[k]`` for the smallest ``k`` with ``distance[k:] < tolerance``;
-        ``inf`` if the last sample is not below it (never settled).
-    """
-    t, d = np.asarray(t, dtype=float), np.asarray(distance, dtype=float)
-    outside = np.flatnonzero(~(d < tolerance))  # NaN counts as outside
-    if outside.size == 0:
-        return float(t[0])
-    last = int(outside[-1])
-    return math.inf if last == t.size - 1 else float(t[last + 1])
 
 
 def error_after(t: ArrayLike, distance: ArrayLike, start: float) -> tuple[float, float]:

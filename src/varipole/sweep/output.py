@@ -17,7 +17,6 @@ import json
 import os
 import platform
 import shutil
-import sys
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -118,13 +117,11 @@ class Partial:
 def versions(backend: str) -> dict[str, Any]:
     """The software that ran the sweep."""
     from .. import __version__
+    from ..export import loaded_versions
 
     out: dict[str, Any] = {"varipole": __version__, "python": platform.python_version(),
                            "platform": platform.platform(), "backend": backend}  # fmt: skip
-    for name in ("numpy", "scipy", "numba", "pyarrow", "dask", "distributed"):
-        module = sys.modules.get(name)
-        if module is not None:
-            out[name] = getattr(module, "__version__", "?")
+    out.update(loaded_versions(("numpy", "scipy", "numba", "pyarrow", "dask", "distributed")))
     return out
 
 
