@@ -265,3 +265,13 @@ def test_gif_with_no_plots_names_the_clash(tmp_path, capsys):
     assert main(["run", "paper-kinematic-mujoco", "--gif", "--no-plots", "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "`--no-plots`" in err and "figures/" in err
+
+
+def test_csv_writer_writes_what_numpy_savetxt_writes(tmp_path):
+    from varipole.export import write_csv
+
+    table = np.random.default_rng(7).standard_normal((50, 4)) * np.logspace(-300, 300, 4)
+    table[1, 2], table[2, 3], table[3, 0] = np.nan, -np.inf, -0.0
+    write_csv(tmp_path / "ours.csv", ("a", "b", "c", "d"), table)
+    np.savetxt(tmp_path / "numpy.csv", table, delimiter=",", header="a,b,c,d", comments="", fmt="%.17g")
+    assert (tmp_path / "ours.csv").read_bytes() == (tmp_path / "numpy.csv").read_bytes()

@@ -110,8 +110,15 @@ def desired_heading_speed(trajectory: Any, t: np.ndarray) -> tuple[np.ndarray, n
 
 
 def write_csv(path: Path, header: tuple[str, ...], table: np.ndarray) -> None:
-    """Write a numeric table with a header line; full double precision."""
-    np.savetxt(path, table, delimiter=",", header=",".join(header), comments="", fmt="%.17g")
+    """Write a numeric table with a header line; full double precision (``%.17g``, as ``np.savetxt`` would).
+
+    Rows are formatted from Python floats (``tolist``): the same bytes as
+    ``np.savetxt(..., fmt="%.17g")`` in about half its time.
+    """
+    row = ",".join(["%.17g"] * len(header))
+    lines = [",".join(header)] + [row % tuple(r) for r in np.asarray(table, dtype=float).tolist()]
+    with open(path, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write("\n".join(lines) + "\n")
 
 
 def _number(x: Any) -> Any:
