@@ -275,3 +275,11 @@ def test_csv_writer_writes_what_numpy_savetxt_writes(tmp_path):
     write_csv(tmp_path / "ours.csv", ("a", "b", "c", "d"), table)
     np.savetxt(tmp_path / "numpy.csv", table, delimiter=",", header="a,b,c,d", comments="", fmt="%.17g")
     assert (tmp_path / "ours.csv").read_bytes() == (tmp_path / "numpy.csv").read_bytes()
+
+
+def test_progress_line_fits_the_terminal(loud, monkeypatch):
+    import os
+
+    monkeypatch.setattr("shutil.get_terminal_size", lambda *a, **k: os.terminal_size((40, 24)))
+    drawn = _drive(_Terminal(), total=1).strip("\r\n").replace("\x1b[K", "")
+    assert len(drawn) == 39

@@ -11,6 +11,7 @@ one-time compile) follow the same switch.
 from __future__ import annotations
 
 import math
+import shutil
 import sys
 import time
 from typing import TextIO
@@ -98,7 +99,8 @@ class Progress:
         if now - self._drawn < REDRAW and self.done < self.total:
             return
         self._drawn = now
-        self.stream.write("\r" + self.line(now - self.start, what) + "\x1b[K")  # erase what a longer line left
+        width = shutil.get_terminal_size().columns - 1  # a wrapped line could not be redrawn in place
+        self.stream.write("\r" + self.line(now - self.start, what)[:width] + "\x1b[K")  # erase a longer line's rest
         self.stream.flush()
         self._open = True
         if self.done >= self.total:
