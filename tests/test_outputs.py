@@ -283,3 +283,25 @@ def test_progress_line_fits_the_terminal(loud, monkeypatch):
     monkeypatch.setattr("shutil.get_terminal_size", lambda *a, **k: os.terminal_size((40, 24)))
     drawn = _drive(_Terminal(), total=1).strip("\r\n").replace("\x1b[K", "")
     assert len(drawn) == 39
+
+
+class _RestMoveRest:
+    """Rests until t = 1, moves along +y until t = 2, rests until t = 3, then moves along -x (written out by hand)."""
+
+    def __call__(self, t, order=0):
+        assert order == 1
+        t = np.asarray(t, dtype=float)
+        out = np.zeros(t.shape + (2,))
+        out[(t > 1) & (t < 2), 1] = 0.5
+        out[t > 3, 0] = -0.5
+        return out
+
+
+def test_desired_heading_is_held_where_the_desired_point_rests():
+    from varipole.export import desired_heading_speed
+
+    t = np.linspace(0.0, 4.0, 401)
+    theta_d, v_d = desired_heading_speed(_RestMoveRest(), t)
+    np.testing.assert_array_equal(v_d, np.where(((t > 1) & (t < 2)) | (t > 3), 0.5, 0.0))
+    # the first motion's direction before it starts and through the rest; then -x, reached by a left turn
+    np.testing.assert_allclose(theta_d, np.where(t > 3, np.pi, np.pi / 2), atol=1e-15)

@@ -31,7 +31,6 @@ __all__ = ["main"]
 
 from ._cli_common import (
     _OUT_HELP,
-    command_seconds,
     _OVERWRITE_HELP,
     EXIT_BAD_INPUT,
     EXIT_FAILED,
@@ -44,6 +43,7 @@ from ._cli_common import (
     _warn,
     _whole,
     _writing,
+    command_seconds,
 )
 from ._cli_features import add_feature_parsers
 
