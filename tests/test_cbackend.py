@@ -165,3 +165,6 @@ def test_a_numba_compilation_says_so_on_stderr_unless_turned_off(tmp_path, monke
     _jit.compile_notices(False)
     assert _jit._njit(lambda x: x - 1.0)(1.0) == 0.0
     assert capsys.readouterr().err == ""
+    _jit.compile_notices(None)  # the default: a terminal and not --quiet; pytest's stderr is no terminal
+    assert _jit._njit(lambda x: x - 2.0)(2.0) == 0.0
+    assert capsys.readouterr().err == ""

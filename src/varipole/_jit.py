@@ -30,7 +30,7 @@ import numba.core.event
 import numpy as np
 from numba.cpython.unsafe.tuple import tuple_setitem  # builds the stage tuples without heap memory
 
-from . import _backends, _synthesis
+from . import _backends, _progress, _synthesis
 from ._errors import ScenarioError, VaripoleWarning
 from ._kernels import HEADING, heading
 
@@ -54,12 +54,18 @@ _OPTIONS = {"cache": True, "error_model": "numpy"}
 #: Expected length of one of varipole's numba compilations on a 2-core machine, s (measured: 8 to 15).
 COMPILE_SECONDS = 15
 
-_NOTICES = {"on": sys.stderr.isatty(), "depth": 0, "start": 0.0}
+#: ``on``: None follows :func:`varipole._progress.showing` (a terminal, not ``--quiet``); True or False force it.
+_NOTICES: dict = {"on": None, "depth": 0, "start": 0.0, "shown": False}
 
 
-def compile_notices(on: bool) -> None:
-    """Say on stderr when numba compiles (not when it loads from its cache): on by default on a terminal."""
-    _NOTICES["on"] = bool(on)
+def compile_notices(on: bool | None) -> None:
+    """Say on stderr when numba compiles (not when it loads from its cache): True, False, or None (the default:
+    on a terminal, unless ``varipole --quiet``)."""
+    _NOTICES["on"] = on if on is None else bool(on)
+
+
+def _notices_on() -> bool:
+    return _progress.showing() if _NOTICES["on"] is None else _NOTICES["on"]
 
 
 #: What the compiled functions are, by the start of their qualified names (see :func:`_loop` and others).
@@ -76,8 +82,8 @@ class _CompileNotice(numba.core.event.Listener):
 
     def on_start(self, event: object) -> None:
         _NOTICES["depth"] += 1
-        if _NOTICES["depth"] == 1 and _NOTICES["on"]:
-            _NOTICES["start"] = time.perf_counter()
+        if _NOTICES["depth"] == 1 and _notices_on():
+            _NOTICES["start"], _NOTICES["shown"] = time.perf_counter(), True
             fn = getattr(event.data.get("dispatcher"), "py_func", None)  # type: ignore[attr-defined]
             name = getattr(fn, "__qualname__", "")
             what = next((v for k, v in _WHAT.items() if name.startswith(k)), f"{getattr(fn, '__name__', 'code')}")
@@ -86,7 +92,8 @@ class _CompileNotice(numba.core.event.Listener):
 
     def on_end(self, event: object) -> None:
         _NOTICES["depth"] -= 1
-        if _NOTICES["depth"] == 0 and _NOTICES["on"]:
+        if _NOTICES["depth"] == 0 and _NOTICES["shown"]:
+            _NOTICES["shown"] = False
             print(f"varipole: compiled in {time.perf_counter() - _NOTICES['start']:.1f} s", file=sys.stderr, flush=True)
 
 
