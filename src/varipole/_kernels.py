@@ -157,3 +157,95 @@ def dynamic_flatness_law(p, r, y, c, cs):
     w1, u2bar = dynamic_decoupling(cs, v, omega, a, uxbar, uybar, guarded_speed(v, p[5]))
     tau_r, tau_l = torques(p, v, omega, a, u2bar)
     return (tau_r, tau_l), (w1,), (u2bar,)
+
+
+# --- disturbed plants (issue 17) ------------------------------------------------
+#
+# ``q`` the disturbance parameters after the robot's five (see
+# :class:`varipole.disturbances.Disturbance`): ``(drag, viscous, coulomb,
+# coulomb_speed, bias_r, bias_l, gx, gy)``, with ``(gx, gy)`` the in-plane
+# component of gravity in the world frame, m/s^2.
+
+
+def disturbance_force(p, v, cs):
+    """Force along the heading and force across it (N) that the disturbances put on the robot.
+
+    Along: ``-drag - viscous v - coulomb v / sqrt(v^2 + coulomb_speed^2) + m g·(cos, sin)``
+    (the Coulomb term smoothed over ``coulomb_speed``); across: ``m g·(-sin, cos)``.
+    The across force acts at the centre of mass, the others at the axle.
+    """
+    c, s = cs
+    m = p[0]
+    along = -p[5] - p[6] * v - p[7] * v / np.sqrt(v * v + p[8] * p[8]) + m * (p[11] * c + p[12] * s)
+    return along, m * (p[12] * c - p[11] * s)
+
+
+def disturbed_dynamic_rhs(p, y, u, cs):
+    """Eq. (10) with the disturbances: ``p = (robot..., drag, viscous, coulomb, coulomb_speed, bias_r, bias_l, gx, gy)``.
+
+    ``v' = A1 + (B (tau + bias))_1 + F_along / m``,
+    ``omega' = A2 + (B (tau + bias))_2 + d F_across / (m d^2 + I)``.
+    """
+    v = y[3]
+    dv, dw = accelerations(p, v, y[4], u[0] + p[9], u[1] + p[10])
+    along, across = disturbance_force(p, v, cs)
+    return v * cs[0], v * cs[1], y[4], dv + along / p[0], dw + p[2] * across / (p[0] * p[2] * p[2] + p[1])
+
+
+def disturbed_unicycle_rhs(p, y, u, cs):
+    """The unicycle behind proportional wheel-speed servos, in their static limit.
+
+    ``p = (robot..., drag, viscous, coulomb, coulomb_speed, bias_r, bias_l, gx, gy, servo_gain)``.
+    Each wheel's servo gives ``K (commanded - actual wheel speed)`` N m; in
+    equilibrium with the disturbance forces (at the commanded speed) the speeds are
+    ``v = v_cmd + r^2 F / (2 K)`` and ``omega = omega_cmd + r^2 M / (2 K b^2)``, with
+    ``F = F_along + (bias_r + bias_l) / r`` and ``M = d F_across + b (bias_r - bias_l) / r``.
+    """
+    r, b, k = p[3], p[4], p[13]
+    along, across = disturbance_force(p, u[0], cs)
+    force = along + (p[9] + p[10]) / r
+    moment = p[2] * across + b * (p[9] - p[10]) / r
+    v = u[0] + r * r * force / (2.0 * k)
+    return v * cs[0], v * cs[1], u[1] + r * r * moment / (2.0 * k * b * b)
+
+
+# --- the laws with integral action (issue 17) ----------------------------------------
+
+
+def kinematic_integral_law(p, r, y, c, cs):
+    """Law (19) with integral action, + (7).
+
+    ``r = (xd, yd, xd', yd', xd'', yd'', a1x, a2x, a3x, a1y, a2y, a3y)``;
+    ``c = (v, ξx, ξy)`` with ``ξ' = e``; ``p = (v_min,)``.
+    ``ux = xd'' - a1x ξx - a2x e1 - a3x e11``. Returns ``u = (v, omega)``,
+    ``c' = (u1, e1, e2)``, no aux.
+    """
+    v = c[0]
+    ct, st = cs
+    e1, e2 = y[0] - r[0], y[1] - r[1]
+    ux = r[4] - r[6] * c[1] - r[7] * e1 - r[8] * (v * ct - r[2])
+    uy = r[5] - r[9] * c[2] - r[10] * e2 - r[11] * (v * st - r[3])
+    u1, u2 = kinematic_decoupling(cs, guarded_speed(v, p[0]), ux, uy)
+    return (v, u2), (u1, e1, e2), ()
+
+
+def dynamic_integral_law(p, r, y, c, cs):
+    """Law (21) with integral action, + (15) + torque recovery.
+
+    ``r = (xd, yd, xd', yd', xd'', yd'', xd''', yd''', a1x..a4x, a1y..a4y)``;
+    ``c = (a, ξx, ξy)`` with ``ξ' = e``; ``p`` the believed robot and ``v_min``.
+    ``ūx = xd''' - a1x ξx - a2x e1 - a3x e11 - a4x e12``. Returns
+    ``u = (tau_r, tau_l)``, ``c' = (w1, e1, e2)``, ``aux = (u2bar,)``.
+    """
+    v, omega, a = y[3], y[4], c[0]
+    ct, st = cs
+    e1, e2 = y[0] - r[0], y[1] - r[1]
+    uxbar = (
+        r[6] - r[8] * c[1] - r[9] * e1 - r[10] * (v * ct - r[2]) - r[11] * (a * ct - v * omega * st - r[4])
+    )
+    uybar = (
+        r[7] - r[12] * c[2] - r[13] * e2 - r[14] * (v * st - r[3]) - r[15] * (a * st + v * omega * ct - r[5])
+    )
+    w1, u2bar = dynamic_decoupling(cs, v, omega, a, uxbar, uybar, guarded_speed(v, p[5]))
+    tau_r, tau_l = torques(p, v, omega, a, u2bar)
+    return (tau_r, tau_l), (w1, e1, e2), (u2bar,)

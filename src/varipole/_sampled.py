@@ -329,6 +329,7 @@ class DigitalController:
         if self.limits.active:
             u, ratio = apply_limits(self.limits, self.model, self.geometry, meas, u, self.u_prev, self.period)
             c = self.c = ctrl.sync(meas, c, u)
+            self.c_dot = ctrl.held_rate(c, self.c_dot, ratio > 1.0 + 1e-12)  # integrators held (anti-windup)
         else:
             ratio = np.zeros(self.batch)
         if self.adaptation is not None:

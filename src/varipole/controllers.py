@@ -166,6 +166,15 @@ class Controller(ABC):
         """Named signals for logging, from reference rows ``ref`` (shape ``(..., n_ref)``); default none."""
         return {}
 
+    def held_rate(self, c: Array, c_dot: Array, saturated: NDArray[np.bool_]) -> Array:
+        """The internal state's rate over a period whose command the limits cut (``saturated``, shape ``(...)``).
+
+        Anti-windup of integral action (:mod:`varipole.integral`): an
+        integrator is held while the actuators cannot follow. The default
+        keeps ``c_dot``.
+        """
+        return c_dot
+
     def sync(self, y: Array, c: Array, u_applied: Array) -> Array:
         """The internal state after the actuators applied ``u_applied`` instead of the command.
 
@@ -192,6 +201,8 @@ class _FlatnessController(Controller):
 
     order: int  # order of the error equation per axis
     model: str
+    #: Integral action (:mod:`varipole.integral`): one more PD-eigenvalue per axis.
+    integral: bool = False
     kernel: Callable[..., tuple[Any, Any, Any]]
 
     def __init__(
@@ -205,17 +216,23 @@ class _FlatnessController(Controller):
         poles_y = poles_x if poles_y is None else poles_y
         self.v_min = real(v_min, "control.v_min", nonnegative=True)
         for key, p in (("poles.x", poles_x), ("poles.y", poles_y)):
-            if p.n != self.order:
+            if p.n != self.n_poles:
+                with_integral = " with integral action" if self.integral else ""
                 raise ScenarioError(
                     key,
-                    f"must list {self.order} PD-eigenvalues for the {self.model} model; got {p.n}.",
+                    f"must list {self.n_poles} PD-eigenvalues for the {self.model} model{with_integral}; got {p.n}.",
                 )
         self.trajectory = trajectory
         self.poles_x = poles_x
         self.poles_y = poles_y
 
+    @property
+    def n_poles(self) -> int:
+        """PD-eigenvalues per axis: the order of the designed error equation (``order``, + 1 with integral action)."""
+        return self.order + int(self.integral)
+
     def reference(self, t: ArrayLike) -> Array:
-        """``[flag (z … z^{(n)}) flattened, α_x, α_y]``, shape ``(..., 2(n+1) + 2n)``."""
+        """``[flag (z … z^{(n)}) flattened, α_x, α_y]``, shape ``(..., 2(n+1) + 2 n_poles)``."""
         t = np.asarray(t, dtype=float)
         n = self.order
         flag = self.trajectory.flag(t, n + 1).reshape(t.shape + (2 * (n + 1),))
@@ -224,10 +241,10 @@ class _FlatnessController(Controller):
         return np.concatenate([flag, ax, ay], axis=-1)
 
     def split_reference(self, ref: Array) -> tuple[Array, Array, Array]:
-        """``(flag (..., n+1, 2), α_x (..., n), α_y (..., n))`` from reference rows."""
-        n = self.order
+        """``(flag (..., n+1, 2), α_x (..., n_poles), α_y (..., n_poles))`` from reference rows."""
+        n, m = self.order, self.n_poles
         k = 2 * (n + 1)
-        return ref[..., :k].reshape(ref.shape[:-1] + (n + 1, 2)), ref[..., k : k + n], ref[..., k + n :]
+        return ref[..., :k].reshape(ref.shape[:-1] + (n + 1, 2)), ref[..., k : k + m], ref[..., k + m :]
 
     @property
     def adaptation(self):

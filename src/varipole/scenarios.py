@@ -45,6 +45,8 @@ from ._grid import TimeGrid, control_grid
 from ._numbers import MAX_MAGNITUDE, describe, quoted
 from ._toml import MAX_FILE_SIZE, MAX_NESTING, REQUIRED  # noqa: F401  (MAX_*: documented here)
 from .controllers import Controller
+from .disturbances import KEYS as DISTURBANCE_KEYS
+from .disturbances import Disturbance, disturbance_from_table, disturbed_plant
 from .hardware import ControlSettings, Hardware, Limits, SensorNoise
 from .models import Plant, RobotParams
 from .poles import ExpressionPoles, LimitAwarePoles, PoleScale, PoleSchedule
@@ -112,6 +114,12 @@ class Scenario:
         Times at which the summary reports the error.
     settle_time : float
         The summary's "after transient" metrics use samples ``t >= settle_time``.
+    integral : bool
+        Integral action (``[poles] integral``, :mod:`varipole.integral`):
+        the poles then list ``order + 1`` PD-eigenvalues per axis.
+    disturbance : Disturbance
+        Unmodelled forces on the model plant (``[plant]`` drag, rolling
+        resistance, torque bias, slope; :mod:`varipole.disturbances`).
     source : mapping
         The table the scenario was read from, for the record.
     """
@@ -134,6 +142,8 @@ class Scenario:
     description: str = ""
     report_times: tuple[float, ...] = ()
     settle_time: float = 0.0
+    integral: bool = False
+    disturbance: Disturbance = Disturbance()
     source: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -152,12 +162,19 @@ class Scenario:
         return Hardware(self.control, self.sensors, self.limits, self.robot)
 
     def plant(self) -> Plant:
-        """The simulated robot."""
+        """The simulated robot (under its :attr:`disturbance`, if any)."""
+        if self.disturbance.active:
+            return disturbed_plant(self.model, self.plant_robot, self.disturbance)
         return _REGISTRY[self.model].plant(self.plant_robot)
 
     def controller(self) -> Controller:
-        """The paper's law for this model."""
+        """The paper's law for this model (with integral action if :attr:`integral`)."""
         v_min = 0.0 if self.control.low_speed == "none" else self.control.v_min
+        if self.integral:
+            from .integral import integral_controller
+
+            return integral_controller(self.model, self.trajectory, self.poles_x, self.poles_y, robot=self.robot,
+                                       v_min=v_min)  # fmt: skip
         return _REGISTRY[self.model].controller(self.trajectory, self.poles_x, self.poles_y, robot=self.robot,
                                                v_min=v_min)  # fmt: skip
 
@@ -166,8 +183,9 @@ class Scenario:
         return replace(self, plant_kind="model")
 
     def initial_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(y0, c0)``: the plant's and the controller's initial state."""
-        return _REGISTRY[self.model].initial_state(self.initial)
+        """``(y0, c0)``: the plant's and the controller's initial state (integrators at 0)."""
+        y0, c0 = _REGISTRY[self.model].initial_state(self.initial)
+        return y0, np.concatenate([c0, np.zeros(2)]) if self.integral else c0
 
     def simulate(self, **options: Any):
         """Run the scenario on its plant.
@@ -233,14 +251,22 @@ def _expression_text(value: Any, name: str) -> str:
     return value
 
 
-def _poles(table: Mapping[str, Any], axis: str, order: int, model: str) -> list[str]:
+def _poles(table: Mapping[str, Any], axis: str, order: int, model: str, integral: bool = False) -> list[str]:
     name = f"poles.{axis}"
     value = table[axis]
     if not isinstance(value, list):
         raise ScenarioError(name, f"must be a list of {order} PD-eigenvalues; got {describe(value)}.")
-    if len(value) != order:
+    if integral and len(value) not in (order, order + 1):
+        raise ScenarioError(name, f"must list {order + 1} PD-eigenvalues for the {model} model with integral action "
+                            f"(or {order}, and the default extra one); got {len(value)}.")  # fmt: skip
+    if not integral and len(value) != order:
         raise ScenarioError(name, f"must list {order} PD-eigenvalues for the {model} model; got {len(value)}.")
-    return [_expression_text(v, f"{name}[{i}]") for i, v in enumerate(value)]
+    texts = [_expression_text(v, f"{name}[{i}]") for i, v in enumerate(value)]
+    if integral and len(texts) == order:
+        from .integral import default_integral_pole
+
+        texts.append(default_integral_pole(texts))
+    return texts
 
 
 def _check_grid(sc_duration: float) -> NDArray[np.float64]:
@@ -312,13 +338,16 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
     # every key is read and checked first; only then are trajectory and poles evaluated on the check grid
     trajectory = trajectory_from_table(_toml.table(data, "trajectory"))
     poles_t = _toml.table(data, "poles")
-    _toml.check_keys(poles_t, ("x", "y", "adaptive"), "poles")
+    _toml.check_keys(poles_t, ("x", "y", "adaptive", "integral"), "poles")
+    integral = poles_t.get("integral", False)
+    if not isinstance(integral, bool):
+        raise ScenarioError("poles.integral", f"must be true or false; got {describe(integral)}.")
     if "x" not in poles_t:
         raise ScenarioError("poles.x", f"is missing (a list of {order} PD-eigenvalues is required).")
-    px_texts = _poles(poles_t, "x", order, model)
+    px_texts = _poles(poles_t, "x", order, model, integral)
     poles_x = ExpressionPoles(px_texts, field="poles.x")
     if "y" in poles_t:
-        poles_y: PoleSchedule = ExpressionPoles(_poles(poles_t, "y", order, model), field="poles.y")
+        poles_y: PoleSchedule = ExpressionPoles(_poles(poles_t, "y", order, model, integral), field="poles.y")
     else:
         poles_y = poles_x
     checked = [(poles_x, "poles.x")] + ([(poles_y, "poles.y")] if poles_y is not poles_x else [])
@@ -346,7 +375,7 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
     # `plant = "mujoco"`, or a [plant] table of robot parameters (model mismatch) with an optional `kind`
     as_table = isinstance(data.get("plant"), dict)
     plant_t = data["plant"] if as_table else {}
-    _toml.check_keys(plant_t, ("kind", *RobotParams.__dataclass_fields__), "plant")
+    _toml.check_keys(plant_t, ("kind", *RobotParams.__dataclass_fields__, *DISTURBANCE_KEYS), "plant")
     if as_table:
         plant_kind = _toml.string(plant_t, "kind", "plant", default="model")
     else:
@@ -359,6 +388,10 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
                                      RobotParams.__dataclass_fields__})  # fmt: skip
     except ScenarioError as exc:
         raise ScenarioError(exc.field.replace("robot.", "plant.", 1), exc.message) from None
+    disturbance = disturbance_from_table(plant_t, model)
+    if disturbance.active and plant_kind != "model":
+        key = next(k for k in DISTURBANCE_KEYS if k in plant_t)
+        raise ScenarioError(f"plant.{key}", "applies to the model plants only (the MuJoCo body has its own physics).")
 
     control = _settings(data, "control", ControlSettings, {"rate": "number", "delay": "int", "low_speed": "str",
                                                            "v_min": "number"})  # fmt: skip
@@ -415,6 +448,8 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         description=description,
         report_times=report,
         settle_time=settle,
+        integral=integral,
+        disturbance=disturbance,
         source=MappingProxyType(dict(data)),
     )
 
