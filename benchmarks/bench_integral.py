@@ -1,0 +1,110 @@
+"""Benchmark: issue 17's targets, integral action against disturbances (and the estimator against noise).
+
+Run from the repository root (not part of the test suite)::
+
+    python benchmarks/bench_integral.py [--repeats 3] [--no-mujoco]
+
+Prints, measured in this one run:
+
+* a 0.5 N drag on the dynamic model plant (``paper-dynamic``): the error
+  after 10 s without integral action beside the quasi-static lag
+  ``(α3/α1) δ`` (``δ = drag / m``) it should equal, and with integral action
+  (default extra eigenvalue), max over ``t >= 10 s`` and at 10 s and 20 s,
+  beside the quasi-static residual ``δ |(α4/α1)'|`` it should be near;
+  the compiled and numpy backends' agreement on that run; the median wall
+  time with and without integral action (compiled, after a warm-up);
+* ``paper-dynamic-mujoco``: RMS error over ``t >= 10 s`` and the peak wheel
+  torque without and with integral action, and their ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+from _machine import describe
+
+from varipole.scenarios import builtin, from_dict
+from varipole.spectral import gains
+
+
+def variant(name: str, *, integral: bool, plant: dict | None = None):
+    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in builtin(name).source.items()}
+    d["poles"]["integral"] = integral
+    if plant is not None:
+        d["plant"] = plant
+    return from_dict(d)
+
+
+def distance(res) -> np.ndarray:
+    return np.hypot(res.signals["e1"], res.signals["e2"])
+
+
+def at(res, t: float) -> float:
+    return float(distance(res)[int(round(t / (res.t[1] - res.t[0])))])
+
+
+def timed(fn, repeats: int) -> tuple[float, object]:
+    fn()  # warm-up: numba compile or cache load
+    times, out = [], None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), out
+
+
+def drag(repeats: int) -> None:
+    print("\n0.5 N drag on the dynamic model plant (paper-dynamic, dt = 1 ms)")
+    base = builtin("paper-dynamic")
+    alpha = gains(base.poles_x, 10.0)
+    lag = alpha[2] / alpha[0] * 0.5 / base.plant_robot.mass
+    runs = {}
+    for integral in (False, True):
+        sc = variant("paper-dynamic", integral=integral, plant={"drag": 0.5})
+        wall, res = timed(lambda sc=sc: sc.simulate(), repeats)
+        runs[integral] = (wall, res, sc)
+        e = distance(res)[res.t >= 10.0]
+        label = "integral" if integral else "paper law"
+        print(f"  {label:<10} |e|(10 s) = {at(res, 10.0):.3e} m  max t>=10 = {e.max():.3e} m  |e|(20 s) = "
+              f"{at(res, 20.0):.3e} m  median wall {wall * 1e3:.1f} ms  backend {res.info['backend']}")
+    print(f"  quasi-static lag (α3/α1)(10 s) δ = {lag:.3e} m; paper law / lag = {at(runs[False][1], 10.0) / lag:.3f}")
+    sc_i = runs[True][2]
+    ratio = [(lambda a: a[3] / a[0])(gains(sc_i.poles_x, t)) for t in (10.0 - 1e-4, 10.0 + 1e-4)]
+    delta = 0.5 / base.plant_robot.mass
+    print(f"  integral: quasi-static residual δ |(α4/α1)'|(10 s) = {delta * abs(ratio[1] - ratio[0]) / 2e-4:.3e} m "
+          "(the drag biases the law's own z'' by δ(cos θ, sin θ), which α4(t) multiplies)")
+    print(f"  integral / paper law at 10 s = {at(runs[True][1], 10.0) / at(runs[False][1], 10.0):.4f}; "
+          f"wall-time ratio integral / paper = {runs[True][0] / runs[False][0]:.2f}")
+    numpy_run = runs[True][2].simulate(backend="numpy")
+    print(f"  integral run, compiled vs numpy backend: max |Δy| = {np.abs(numpy_run.y - runs[True][1].y).max():.2e}")
+
+
+def mujoco() -> None:
+    print("\npaper-dynamic-mujoco (caster drag about 0.33 N)")
+    out = {}
+    for integral in (False, True):
+        res = variant("paper-dynamic-mujoco", integral=integral).simulate()
+        rms = float(np.sqrt(np.mean(distance(res)[res.t >= 10.0] ** 2)))
+        peak = float(max(np.abs(res.signals["tau_r"]).max(), np.abs(res.signals["tau_l"]).max()))
+        out[integral] = (rms, peak)
+        label = "integral" if integral else "paper law"
+        print(f"  {label:<10} RMS t>=10 = {rms * 1e3:.3f} mm  peak |tau| = {peak:.4f} N m")
+    print(f"  ratios integral / paper: RMS {out[True][0] / out[False][0]:.3f}, peak torque {out[True][1] / out[False][1]:.3f}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-mujoco", action="store_true")
+    args = ap.parse_args()
+    print(describe())
+    drag(args.repeats)
+    if not args.no_mujoco:
+        mujoco()
+
+
+if __name__ == "__main__":
+    main()
