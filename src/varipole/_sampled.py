@@ -280,6 +280,9 @@ class DigitalController:
         if self.adaptation is not None:
             self.adaptation.reset(batch, t0)
         self._law = self._fast_law() if self.adaptation is None else None
+        self.estimator = getattr(controller, "estimator", None)  # a flat-output filter (varipole.estimator)
+        if self.estimator is not None:
+            self.estimator.reset(period)
         self.check_speed = control.low_speed == "error" and hasattr(controller, "speed")
         self.u_prev = np.zeros(batch + (nu,))
         if u0 is not None:
@@ -313,7 +316,7 @@ class DigitalController:
     def sample(self, k: int, y_true: Array) -> Array:
         """The command applied from control sample ``k``, given the true state then."""
         ctrl, t = self.controller, self.t_ctrl[k]
-        meas = self.measure(k, y_true)
+        meas = self._estimated(self.measure(k, y_true), self.c)
         c = c_law = self.c
         if self.check_speed:
             v = ctrl.speed(meas, c)
@@ -341,6 +344,10 @@ class DigitalController:
             raise SimulationError(f"the command became non-finite at t = {t:.6g} s: {cause}")
         self.u_prev = u
         return u
+
+    def _estimated(self, meas: Array, c: Array) -> Array:
+        """What the law reads: the measurement, or the plant state a flat-output filter estimates from it."""
+        return meas if self.estimator is None else self.estimator.update(meas, c)
 
     def advance(self, h: float) -> None:
         """Integrate the internal state over ``h`` at the held rate."""

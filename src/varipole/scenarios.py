@@ -47,6 +47,7 @@ from ._toml import MAX_FILE_SIZE, MAX_NESTING, REQUIRED  # noqa: F401  (MAX_*: d
 from .controllers import Controller
 from .disturbances import KEYS as DISTURBANCE_KEYS
 from .disturbances import Disturbance, disturbance_from_table, disturbed_plant
+from .estimator import EstimatorSettings, estimator_from_table
 from .hardware import ControlSettings, Hardware, Limits, SensorNoise
 from .models import Plant, RobotParams
 from .poles import ExpressionPoles, LimitAwarePoles, PoleScale, PoleSchedule
@@ -61,7 +62,7 @@ __all__ = ["Scenario", "load", "from_dict", "trajectory_from_table", "builtin_na
 MODELS = MappingProxyType({name: m.order for name, m in _REGISTRY.items()})
 
 _TOP_KEYS = {"name", "description", "model", "plant", "duration", "dt", "sample_dt", "trajectory", "poles",
-             "initial", "robot", "metrics", "control", "sensors", "limits"}  # fmt: skip
+             "initial", "robot", "metrics", "control", "sensors", "limits", "estimator"}  # fmt: skip
 #: Values of the top-level ``plant`` key: the model the law was derived from
 #: (with the ``[plant]`` table's parameters), or a MuJoCo body.
 PLANT_KINDS = ("model", "mujoco")
@@ -120,6 +121,9 @@ class Scenario:
     disturbance : Disturbance
         Unmodelled forces on the model plant (``[plant]`` drag, rolling
         resistance, torque bias, slope; :mod:`varipole.disturbances`).
+    estimator : EstimatorSettings or None
+        A flat-output Kalman filter between the sensors and the law
+        (``[estimator]``, :mod:`varipole.estimator`).
     source : mapping
         The table the scenario was read from, for the record.
     """
@@ -144,6 +148,7 @@ class Scenario:
     settle_time: float = 0.0
     integral: bool = False
     disturbance: Disturbance = Disturbance()
+    estimator: EstimatorSettings | None = None
     source: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -168,15 +173,28 @@ class Scenario:
         return _REGISTRY[self.model].plant(self.plant_robot)
 
     def controller(self) -> Controller:
-        """The paper's law for this model (with integral action if :attr:`integral`)."""
+        """The paper's law for this model (with integral action if :attr:`integral`, a filter if :attr:`estimator`)."""
         v_min = 0.0 if self.control.low_speed == "none" else self.control.v_min
         if self.integral:
             from .integral import integral_controller
 
-            return integral_controller(self.model, self.trajectory, self.poles_x, self.poles_y, robot=self.robot,
+            ctrl = integral_controller(self.model, self.trajectory, self.poles_x, self.poles_y, robot=self.robot,
                                        v_min=v_min)  # fmt: skip
-        return _REGISTRY[self.model].controller(self.trajectory, self.poles_x, self.poles_y, robot=self.robot,
-                                               v_min=v_min)  # fmt: skip
+        else:
+            ctrl = _REGISTRY[self.model].controller(self.trajectory, self.poles_x, self.poles_y, robot=self.robot,
+                                                   v_min=v_min)  # fmt: skip
+        if self.estimator is not None:
+            ctrl.estimator = self.flat_kalman()  # type: ignore[attr-defined]
+        return ctrl
+
+    def flat_kalman(self):
+        """A fresh :class:`~varipole.estimator.FlatKalman` of :attr:`estimator`'s settings."""
+        from .estimator import FlatKalman
+
+        assert self.estimator is not None
+        sigma = self.estimator.measurement_noise or max(self.sensors.x, self.sensors.y)
+        speed = self.estimator.speed_noise or (self.sensors.v if self.model == "dynamic" else None)
+        return FlatKalman(self.model, self.estimator, sigma=sigma, speed_sigma=speed)
 
     def on_model(self) -> "Scenario":
         """The same scenario on the model the law was derived from (``plant_kind = "model"``)."""
@@ -338,7 +356,7 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
     # every key is read and checked first; only then are trajectory and poles evaluated on the check grid
     trajectory = trajectory_from_table(_toml.table(data, "trajectory"))
     poles_t = _toml.table(data, "poles")
-    _toml.check_keys(poles_t, ("x", "y", "adaptive", "integral"), "poles")
+    _toml.check_keys(poles_t, ("x", "y", "adaptive", "integral", "max_bandwidth"), "poles")
     integral = poles_t.get("integral", False)
     if not isinstance(integral, bool):
         raise ScenarioError("poles.integral", f"must be true or false; got {describe(integral)}.")
@@ -350,6 +368,13 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         poles_y: PoleSchedule = ExpressionPoles(_poles(poles_t, "y", order, model, integral), field="poles.y")
     else:
         poles_y = poles_x
+    if "max_bandwidth" in poles_t:  # bounded pole growth (varipole.bandwidth)
+        from .bandwidth import BoundedPoles
+
+        bound = _toml.number(poles_t, "max_bandwidth", "poles", positive=True)
+        same = poles_y is poles_x
+        poles_x = BoundedPoles(poles_x, bound)
+        poles_y = poles_x if same else BoundedPoles(poles_y, bound)
     checked = [(poles_x, "poles.x")] + ([(poles_y, "poles.y")] if poles_y is not poles_x else [])
     adaptive_t = poles_t.get("adaptive")
     if adaptive_t is not None:
@@ -410,6 +435,14 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         raise ScenarioError("control.delay", f"must be shorter than the run ({duration:g} s); got "
                             f"{control.delay} samples = {control.delay * control.period:g} s.")  # fmt: skip
 
+    estimator = estimator_from_table(data.get("estimator"))
+    if estimator is not None:
+        if not Hardware(control, sensors, limits, robot).sampled:
+            raise ScenarioError("estimator", "filters the measurements of a digital controller: it needs a sampled "
+                                "loop ([control] rate, [sensors] or [limits]).")  # fmt: skip
+        if estimator.measurement_noise is None and not max(sensors.x, sensors.y) > 0:
+            raise ScenarioError("estimator.measurement_noise", "is needed when [sensors] x and y are 0 (its default).")
+
     metrics_t = _toml.table(data, "metrics", required=False)
     _toml.check_keys(metrics_t, ("times", "settle_time"), "metrics")
     settle = _toml.number(metrics_t, "settle_time", "metrics", duration / 2)
@@ -450,6 +483,7 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         settle_time=settle,
         integral=integral,
         disturbance=disturbance,
+        estimator=estimator,
         source=MappingProxyType(dict(data)),
     )
 

@@ -1,0 +1,200 @@
+"""Flat-output state estimation: a linear Kalman filter per axis over the flat output's derivatives.
+
+The flat output ``z = (x, y)`` is the measured position, and in flat
+coordinates each axis is a chain of integrators: the filter's state per axis
+is ``(z, z', …, z^(m-1))`` with ``m = 3`` for the kinematic model
+(``z, z', z''``) and ``m = 4`` for the dynamic one (up to ``z'''``), the last
+derivative driven by white noise of spectral density ``process_noise``
+(``q``, m² s^(1-2m); default :data:`PROCESS_NOISE`). It measures the position,
+``z + noise`` of standard deviation ``measurement_noise`` (``σ``, m; default
+the larger of ``[sensors] x`` and ``y``), and on the dynamic model also
+``z' = v (cos θ, sin θ)`` from the measured speed and heading, of standard
+deviation ``speed_noise`` (m/s; default ``[sensors] v``; the heading's noise
+is neglected there). The model is linear and time-invariant, so the
+discretisation over the control period ``T`` is exact::
+
+    F = exp(A T),   F[i, j] = T^(j-i) / (j-i)!               (j >= i)
+    Q[i, j] = q T^(2m-1-i-j) / ((m-1-i)! (m-1-j)! (2m-1-i-j))
+
+and the covariance and gains are the same for both axes and every robot
+(they do not depend on the data). At each control sample the filter
+predicts and updates, and the law reads the measurement with the position
+replaced by the estimate ``ẑ`` and, on the dynamic model, the speed by
+``ẑ' · (cos θ, sin θ)``; heading and turning rate stay the measured ones
+(differentiating a noisy position for them is worse than measuring them).
+
+The filter is deterministic; the noise it filters comes from the run's
+recorded seed. It starts at the first measurement: ``z`` measured, ``z'``
+and ``z''`` from the measured state and the law's prolonged state, higher
+derivatives 0, with covariance ``diag(σ², initial_std²)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import factorial
+from typing import Any, Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._errors import ScenarioError
+from ._numbers import MAX_MAGNITUDE, describe, quoted, real
+
+__all__ = ["EstimatorSettings", "FlatKalman", "discretised", "KINDS", "estimator_from_table"]
+
+Array = NDArray[np.float64]
+
+#: Values of ``[estimator] kind``.
+KINDS = ("flat-kalman",)
+#: Default process noise ``q`` per model, m² s^(1-2m): the white noise of ``z'''`` (kinematic), ``z''''`` (dynamic).
+PROCESS_NOISE = {"kinematic": 100.0, "dynamic": 100.0}
+#: Default standard deviations of the initial estimate's derivatives ``z', z'', z'''`` (SI).
+INITIAL_STD = (0.05, 0.05, 0.05)
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """``[estimator]``: the flat-output Kalman filter's noise model.
+
+    Parameters
+    ----------
+    kind : {"flat-kalman"}
+    process_noise : float or None
+        ``q``, spectral density of the white noise on the highest derivative
+        (m² s^(1-2m)); ``None``: :data:`PROCESS_NOISE` of the model.
+    measurement_noise : float or None
+        ``σ`` of the measured position, m; ``None``: the larger of
+        ``[sensors] x`` and ``y`` (which must then be positive).
+    speed_noise : float or None
+        ``σ_v`` of the measured speed, m/s (dynamic model; ``None``: ``[sensors] v``,
+        and without it the speed is not used).
+    """
+
+    kind: str = "flat-kalman"
+    process_noise: float | None = None
+    measurement_noise: float | None = None
+    speed_noise: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ScenarioError("estimator.kind", f"must be one of {', '.join(map(repr, KINDS))}; got {quoted(str(self.kind))}.")
+        for name in ("process_noise", "measurement_noise", "speed_noise"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, real(value, f"estimator.{name}", positive=True, high=MAX_MAGNITUDE))
+
+
+def discretised(m: int, q: float, period: float) -> tuple[Array, Array]:
+    """``(F, Q)`` of an ``m``-fold integrator chain driven by white noise of density ``q``, exact over ``period``."""
+    T = float(period)
+    F = np.zeros((m, m))
+    Q = np.zeros((m, m))
+    for i in range(m):
+        for j in range(m):
+            if j >= i:
+                F[i, j] = T ** (j - i) / factorial(j - i)
+            p = 2 * m - 1 - i - j
+            Q[i, j] = q * T**p / (factorial(m - 1 - i) * factorial(m - 1 - j) * p)
+    return F, Q
+
+
+class FlatKalman:
+    """The flat-output Kalman filter of one controller (see the module docstring).
+
+    Parameters
+    ----------
+    model : {"kinematic", "dynamic"}
+    settings : EstimatorSettings
+    sigma : float
+        Measurement standard deviation, m (resolved from the settings and ``[sensors]``).
+    speed_sigma : float or None
+        Standard deviation of the measured speed (dynamic model), m/s: with
+        it, ``v (cos θ, sin θ)`` measured is a second measurement of ``z'``.
+    initial_std : tuple of float
+        Standard deviations of the first estimate's ``z', z'', (z''')``.
+    """
+
+    def __init__(self, model: str, settings: EstimatorSettings, *, sigma: float, speed_sigma: float | None = None,
+                 initial_std: tuple[float, ...] = INITIAL_STD) -> None:  # fmt: skip
+        self.model, self.settings = model, settings
+        self.m = 3 if model == "kinematic" else 4
+        self.q = settings.process_noise if settings.process_noise is not None else PROCESS_NOISE[model]
+        self.sigma = real(sigma, "estimator.measurement_noise", positive=True)
+        self.speed_sigma = None if not speed_sigma else real(speed_sigma, "estimator.speed_noise", positive=True)
+        self.initial_std = tuple(float(s) for s in initial_std[: self.m - 1])
+        self.x: Array | None = None
+        self.history: list[Array] = []
+
+    def reset(self, period: float) -> None:
+        """Start a run whose samples are ``period`` s apart: no estimate until the first measurement."""
+        self.F, self.Q = discretised(self.m, self.q, period)
+        self.P = np.diag([self.sigma**2, *(s**2 for s in self.initial_std)])
+        self.x = None
+        self.history = []
+
+    def initial_estimate(self, meas: Array, c: Array) -> Array:
+        """``(..., 2, m)``: the first measurement's position and the derivatives its state means."""
+        th = meas[..., 2]
+        h = np.stack([np.cos(th), np.sin(th)], axis=-1)
+        hp = np.stack([-np.sin(th), np.cos(th)], axis=-1)
+        x = np.zeros(meas.shape[:-1] + (2, self.m))
+        x[..., 0] = meas[..., :2]
+        if self.model == "kinematic":
+            x[..., 1] = c[..., :1] * h
+        else:
+            v, omega, a = meas[..., 3:4], meas[..., 4:5], c[..., :1]
+            x[..., 1] = v * h
+            x[..., 2] = a * h + v * omega * hp
+        return x
+
+    def update(self, meas: Array, c: Array) -> Array:
+        """Filter one sample; return the plant state the estimate means (the law's input), shape of ``meas``."""
+        if self.x is None:
+            x, P = self.initial_estimate(meas, c), self.P
+        else:
+            x, P = self.x @ self.F.T, self.F @ self.P @ self.F.T + self.Q
+        x, P = self._correct(x, P, 0, meas[..., :2], self.sigma)
+        if self.speed_sigma is not None:  # the measured speed along the measured heading: a measurement of z'
+            th = meas[..., 2:3]
+            x, P = self._correct(x, P, 1, meas[..., 3:4] * np.concatenate([np.cos(th), np.sin(th)], axis=-1),
+                                 self.speed_sigma)  # fmt: skip
+        self.x, self.P = x, P
+        self.history.append(x)
+        return self.plant_state(x, meas)
+
+    @staticmethod
+    def _correct(x: Array, P: Array, j: int, z: Array, sigma: float) -> tuple[Array, Array]:
+        """The Kalman update with the scalar measurement of derivative ``j`` per axis (``z`` shape ``(..., 2)``)."""
+        gain = P[:, j] / (P[j, j] + sigma**2)
+        return x + (z - x[..., j])[..., None] * gain, P - np.outer(gain, P[j, :])
+
+    def plant_state(self, x: Array, meas: Array) -> Array:
+        """The measurement with the position replaced by ``ẑ`` and (dynamic model) the speed by ``ẑ'`` along the heading."""
+        out = np.array(meas, dtype=float, copy=True)
+        out[..., 0], out[..., 1] = x[..., 0, 0], x[..., 1, 0]
+        if self.model == "dynamic":
+            th = meas[..., 2]
+            out[..., 3] = x[..., 0, 1] * np.cos(th) + x[..., 1, 1] * np.sin(th)
+        return out
+
+    def estimates(self) -> Array:
+        """The estimates of the run, shape ``(K, ..., 2, m)``: ``[k, ..., axis, j]`` is ``z_axis^(j)`` at sample ``k``."""
+        return np.stack(self.history) if self.history else np.zeros((0, 2, self.m))
+
+
+def estimator_from_table(table: Mapping[str, Any] | None) -> EstimatorSettings | None:
+    """The settings of an ``[estimator]`` table (``None`` when absent)."""
+    if table is None:
+        return None
+    if not isinstance(table, Mapping):
+        raise ScenarioError("estimator", f"must be a table; got {describe(table)}.")
+    unknown = sorted(set(table) - {"kind", "process_noise", "measurement_noise", "speed_noise"})
+    if unknown:
+        raise ScenarioError(f"estimator.{unknown[0]}",
+                            "is not a key of [estimator] (kind, process_noise, measurement_noise, speed_noise).")
+    if "kind" not in table:
+        raise ScenarioError("estimator.kind", f"is missing (one of {', '.join(map(repr, KINDS))}).")
+    if not isinstance(table["kind"], str):
+        raise ScenarioError("estimator.kind", f"must be a string; got {describe(table['kind'])}.")
+    return EstimatorSettings(**dict(table))
