@@ -176,3 +176,17 @@ def test_bounded_poles_keep_their_rms_magnitude_under_the_bound():
     mags = np.abs(sc.poles_x(np.linspace(0.0, 1000.0, 50)))
     assert np.all(np.sqrt(np.mean(mags**2, axis=-1)) < 4.0)
     assert np.sqrt(np.mean(mags[-1] ** 2)) > 3.9
+
+
+# --- the suite's variants ------------------------------------------------------------------
+
+
+def test_the_variants_join_the_suite_when_named():
+    from varipole.compare import CONDITIONS, SUITE_TRAJECTORIES, run_suite
+    noise = [c for c in CONDITIONS if c.name == "noise"]
+    suite = run_suite(trajectories=SUITE_TRAJECTORIES[:1], conditions=noise, models=("kinematic",),
+                      controllers=("variable-poles", "integral", "flat-kalman"), quick=True, jobs=1)  # fmt: skip
+    runs = {r.controller: r for r in suite.runs}
+    assert set(runs) == {"variable-poles", "integral", "flat-kalman"}
+    assert all(r.status == "ok" and r.seed == runs["variable-poles"].seed for r in runs.values())
+    assert runs["flat-kalman"].effort != runs["variable-poles"].effort  # the filter is in the loop

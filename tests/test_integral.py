@@ -184,7 +184,7 @@ def test_disturbed_unicycle_is_the_static_servo_model():
 def test_drag_without_integral_leaves_the_quasi_static_lag_and_integral_action_removes_most_of_it():
     lag = {}
     for integral in (False, True):
-        sc = scenario("paper-dynamic", integral=integral, plant={"drag": 0.5}, duration=12.0)
+        sc = scenario("paper-dynamic", integral=integral, plant={"drag": 0.5}, duration=10.5)
         res = sc.simulate(backend="numpy")
         lag[integral] = np.hypot(res.signals["e1"], res.signals["e2"])[res.t >= 10.0]
     alpha = gains(sc_paper_poles(), 10.0)

@@ -338,6 +338,8 @@ class DigitalController:
         if self.adaptation is not None:
             self.scale[k] = self.adaptation.state[..., 0]
             self.adaptation.observe(ratio, self.period)
+        if self.estimator is not None:  # the applied command: a measurement of the flat input
+            self.estimator.command(meas, c, u, self.c_dot, ctrl)
         self.meas[k], self.c_ctrl[k], self.u[k], self.ratio[k] = meas, c, u, ratio
         if not self.isolate and not np.all(np.isfinite(u)):
             cause = nonfinite_cause(ctrl, meas, c_law, self.state_names, ~np.isfinite(u).all(axis=-1))

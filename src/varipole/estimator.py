@@ -48,7 +48,10 @@ Array = NDArray[np.float64]
 #: Values of ``[estimator] kind``.
 KINDS = ("flat-kalman",)
 #: Default process noise ``q`` per model, m² s^(1-2m): the white noise of ``z'''`` (kinematic), ``z''''`` (dynamic).
-PROCESS_NOISE = {"kinematic": 100.0, "dynamic": 100.0}
+PROCESS_NOISE = {"kinematic": 0.1, "dynamic": 0.1}
+#: Default ``input_noise``: standard deviation of the commanded flat input as a measurement of ``z^(n)``
+#: (m/s^2 kinematic, m/s^3 dynamic).
+INPUT_NOISE = 1e-3
 #: Default standard deviations of the initial estimate's derivatives ``z', z'', z'''`` (SI).
 INITIAL_STD = (0.05, 0.05, 0.05)
 
@@ -69,17 +72,21 @@ class EstimatorSettings:
     speed_noise : float or None
         ``σ_v`` of the measured speed, m/s (dynamic model; ``None``: ``[sensors] v``,
         and without it the speed is not used).
+    input_noise : float or None
+        Standard deviation of the commanded flat input taken as a measurement
+        of ``z^(n)`` (m/s² kinematic, m/s³ dynamic); ``None``: :data:`INPUT_NOISE`.
     """
 
     kind: str = "flat-kalman"
     process_noise: float | None = None
     measurement_noise: float | None = None
     speed_noise: float | None = None
+    input_noise: float | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ScenarioError("estimator.kind", f"must be one of {', '.join(map(repr, KINDS))}; got {quoted(str(self.kind))}.")
-        for name in ("process_noise", "measurement_noise", "speed_noise"):
+        for name in ("process_noise", "measurement_noise", "speed_noise", "input_noise"):
             value = getattr(self, name)
             if value is not None:
                 object.__setattr__(self, name, real(value, f"estimator.{name}", positive=True, high=MAX_MAGNITUDE))
@@ -122,6 +129,7 @@ class FlatKalman:
         self.q = settings.process_noise if settings.process_noise is not None else PROCESS_NOISE[model]
         self.sigma = real(sigma, "estimator.measurement_noise", positive=True)
         self.speed_sigma = None if not speed_sigma else real(speed_sigma, "estimator.speed_noise", positive=True)
+        self.input_sigma = settings.input_noise if settings.input_noise is not None else INPUT_NOISE
         self.initial_std = tuple(float(s) for s in initial_std[: self.m - 1])
         self.x: Array | None = None
         self.history: list[Array] = []
@@ -169,6 +177,30 @@ class FlatKalman:
         gain = P[:, j] / (P[j, j] + sigma**2)
         return x + (z - x[..., j])[..., None] * gain, P - np.outer(gain, P[j, :])
 
+    def command(self, state: Array, c: Array, u: Array, c_dot: Array, controller: Any) -> None:
+        """Take the command just applied as a measurement of the top derivative ``z^(n)`` at this sample.
+
+        The flat input the law commanded (kinematic ``z'' = u1 h + v ω h⊥``,
+        dynamic ``z''' = C + D (w1, ū2)``, METHOD sections 1-2, with ``ū2`` from
+        the applied torques through the believed robot), of standard deviation
+        ``input_noise``: exact on the model up to the hold within the period.
+        ``state`` is what the law read (:meth:`update`'s return value).
+        """
+        if self.x is None:
+            return
+        th = state[..., 2]
+        cth, sth = np.cos(th), np.sin(th)
+        if self.model == "kinematic":
+            v, omega, u1 = c[..., 0], u[..., 1], c_dot[..., 0]
+            top = np.stack([u1 * cth - v * omega * sth, u1 * sth + v * omega * cth], axis=-1)
+        else:
+            v, omega, a, w1 = state[..., 3], state[..., 4], c[..., 0], c_dot[..., 0]
+            u2 = controller.params.accelerations(v, omega, u)[..., 1]
+            top = np.stack([-2 * a * omega * sth - v * omega**2 * cth + w1 * cth - v * u2 * sth,
+                            2 * a * omega * cth - v * omega**2 * sth + w1 * sth + v * u2 * cth], axis=-1)  # fmt: skip
+        self.x, self.P = self._correct(self.x, self.P, self.m - 1, top, self.input_sigma)
+        self.history[-1] = self.x
+
     def plant_state(self, x: Array, meas: Array) -> Array:
         """The measurement with the position replaced by ``ẑ`` and (dynamic model) the speed by ``ẑ'`` along the heading."""
         out = np.array(meas, dtype=float, copy=True)
@@ -189,10 +221,10 @@ def estimator_from_table(table: Mapping[str, Any] | None) -> EstimatorSettings |
         return None
     if not isinstance(table, Mapping):
         raise ScenarioError("estimator", f"must be a table; got {describe(table)}.")
-    unknown = sorted(set(table) - {"kind", "process_noise", "measurement_noise", "speed_noise"})
+    keys = ("kind", "process_noise", "measurement_noise", "speed_noise", "input_noise")
+    unknown = sorted(set(table) - set(keys))
     if unknown:
-        raise ScenarioError(f"estimator.{unknown[0]}",
-                            "is not a key of [estimator] (kind, process_noise, measurement_noise, speed_noise).")
+        raise ScenarioError(f"estimator.{unknown[0]}", f"is not a key of [estimator] ({', '.join(keys)}).")
     if "kind" not in table:
         raise ScenarioError("estimator.kind", f"is missing (one of {', '.join(map(repr, KINDS))}).")
     if not isinstance(table["kind"], str):

@@ -40,6 +40,7 @@ from .suite import (
     MPC_RATE,
     NOISE_SEED,
     SUITE_TRAJECTORIES,
+    VARIANTS,
     Condition,
     SuiteTrajectory,
     _controller,
@@ -213,6 +214,8 @@ def _run_one(
         ctrl = _controller(base, suite, task.controller, limits)
         y0, c_flat = sc.initial_state()
         c0 = c_flat if ctrl.n_state else ctrl.initial_state(y0)
+        if ctrl.n_state > len(c_flat):  # a variant with integrators (VARIANTS): they start at 0
+            c0 = np.concatenate([c_flat, np.zeros(ctrl.n_state - len(c_flat))])
         control, sample_dt = sc.control, sc.sample_dt
         if task.controller == "nmpc":
             control = replace(control, rate=MPC_RATE)
@@ -323,13 +326,13 @@ def run_suite(
     rules = select(rules, POLE_RULES, "rules") if rules is not None else (POLE_RULES[:1] if quick else POLE_RULES)
     known = tuple(dict.fromkeys(k for m in MODELS for k in CONTROLLERS[m]))
     wanted = set(select(controllers, known, "controllers") if controllers is not None else
-                 (k for k in known if k != "nmpc" or with_mpc))  # fmt: skip
+                 (k for k in known if (k != "nmpc" or with_mpc) and k not in VARIANTS))  # fmt: skip
     tasks = []
     for traj in trajectories:
         for model in models:
             for key in CONTROLLERS[model]:
                 if key in wanted:
-                    for rule in ("",) if key == "variable-poles" else tuple(rules):
+                    for rule in ("",) if key == "variable-poles" or key in VARIANTS else tuple(rules):
                         tasks.append(_Task(traj, model, key, rule, tuple(conditions), quick, seed))
     tasks.sort(key=lambda task: task.controller != "nmpc")  # the long jobs first
     start = time.perf_counter()

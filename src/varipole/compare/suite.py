@@ -45,9 +45,18 @@ PAPER_GROWTH = 0.25
 MODELS = tuple(_REGISTRY)
 #: Controller keys, per model, in table order; ``nmpc`` only with ``with_mpc``.
 CONTROLLERS = {
-    "kinematic": ("variable-poles", "constant-poles", "kanayama", "ltv-lqr", "nmpc"),
-    "dynamic": ("variable-poles", "constant-poles", "fierro-lewis", "ltv-lqr", "nmpc"),
-}
+    "kinematic": ("variable-poles", "integral", "flat-kalman", "flat-kalman-bounded", "constant-poles", "kanayama",
+                  "ltv-lqr", "nmpc"),
+    "dynamic": ("variable-poles", "integral", "flat-kalman", "flat-kalman-bounded", "constant-poles", "fierro-lewis",
+                "ltv-lqr", "nmpc"),
+}  # fmt: skip
+#: Variants of the variable-pole law (issue 17), run when named in ``controllers`` (not by default), untuned:
+#: ``[poles] integral = true`` (default extra eigenvalue); the flat-output Kalman filter (noise levels those
+#: of :data:`NOISE`, in every sampled condition; the ``ideal`` condition has no measurements to filter);
+#: the same with ``[poles] max_bandwidth =`` :data:`VARIANT_BANDWIDTH`.
+VARIANTS = ("integral", "flat-kalman", "flat-kalman-bounded")
+#: ``max_bandwidth`` of the ``flat-kalman-bounded`` variant, rad/s.
+VARIANT_BANDWIDTH = 8.0
 #: Initial error of the nominal conditions, as in the paper: 0.1 m behind and 0.1 m
 #: left of the desired start, heading 0.5 rad clockwise of it, a third of its speed.
 NOMINAL_START = {"along": -0.1, "across": 0.1, "heading": -0.5, "speed": 1.0 / 3.0}
@@ -371,6 +380,8 @@ def _controller(
     ``|v| <= r ω_max`` and ``|ω| <= r ω_max / b`` around the wheel-speed
     limit (kinematic).
     """
+    if key in VARIANTS:
+        return variant_controller(base, key)
     if key != "nmpc":
         return suite[key]
     band = _bandwidth(base, suite["constant-poles"])
@@ -383,6 +394,21 @@ def _controller(
             bounds = (rim, rim / base.robot.half_track)
     settings = MPCSettings(LQRWeights.matched(base.model, band), rate=MPC_RATE, max_input=bounds)
     return NMPCController(base.trajectory, settings, params=base.robot)
+
+
+def variant_controller(base: Scenario, key: str) -> Controller:
+    """The variable-pole law of ``base`` with the changes of variant ``key`` (one of :data:`VARIANTS`)."""
+    table = {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in base.source.items()}
+    poles = table["poles"]
+    if key == "integral":
+        poles["integral"] = True
+    else:
+        table["control"] = {"rate": CONTROL_RATE}  # the filter needs a sampled loop; the condition's settings win
+        speed = {"speed_noise": NOISE["v"]} if base.model == "dynamic" else {}
+        table["estimator"] = {"kind": "flat-kalman", "measurement_noise": NOISE["x"], **speed}
+        if key == "flat-kalman-bounded":
+            poles["max_bandwidth"] = VARIANT_BANDWIDTH
+    return from_dict(table).controller()
 
 
 def tuning(base: Scenario, rule: str) -> dict[str, Any]:
