@@ -14,7 +14,12 @@ Prints, measured in this one run:
   the compiled and numpy backends' agreement on that run; the median wall
   time with and without integral action (compiled, after a warm-up);
 * ``paper-dynamic-mujoco``: RMS error over ``t >= 10 s`` and the peak wheel
-  torque without and with integral action, and their ratios.
+  torque without and with integral action, and their ratios;
+* the comparison suite's ``noise`` condition (four paths, both models, seed
+  2026): mean effort and mean RMS error over the last half of the variable-pole
+  law, its variants (``integral``, ``flat-kalman``, ``flat-kalman-bounded``) and
+  the baselines tuned to the initial poles, with each effort's ratio to the
+  best baseline's.
 """
 
 from __future__ import annotations
@@ -95,15 +100,40 @@ def mujoco() -> None:
     print(f"  ratios integral / paper: RMS {out[True][0] / out[False][0]:.3f}, peak torque {out[True][1] / out[False][1]:.3f}")
 
 
+def noise_suite() -> None:
+    from varipole.compare import CONDITIONS, run_suite
+
+    print("\nsuite, noise condition (50 Hz; 2 mm, 5 mrad, dynamic + 5 mm/s, 10 mrad/s; seed 2026), rule 'initial'")
+    keys = ["variable-poles", "integral", "flat-kalman", "flat-kalman-bounded", "constant-poles", "kanayama",
+            "fierro-lewis", "ltv-lqr"]  # fmt: skip
+    start = time.perf_counter()
+    suite = run_suite(conditions=[c for c in CONDITIONS if c.name == "noise"], controllers=keys, rules=["initial"], jobs=2)
+    print(f"  ({len(suite.runs)} runs in {time.perf_counter() - start:.0f} s)")
+    for model in ("kinematic", "dynamic"):
+        rows = {}
+        for key in keys:
+            runs = [r for r in suite.runs if r.model == model and r.controller == key]
+            if runs:
+                rows[key] = (statistics.mean(r.effort for r in runs), statistics.mean(r.rms_late for r in runs),
+                             all(r.status == "ok" for r in runs))  # fmt: skip
+        best = min(v[0] for k, v in rows.items() if k in ("constant-poles", "kanayama", "fierro-lewis", "ltv-lqr"))
+        for key, (eff, rms, ok) in rows.items():
+            print(f"  {model:<9} {key:<20} mean effort {eff:.4g} ({eff / best:5.2f} x best baseline)  "
+                  f"mean RMS last half {rms * 1e3:.3f} mm{'' if ok else '  (a run failed)'}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-mujoco", action="store_true")
+    ap.add_argument("--no-suite", action="store_true", help="skip the comparison suite's noise condition (3 min)")
     args = ap.parse_args()
     print(describe())
     drag(args.repeats)
     if not args.no_mujoco:
         mujoco()
+    if not args.no_suite:
+        noise_suite()
 
 
 if __name__ == "__main__":
