@@ -218,7 +218,7 @@ def _cmd_gains(args: argparse.Namespace) -> int:
     t0, t1 = (_time(t, "--horizon", rule) for t in horizon)
     if not t0 < t1:
         raise _BadInput(f"`--horizon`: {rule}.")
-    n = scenario.order
+    n = scenario.poles_x.n  # the order of the designed error equation (+ 1 with integral action)
     header = f"{'t (s)':>10}  " + "  ".join(f"{f'alpha{j}':>14}" for j in range(1, n + 1))
     for axis, poles in (("x", scenario.poles_x), ("y", scenario.poles_y)):
         try:
@@ -281,8 +281,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         rules = compare.select(_names(args.rules, "--rules"), POLE_RULES, "--rules")
     except VaripoleError as exc:
         raise _BadInput(str(exc)) from None
-    if args.controllers is None:
-        keys = tuple(k for k in keys if k != "nmpc" or args.with_mpc)
+    if args.controllers is None:  # the variants of the variable-pole law (issue 17) run when named
+        keys = tuple(k for k in keys if (k != "nmpc" or args.with_mpc) and k not in compare.VARIANTS)
     elif args.with_mpc and "nmpc" not in keys:
         keys = keys + ("nmpc",)
     if "nmpc" in keys:
@@ -374,8 +374,9 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--trajectories", metavar="NAMES", help="run only these (built-ins and added files' names)")
     c.add_argument("--conditions", metavar="NAMES",
                    help="ideal, 50hz, noise, limits, mismatch, large-error (default all)")  # fmt: skip
-    c.add_argument("--controllers", metavar="NAMES", help="variable-poles, constant-poles, kanayama, fierro-lewis, "
-                   "ltv-lqr, nmpc (default all but nmpc; each model runs its own)")  # fmt: skip
+    c.add_argument("--controllers", metavar="NAMES", help="variable-poles, integral, flat-kalman, "
+                   "flat-kalman-bounded, constant-poles, kanayama, fierro-lewis, ltv-lqr, nmpc (default all but nmpc "
+                   "and the variable-pole variants integral, flat-kalman*; each model runs its own)")  # fmt: skip
     c.add_argument("--rules", metavar="NAMES", help="tuning rules of the baselines: initial, mean "
                    "(default both; initial with --quick)")  # fmt: skip
     c.add_argument("--model", default="both", metavar="MODEL", help="kinematic, dynamic or both (default)")
