@@ -87,6 +87,19 @@ def drag(repeats: int) -> None:
     print(f"  integral run, compiled vs numpy backend: max |Δy| = {np.abs(numpy_run.y - runs[True][1].y).max():.2e}")
 
 
+def other_disturbances() -> None:
+    print("\nother disturbances on the model plants: max |e| over t >= 10 s and |e|(20 s)")
+    cases = (("paper-dynamic", {"slope": 0.01, "slope_direction": 2.0}),
+             ("paper-dynamic", {"torque_bias": [0.01, -0.005]}),
+             ("paper-kinematic", {"drag": 0.5}), ("paper-kinematic", {"slope": 0.01}))  # fmt: skip
+    for name, plant in cases:
+        cells = []
+        for integral in (False, True):
+            res = variant(name, integral=integral, plant=plant).simulate()
+            cells.append(f"{distance(res)[res.t >= 10.0].max():.3e} m, {at(res, 20.0):.3e} m")
+        print(f"  {name:<16} {str(plant):<42} paper law {cells[0]}  integral {cells[1]}")
+
+
 def mujoco() -> None:
     print("\npaper-dynamic-mujoco (caster drag about 0.33 N)")
     out = {}
@@ -130,6 +143,7 @@ def main() -> None:
     args = ap.parse_args()
     print(describe())
     drag(args.repeats)
+    other_disturbances()
     if not args.no_mujoco:
         mujoco()
     if not args.no_suite:
