@@ -168,3 +168,20 @@ def test_a_numba_compilation_says_so_on_stderr_unless_turned_off(tmp_path, monke
     _jit.compile_notices(None)  # the default: a terminal and not --quiet; pytest's stderr is no terminal
     assert _jit._njit(lambda x: x - 2.0)(2.0) == 0.0
     assert capsys.readouterr().err == ""
+
+
+@needs_ext
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_c_runs_the_integral_laws_on_the_disturbed_plants_as_the_python_kernels(model):
+    base = builtin(f"paper-{model}").source
+    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
+    d["poles"]["integral"] = True
+    d["plant"] = {"drag": 0.3, "slope": 0.02, **({"torque_bias": [0.02, -0.01]} if model == "dynamic" else {})}
+    d["duration"] = 2.0
+    from varipole.scenarios import from_dict
+
+    sc = from_dict(d)
+    a, b = sc.simulate(backend="c"), sc.simulate(backend="numpy")
+    assert a.info["backend"] == "c" and b.info["backend"] == "numpy"
+    np.testing.assert_allclose(a.y, b.y, rtol=0, atol=C_TOL)
+    np.testing.assert_allclose(a.c, b.c, rtol=0, atol=C_TOL)

@@ -161,6 +161,242 @@ static void law_varipole__kernels__dynamic_flatness_law(const double *p, const d
     cd[0] = t51;
 }
 
+static void plant_varipole__kernels__disturbed_dynamic_rhs(const double *p, const double *y, const double *u, const double cs0, const double cs1, double *dy) {
+    const double t1 = u[0] + p[9];
+    const double t2 = u[1] + p[10];
+    const double t3 = p[2] * y[4];
+    const double t4 = t3 * y[4];
+    const double t5 = -p[2];
+    const double t6 = t5 * p[0];
+    const double t7 = t6 * y[4];
+    const double t8 = t7 * y[3];
+    const double t9 = p[0] * p[2];
+    const double t10 = t9 * p[2];
+    const double t11 = t10 + p[1];
+    const double t12 = t8 / t11;
+    const double t13 = t1 + t2;
+    const double t14 = p[0] * p[3];
+    const double t15 = t13 / t14;
+    const double t16 = t4 + t15;
+    const double t17 = t1 - t2;
+    const double t18 = p[4] * t17;
+    const double t19 = p[0] * p[2];
+    const double t20 = t19 * p[2];
+    const double t21 = t20 + p[1];
+    const double t22 = p[3] * t21;
+    const double t23 = t18 / t22;
+    const double t24 = t12 + t23;
+    const double t25 = -p[5];
+    const double t26 = p[6] * y[3];
+    const double t27 = t25 - t26;
+    const double t28 = p[7] * y[3];
+    const double t29 = y[3] * y[3];
+    const double t30 = p[8] * p[8];
+    const double t31 = t29 + t30;
+    const double t32 = sqrt(t31);
+    const double t33 = t28 / t32;
+    const double t34 = t27 - t33;
+    const double t35 = p[11] * cs0;
+    const double t36 = p[12] * cs1;
+    const double t37 = t35 + t36;
+    const double t38 = p[0] * t37;
+    const double t39 = t34 + t38;
+    const double t40 = p[12] * cs0;
+    const double t41 = p[11] * cs1;
+    const double t42 = t40 - t41;
+    const double t43 = p[0] * t42;
+    const double t44 = y[3] * cs0;
+    const double t45 = y[3] * cs1;
+    const double t46 = t39 / p[0];
+    const double t47 = t16 + t46;
+    const double t48 = p[2] * t43;
+    const double t49 = p[0] * p[2];
+    const double t50 = t49 * p[2];
+    const double t51 = t50 + p[1];
+    const double t52 = t48 / t51;
+    const double t53 = t24 + t52;
+    dy[0] = t44;
+    dy[1] = t45;
+    dy[2] = y[4];
+    dy[3] = t47;
+    dy[4] = t53;
+}
+
+static void plant_varipole__kernels__disturbed_unicycle_rhs(const double *p, const double *y, const double *u, const double cs0, const double cs1, double *dy) {
+    (void)y;
+    const double t1 = -p[5];
+    const double t2 = p[6] * u[0];
+    const double t3 = t1 - t2;
+    const double t4 = p[7] * u[0];
+    const double t5 = u[0] * u[0];
+    const double t6 = p[8] * p[8];
+    const double t7 = t5 + t6;
+    const double t8 = sqrt(t7);
+    const double t9 = t4 / t8;
+    const double t10 = t3 - t9;
+    const double t11 = p[11] * cs0;
+    const double t12 = p[12] * cs1;
+    const double t13 = t11 + t12;
+    const double t14 = p[0] * t13;
+    const double t15 = t10 + t14;
+    const double t16 = p[12] * cs0;
+    const double t17 = p[11] * cs1;
+    const double t18 = t16 - t17;
+    const double t19 = p[0] * t18;
+    const double t20 = p[9] + p[10];
+    const double t21 = t20 / p[3];
+    const double t22 = t15 + t21;
+    const double t23 = p[2] * t19;
+    const double t24 = p[9] - p[10];
+    const double t25 = p[4] * t24;
+    const double t26 = t25 / p[3];
+    const double t27 = t23 + t26;
+    const double t28 = p[3] * p[3];
+    const double t29 = t28 * t22;
+    const double t30 = 2.0 * p[13];
+    const double t31 = t29 / t30;
+    const double t32 = u[0] + t31;
+    const double t33 = t32 * cs0;
+    const double t34 = t32 * cs1;
+    const double t35 = p[3] * p[3];
+    const double t36 = t35 * t27;
+    const double t37 = 2.0 * p[13];
+    const double t38 = t37 * p[4];
+    const double t39 = t38 * p[4];
+    const double t40 = t36 / t39;
+    const double t41 = u[1] + t40;
+    dy[0] = t33;
+    dy[1] = t34;
+    dy[2] = t41;
+}
+
+static void law_varipole__kernels__kinematic_integral_law(const double *p, const double *r, const double *y, const double *c, const double cs0, const double cs1, double *u, double *cd) {
+    const double t1 = y[0] - r[0];
+    const double t2 = y[1] - r[1];
+    const double t3 = r[6] * c[1];
+    const double t4 = r[4] - t3;
+    const double t5 = r[7] * t1;
+    const double t6 = t4 - t5;
+    const double t7 = c[0] * cs0;
+    const double t8 = t7 - r[2];
+    const double t9 = r[8] * t8;
+    const double t10 = t6 - t9;
+    const double t11 = r[9] * c[2];
+    const double t12 = r[5] - t11;
+    const double t13 = r[10] * t2;
+    const double t14 = t12 - t13;
+    const double t15 = c[0] * cs1;
+    const double t16 = t15 - r[3];
+    const double t17 = r[11] * t16;
+    const double t18 = t14 - t17;
+    const double t19 = fabs(c[0]);
+    const double t20 = np_maximum(t19, p[0]);
+    const double t21 = copysign(t20, c[0]);
+    const double t22 = t10 * cs0;
+    const double t23 = t18 * cs1;
+    const double t24 = t22 + t23;
+    const double t25 = t18 * cs0;
+    const double t26 = t10 * cs1;
+    const double t27 = t25 - t26;
+    const double t28 = t27 / t21;
+    u[0] = c[0];
+    u[1] = t28;
+    cd[0] = t24;
+    cd[1] = t1;
+    cd[2] = t2;
+}
+
+static void law_varipole__kernels__dynamic_integral_law(const double *p, const double *r, const double *y, const double *c, const double cs0, const double cs1, double *u, double *cd) {
+    const double t1 = y[0] - r[0];
+    const double t2 = y[1] - r[1];
+    const double t3 = r[8] * c[1];
+    const double t4 = r[6] - t3;
+    const double t5 = r[9] * t1;
+    const double t6 = t4 - t5;
+    const double t7 = y[3] * cs0;
+    const double t8 = t7 - r[2];
+    const double t9 = r[10] * t8;
+    const double t10 = t6 - t9;
+    const double t11 = c[0] * cs0;
+    const double t12 = y[3] * y[4];
+    const double t13 = t12 * cs1;
+    const double t14 = t11 - t13;
+    const double t15 = t14 - r[4];
+    const double t16 = r[11] * t15;
+    const double t17 = t10 - t16;
+    const double t18 = r[12] * c[2];
+    const double t19 = r[7] - t18;
+    const double t20 = r[13] * t2;
+    const double t21 = t19 - t20;
+    const double t22 = y[3] * cs1;
+    const double t23 = t22 - r[3];
+    const double t24 = r[14] * t23;
+    const double t25 = t21 - t24;
+    const double t26 = c[0] * cs1;
+    const double t27 = y[3] * y[4];
+    const double t28 = t27 * cs0;
+    const double t29 = t26 + t28;
+    const double t30 = t29 - r[5];
+    const double t31 = r[15] * t30;
+    const double t32 = t25 - t31;
+    const double t33 = fabs(y[3]);
+    const double t34 = np_maximum(t33, p[5]);
+    const double t35 = copysign(t34, y[3]);
+    const double t36 = -2.0;
+    const double t37 = t36 * c[0];
+    const double t38 = t37 * y[4];
+    const double t39 = t38 * cs1;
+    const double t40 = y[3] * y[4];
+    const double t41 = t40 * y[4];
+    const double t42 = t41 * cs0;
+    const double t43 = t39 - t42;
+    const double t44 = 2.0 * c[0];
+    const double t45 = t44 * y[4];
+    const double t46 = t45 * cs0;
+    const double t47 = y[3] * y[4];
+    const double t48 = t47 * y[4];
+    const double t49 = t48 * cs1;
+    const double t50 = t46 - t49;
+    const double t51 = t17 - t43;
+    const double t52 = t32 - t50;
+    const double t53 = cs0 * t51;
+    const double t54 = cs1 * t52;
+    const double t55 = t53 + t54;
+    const double t56 = cs0 * t52;
+    const double t57 = cs1 * t51;
+    const double t58 = t56 - t57;
+    const double t59 = t58 / t35;
+    const double t60 = p[2] * y[4];
+    const double t61 = t60 * y[4];
+    const double t62 = -p[2];
+    const double t63 = t62 * p[0];
+    const double t64 = t63 * y[4];
+    const double t65 = t64 * y[3];
+    const double t66 = p[0] * p[2];
+    const double t67 = t66 * p[2];
+    const double t68 = t67 + p[1];
+    const double t69 = t65 / t68;
+    const double t70 = 0.5 * p[0];
+    const double t71 = t70 * p[3];
+    const double t72 = c[0] - t61;
+    const double t73 = t71 * t72;
+    const double t74 = 0.5 * p[3];
+    const double t75 = p[0] * p[2];
+    const double t76 = t75 * p[2];
+    const double t77 = t76 + p[1];
+    const double t78 = t74 * t77;
+    const double t79 = t78 / p[4];
+    const double t80 = t59 - t69;
+    const double t81 = t79 * t80;
+    const double t82 = t73 + t81;
+    const double t83 = t73 - t81;
+    u[0] = t82;
+    u[1] = t83;
+    cd[0] = t55;
+    cd[1] = t1;
+    cd[2] = t2;
+}
+
 static void law_varipole_baselines__kernels__kanayama_law(const double *p, const double *r, const double *y, const double *c, const double cs0, const double cs1, double *u, double *cd) {
     (void)c;
     const double t1 = r[0] - y[0];
@@ -374,6 +610,8 @@ static void law_varipole_baselines__kernels__ltv_lqr_dynamic_law(const double *p
 static const law_entry LAWS[] = {
     {"varipole._kernels.kinematic_flatness_law", law_varipole__kernels__kinematic_flatness_law, 1, 10, 2, 1, 2, 1},
     {"varipole._kernels.dynamic_flatness_law", law_varipole__kernels__dynamic_flatness_law, 6, 14, 5, 1, 2, 1},
+    {"varipole._kernels.kinematic_integral_law", law_varipole__kernels__kinematic_integral_law, 1, 12, 2, 3, 2, 3},
+    {"varipole._kernels.dynamic_integral_law", law_varipole__kernels__dynamic_integral_law, 6, 16, 5, 3, 2, 3},
     {"varipole.baselines._kernels.kanayama_law", law_varipole_baselines__kernels__kanayama_law, 3, 5, 3, 0, 2, 0},
     {"varipole.baselines._kernels.fierro_lewis_law", law_varipole_baselines__kernels__fierro_lewis_law, 9, 7, 5, 0, 2, 0},
     {"varipole.baselines._kernels.ltv_lqr_kinematic_law", law_varipole_baselines__kernels__ltv_lqr_kinematic_law, 0, 13, 3, 0, 2, 0},
@@ -383,10 +621,12 @@ static const law_entry LAWS[] = {
 static const plant_entry PLANTS[] = {
     {"varipole._kernels.unicycle_rhs", plant_varipole__kernels__unicycle_rhs, 0, 0, 2, 3},
     {"varipole._kernels.dynamic_rhs", plant_varipole__kernels__dynamic_rhs, 5, 5, 2, 5},
+    {"varipole._kernels.disturbed_dynamic_rhs", plant_varipole__kernels__disturbed_dynamic_rhs, 13, 5, 2, 5},
+    {"varipole._kernels.disturbed_unicycle_rhs", plant_varipole__kernels__disturbed_unicycle_rhs, 14, 0, 2, 3},
 };
 
-#define N_LAWS 6
-#define N_PLANTS 2
+#define N_LAWS 8
+#define N_PLANTS 4
 
 /* varipole._synthesis, function by function */
 
