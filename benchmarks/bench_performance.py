@@ -23,9 +23,9 @@ Run from the repository root (not part of the test suite)::
    over 10^4 calls, median of repeats.
 4. Whole-process times and peak memory of ``varipole run paper-kinematic``
    and ``paper-dynamic``, without and with figures, with the default backend
-   (``auto``) on an empty cache (a new ``NUMBA_CACHE_DIR`` and a new
-   ``PYTHONPYCACHEPREFIX`` per run: what a first run after an install does)
-   and a warm one, beside ``--backend numba`` and ``--backend numpy``; and
+   (``auto``), as the first run of a fresh clone (a copy of the package
+   without its bytecode cache, and an empty ``NUMBA_CACHE_DIR``) and as a
+   later one, beside ``--backend numba`` and ``--backend numpy``; and
    ``python -c "import varipole"``. ``PYTHONDONTWRITEBYTECODE`` is removed
    from the children's environment (a user's shell does not set it).
 """
@@ -308,49 +308,64 @@ def section3() -> dict[str, float]:
 
 
 def _whole_process(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
-    """Wall time (s) and peak resident memory (MiB) of one child process."""
+    """Wall time (s) and peak resident memory (MiB, by GNU time: a forked child's own figure counts its parent's)."""
+    timer = ["/usr/bin/time", "-f", "%M"] if os.path.exists("/usr/bin/time") else []
     start = time.perf_counter()
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
+    proc = subprocess.run(timer + cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     wall = time.perf_counter() - start
-    proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed: {proc.stderr.read().decode()}")
-    return wall, usage.ru_maxrss / 1024
+        raise RuntimeError(f"{' '.join(cmd)} failed: {proc.stderr}")
+    return wall, (int(proc.stderr.split()[-1]) / 1024 if timer else math.nan)
+
+
+def _fresh_copy(tmp: str, k: int) -> str:
+    """A copy of the installed package with no bytecode cache: what a fresh clone imports the first time."""
+    import shutil
+
+    import varipole
+
+    target = os.path.join(tmp, f"fresh{k}")
+    shutil.copytree(Path(varipole.__file__).parent, os.path.join(target, "varipole"),
+                    ignore=shutil.ignore_patterns("__pycache__"))  # fmt: skip
+    return target
 
 
 def section4(repeats: int) -> dict[str, float]:
-    print("\n4. Whole-process times (median of repeats) and peak memory; 'empty' = a new numba and bytecode cache per run")
+    print("\n4. Whole-process times (median of repeats) and peak memory; 'first' = the first run of a fresh clone "
+          "(no bytecode cache of varipole, an empty numba cache), 'warm' = a later run")
     exe = [sys.executable]
     base = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     times = {}
     with tempfile.TemporaryDirectory() as tmp:
-        warm = {**base, "NUMBA_CACHE_DIR": os.path.join(tmp, "numba"), "PYTHONPYCACHEPREFIX": os.path.join(tmp, "pyc")}
-
-        def cases():
-            yield "python -c 'import varipole'", exe + ["-c", "import varipole"], "", repeats
-            for name in ("paper-kinematic", "paper-dynamic"):
-                for plots, flag in (("--no-plots", ["--no-plots"]), ("figures", [])):
-                    run = exe + ["-m", "varipole", "run", name, *flag, "--overwrite", "--out", os.path.join(tmp, "o")]
-                    yield f"run {name} {plots}", run, "", repeats
-                yield f"run {name} --no-plots numba", run[:-4] + ["--no-plots", "--backend", "numba"] + run[-3:], "", repeats
-                yield f"run {name} --no-plots numpy", run[:-4] + ["--no-plots", "--backend", "numpy"] + run[-3:], "", 1
-
-        for label, cmd, _, reps in cases():
-            for cache in ("empty", "warm"):
-                if cache == "empty" and label.endswith("numpy"):
+        out = ["--overwrite", "--out", os.path.join(tmp, "o")]
+        cases = [("python -c 'import varipole'", ["-c", "import varipole"], repeats)]
+        for name in ("paper-kinematic", "paper-dynamic"):
+            run = ["-m", "varipole", "run", name]
+            cases += [(f"run {name} --no-plots", run + ["--no-plots"] + out, repeats),
+                      (f"run {name} figures", run + out, repeats),
+                      (f"run {name} --no-plots --backend numba", run + ["--no-plots", "--backend", "numba"] + out, repeats),
+                      (f"run {name} --no-plots --backend numpy", run + ["--no-plots", "--backend", "numpy"] + out, 1)]  # fmt: skip
+        warm = {**base, "NUMBA_CACHE_DIR": os.path.join(tmp, "numba")}
+        count = 0
+        for label, args, reps in cases:
+            for cache in ("first", "warm"):
+                if cache == "first" and "numpy" in label:
                     continue
                 results = []
-                for k in range(reps if cache == "warm" or not label.endswith("numba") else 1):
-                    env = warm if cache == "warm" else {**base, "NUMBA_CACHE_DIR": os.path.join(tmp, f"n{k}{label}"),
-                                                        "PYTHONPYCACHEPREFIX": os.path.join(tmp, f"p{k}{label}")}  # fmt: skip
-                    if cache == "warm" and k == 0:
-                        _whole_process(cmd, env)  # fill the caches
-                    results.append(_whole_process(cmd, env))
+                for k in range(reps if cache == "warm" or "numba" not in label else 1):  # a numba compile: once
+                    if cache == "warm":
+                        env = warm
+                        if k == 0:
+                            _whole_process(exe + args, env)  # fill the caches
+                    else:
+                        count += 1
+                        env = {**base, "NUMBA_CACHE_DIR": os.path.join(tmp, f"numba{count}"),
+                               "PYTHONPATH": _fresh_copy(tmp, count)}  # fmt: skip
+                    results.append(_whole_process(exe + args, env))
                 wall = statistics.median(r[0] for r in results)
                 mem = max(r[1] for r in results)
                 times[f"{label} ({cache})"] = wall
-                print(f"{label + ' (' + cache + ')':<52} {wall:>8.3f} s {mem:>8.0f} MiB   (n={len(results)})")
+                print(f"{label + ' (' + cache + ')':<56} {wall:>8.3f} s {mem:>8.0f} MiB   (n={len(results)})")
     return times
 
 
@@ -370,7 +385,7 @@ def targets(one, batch, call, process) -> None:
     worst = max(call.values())
     print(f"{'slowest compiled law call (default), µs':<52} {'< 0.5':>9} {worst:>11.3f}  {'met' if worst < 0.5 else 'NOT met'}")
     for key, bound in process.items():
-        if key.startswith("run") and "numba" not in key and "numpy" not in key:
+        if key.startswith("run") and "--backend" not in key:
             goal = 1.5 if "figures" in key else 0.5
             print(f"{key + ', s':<52} {'<= ' + format(goal, 'g'):>9} {bound:>11.3f}  {'met' if bound <= goal else 'NOT met'}")
     imp = process["python -c 'import varipole' (warm)"]
