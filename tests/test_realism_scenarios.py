@@ -585,7 +585,7 @@ VALIDATION = [
     (D, {"poles": {"adaptive": {"bandwidth": "fast"}}, "limits": {"wheel_torque": 1.0}}, "poles.adaptive.bandwidth",
      "must be a number"),
     (D, {"poles": {"adaptive": {"gain": 1}}, "limits": {"wheel_torque": 1.0}}, "poles.adaptive.gain", "unknown key"),
-    (K, {"trajectory": {"type": "spline"}}, "trajectory.type", "must be 'expression' or 'waypoints'"),
+    (K, {"trajectory": {"type": "spline"}}, "trajectory.type", "must be 'expression', 'waypoints'"),
     (K, {"trajectory": {"type": "waypoints", "points": [[0, 0, 0], [5, 1, 0], [4, 2, 0]]}}, "trajectory.points[2]",
      "waypoint times must increase strictly"),
     (K, {"trajectory": {"type": "waypoints", "points": [[0, 0, 0], [5, 1, 0]], "stops": [5.0]}}, "trajectory.stops",

@@ -270,5 +270,5 @@ def test_scenario_without_points_names_the_key():
 def test_unknown_trajectory_type(kind):
     d = _wp_dict()
     d["trajectory"]["type"] = kind
-    with pytest.raises(ScenarioError, match=r"^`trajectory\.type`: must be 'expression' or 'waypoints'"):
+    with pytest.raises(ScenarioError, match=r"^`trajectory\.type`: must be 'expression', 'waypoints'"):
         from_dict(d)

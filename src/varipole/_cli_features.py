@@ -197,8 +197,24 @@ def _cmd_bag(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_retime(args: argparse.Namespace) -> int:
+    """``varipole retime ROUTE.csv --out plan.csv``: a limit-aware timing of a route (:mod:`varipole.paths`)."""
+    from ._errors import ScenarioError
+    from .paths._cli import retime
+
+    try:
+        info = retime(args, _load)
+    except ScenarioError as exc:
+        raise _BadInput(str(exc)) from None
+    ratios = ", ".join(f"{k} {_num(v, '.3f')}" for k, v in info["ratios"].items())
+    _print_rows([("route", args.route), ("model", info["model"]), ("duration (s)", _num(info["duration"], ".4f")),
+                 ("segments", str(info["segments"])), ("binding", str(info["binding"])),
+                 ("demand/limit", f"{ratios} (margin {info['margin']:g})"), ("written to", args.out)])  # fmt: skip
+    return EXIT_OK
+
+
 def add_feature_parsers(sub) -> None:  # noqa: ANN001
-    """Add the identify, ros, bag and sweep sub-commands to ``sub`` (argparse sub-parsers)."""
+    """Add the identify, ros, bag, sweep and retime sub-commands to ``sub`` (argparse sub-parsers)."""
     i = sub.add_parser(
         "identify", help="identify the robot's mass, inertia and centre-of-mass offset from a recorded drive",
         description="Fit m, d, I (r and b given) to a finished run's folder or a CSV (t, v, omega, tau_r, tau_l); "
@@ -268,3 +284,7 @@ def add_feature_parsers(sub) -> None:  # noqa: ANN001
                     help="also keep every EVERY-th sample of each run's trajectory (in results.parquet)")  # fmt: skip
     sw.add_argument("--no-plots", action="store_true", help="skip the figures")
     sw.set_defaults(func=_cmd_sweep)
+
+    from .paths._cli import add_retime_parser
+
+    add_retime_parser(sub, _cmd_retime)

@@ -126,7 +126,7 @@ def summary(scenario: Scenario, result: SimulationResult, *, backend: str | None
     if info.get("sampled"):
         metrics["saturated_fraction"] = _number(info["saturated_fraction"])
         metrics["peak_limit_ratio"] = _number(info["peak_limit_ratio"])
-    return {
+    out = {
         "scenario": scenario.name,
         "description": scenario.description,
         "model": scenario.model,
@@ -162,6 +162,10 @@ def summary(scenario: Scenario, result: SimulationResult, *, backend: str | None
             "python": platform.python_version(),
         },
     }
+    timing = getattr(scenario.trajectory, "info", None)
+    if timing:  # a path's limit-aware timing and its check, a plan's samples
+        out["trajectory"] = json_ready(dict(timing))
+    return out
 
 
 def json_ready(obj: Any) -> Any:

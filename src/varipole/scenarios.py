@@ -220,7 +220,8 @@ def load(spec: str | Path) -> Scenario:
     separators = {os.sep, "/"} | ({os.altsep} if os.altsep else set())
     if not isinstance(spec, Path) and not text.endswith(".toml") and not separators & set(text):
         return builtin(text)
-    return from_dict(_toml.parse(_toml.decode(_toml.read_file(text), repr(text)), repr(text)))
+    data = _toml.parse(_toml.decode(_toml.read_file(text), repr(text)), repr(text))
+    return from_dict(data, base=Path(text).parent)
 
 
 def _expression_text(value: Any, name: str) -> str:
@@ -284,8 +285,11 @@ def _check_poles(poles: PoleSchedule, t: NDArray, name: str) -> None:
     gains_from_spectrum(rho, t=t, field=name)  # raises SingularityError naming the time
 
 
-def from_dict(data: Mapping[str, Any]) -> Scenario:
+def from_dict(data: Mapping[str, Any], *, base: Path | None = None) -> Scenario:
     """Validate a scenario table (as read from TOML) and build the scenario.
+
+    ``base`` is the folder relative file names in the table are taken from
+    (the scenario file's; default: the current folder).
 
     Raises
     ------
@@ -310,7 +314,7 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
     TimeGrid(duration, dt, sample_dt)
 
     # every key is read and checked first; only then are trajectory and poles evaluated on the check grid
-    trajectory = trajectory_from_table(_toml.table(data, "trajectory"))
+    trajectory_t = _toml.table(data, "trajectory")
     poles_t = _toml.table(data, "poles")
     _toml.check_keys(poles_t, ("x", "y", "adaptive"), "poles")
     if "x" not in poles_t:
@@ -377,6 +381,10 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
         raise ScenarioError("control.delay", f"must be shorter than the run ({duration:g} s); got "
                             f"{control.delay} samples = {control.delay * control.period:g} s.")  # fmt: skip
 
+    # a path is timed within the limits and the robot: read after them
+    trajectory = trajectory_from_table(trajectory_t, base=base, limits=limits, robot=robot)
+    _warn_late_end(trajectory, duration)
+
     metrics_t = _toml.table(data, "metrics", required=False)
     _toml.check_keys(metrics_t, ("times", "settle_time"), "metrics")
     settle = _toml.number(metrics_t, "settle_time", "metrics", duration / 2)
@@ -419,9 +427,41 @@ def from_dict(data: Mapping[str, Any]) -> Scenario:
     )
 
 
-def trajectory_from_table(table: Mapping[str, Any]) -> Trajectory:
-    """A validated trajectory from a ``[trajectory]`` table: expressions (``x``, ``y``) or waypoints."""
+def _warn_late_end(trajectory: Trajectory, duration: float) -> None:
+    """One warning when a trajectory with an end (waypoints, a path, a plan) ends after the run: it would be cut."""
+    end = getattr(trajectory, "end_time", None)
+    if end is None or end <= duration * (1 + 1e-9):
+        return
+    import warnings
+
+    from ._errors import VaripoleWarning
+
+    scale = getattr(trajectory, "time_scale", 1.0)
+    why = f" (its times stretched {scale:.4g} times by max_speed / max_acceleration)" if scale != 1.0 else ""
+    warnings.warn(f"`trajectory`: ends at t = {end:.6g} s{why}, after `duration` = {duration:g} s: the run stops "
+                  f"{end - duration:.4g} s before the end of the trajectory; set `duration` to at least {end:.6g} "
+                  "s to run all of it.", VaripoleWarning, stacklevel=3)  # fmt: skip
+
+
+def trajectory_from_table(
+    table: Mapping[str, Any], *, base: Path | None = None, limits: Limits | None = None,
+    robot: RobotParams | None = None,
+) -> Trajectory:  # fmt: skip
+    """A validated trajectory from a ``[trajectory]`` table.
+
+    ``type`` is ``"expression"`` (``x``, ``y`` in ``t``), ``"waypoints"``,
+    ``"bag"`` (a ROS 2 bag), ``"samples"`` (a timed plan, rows ``t, x, y``)
+    or ``"path"`` (a geometric path timed within ``limits`` for ``robot``;
+    see :mod:`varipole.paths`). ``base`` is the folder relative ``file``
+    names are taken from.
+    """
     kind = _toml.string(table, "type", "trajectory", default="expression")
+    if kind in ("samples", "path"):
+        from . import paths
+
+        if kind == "samples":
+            return paths.trajectory_from_samples_table(table, base=base)
+        return paths.trajectory_from_path_table(table, base=base, limits=limits, robot=robot)
     if kind == "expression":
         _toml.check_keys(table, ("type", "x", "y"), "trajectory")
         texts = []
@@ -435,7 +475,8 @@ def trajectory_from_table(table: Mapping[str, Any]) -> Trajectory:
 
         return trajectory_from_bag(table)
     if kind != "waypoints":
-        raise ScenarioError("trajectory.type", f"must be 'expression' or 'waypoints'; got {quoted(kind)}.")
+        raise ScenarioError("trajectory.type", "must be 'expression', 'waypoints', 'samples', 'path' or 'bag'; "
+                            f"got {quoted(kind)}.")  # fmt: skip
     _toml.check_keys(table, ("type", "points", "stops", "max_speed", "max_acceleration"), "trajectory")
     points = table.get("points")
     if not isinstance(points, list) or not points:

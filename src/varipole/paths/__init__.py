@@ -11,6 +11,7 @@
 
 from ._geometry import GeometricPath, PathSegment, cusp_indices, path_from_expressions, path_from_points
 from ._samples import SampledTrajectory
+from ._table import read_plan, read_route, trajectory_from_path_table, trajectory_from_samples_table
 from ._timing import DEFAULT_MARGIN, TimedPath, demands, time_path
 
 __all__ = [
@@ -23,5 +24,9 @@ __all__ = [
     "demands",
     "path_from_expressions",
     "path_from_points",
+    "read_plan",
+    "read_route",
     "time_path",
+    "trajectory_from_path_table",
+    "trajectory_from_samples_table",
 ]

@@ -25,7 +25,7 @@ stretched by the smallest factor that brings each demand back within
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
@@ -43,6 +43,8 @@ __all__ = ["TimedPath", "time_path", "demands", "SPEED_LIMITS", "DEFAULT_MARGIN"
 
 #: Default fraction of every limit the timed reference may use (the rest is the feedback's).
 DEFAULT_MARGIN = 0.8
+#: Longest default smoothing step of ``ṡ(t)``, s: longer is gentler on a sampled controller (smaller jerk) and slower.
+DEFAULT_SMOOTH_TIME = 0.25
 #: Demands that scale with ``ṡ`` (the others scale with ``ṡ²``).
 SPEED_LIMITS = ("wheel_speed", "max_speed")
 #: Slowest speed (m/s) a timing may need somewhere on a path before it is refused as infeasible there.
@@ -334,7 +336,7 @@ def time_path(
     grid_points : int
         Grid points over ``s`` for the whole path (shared out by length, at least 50 per segment).
     smooth_time : float, optional
-        The smoothing step ``h`` of ``ṡ(t)``, s; default ``min(0.1, duration / 40)``
+        The smoothing step ``h`` of ``ṡ(t)``, s; default ``min(DEFAULT_SMOOTH_TIME, duration / 40)``
         per segment. Each segment takes ``3 h`` longer than its unsmoothed optimum
         before the final stretch.
 
@@ -370,7 +372,7 @@ def time_path(
         with np.errstate(divide="ignore"):
             dt = 2 * (s[1] - s[0]) / (q[:-1] + q[1:])
         t = np.concatenate([[0.0], np.cumsum(dt)])
-        h = smooth_time if smooth_time is not None else min(0.1, max(t[-1] / 40, 1e-3))
+        h = smooth_time if smooth_time is not None else min(DEFAULT_SMOOTH_TIME, max(t[-1] / 40, 1e-3))
         s_of_t, duration = _smooth(t, q, seg.length, h)
         tau = np.linspace(0.0, duration, CHECK_PER_STEP * math.ceil(duration / h) + 1)[1:-1]  # v = 0 at the ends
         ratios = demands(_segment_flag(seg, s_of_t, tau), seg.direction, limits, robot, max_speed=max_speed)
