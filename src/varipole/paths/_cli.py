@@ -29,7 +29,7 @@ def add_retime_parser(sub: Any, func: Any) -> None:
                    help="robot parameters (mass, inertia, com_offset, wheel_radius, half_track), over the scenario's")
     r.add_argument("--max-speed", metavar="V", help="bound on |v|, m/s")
     r.add_argument("--margin", metavar="M", default="0.8", help="fraction of every limit the plan may use (default 0.8)")
-    r.add_argument("--smoothing", metavar="M", help="RMS distance (m) allowed from noisy points (smoothing spline)")
+    r.add_argument("--smoothing", metavar="M", help="noise of the points, m (standard deviation per coordinate): a smoothing spline")
     r.add_argument("--sample-dt", metavar="DT", default="0.01", help="interval of the written rows, s (default 0.01)")
     r.set_defaults(func=func)
 

@@ -26,6 +26,8 @@ __all__ = ["PathSegment", "GeometricPath", "path_from_points", "path_from_expres
 
 #: Degree of the path splines: quintic, continuous up to the fourth derivative.
 DEGREE = 5
+#: With ``smoothing``, cusps are looked for between directions over this many times ``smoothing`` (m).
+CUSP_REACH = 20.0
 
 
 @dataclass(frozen=True)
@@ -86,13 +88,11 @@ def _fit(u: NDArray, points: NDArray, smoothing: float | None) -> Any:
 
     k = min(DEGREE, points.shape[0] - 1)
     if smoothing and points.shape[0] > DEGREE + 1:
-        spline, _ = make_splprep(points.T, u=u, k=DEGREE, s=points.shape[0] * smoothing**2)
-        c = np.asarray(spline.c)
-        if c.shape[-1] != 2:  # the coefficients as (n, 2), points batch-first
-            from scipy.interpolate import BSpline
+        spline, _ = make_splprep(points.T, u=u, k=DEGREE, s=2 * points.shape[0] * smoothing**2)
+        from scipy.interpolate import BSpline
 
-            spline = BSpline(spline.t, c.T, spline.k)
-        return spline
+        c = np.asarray(spline.c)  # rebuilt with the coefficients as (n, 2): values batch-first, (..., 2)
+        return BSpline(spline.t, c if c.shape[-1] == 2 else c.T, spline.k)
     return make_interp_spline(u, points, k=k)
 
 
@@ -148,8 +148,9 @@ def path_from_points(
     points : array_like, shape (N, 2)
         At least two points, m; consecutive points must differ.
     smoothing : float, optional
-        For recorded, noisy points: the RMS distance (m) allowed between the points and the curve
-        (a smoothing quintic spline, scipy's ``make_splprep``). ``None`` or 0 interpolates.
+        For recorded, noisy points: the standard deviation of their noise per coordinate, m. A
+        smoothing quintic spline (scipy's ``make_splprep``) then keeps the sum of squared
+        distances to the points within ``2 N smoothing²``. ``None`` or 0 interpolates.
     direction : {1, -1}
         Driving direction along the first segment; it alternates at every cusp.
     field, lines, origin
@@ -170,7 +171,7 @@ def path_from_points(
         smoothing = real(smoothing, field.rsplit(".", 1)[0] + ".smoothing", nonnegative=True)
     if direction not in (1, -1):
         raise ScenarioError("direction", f"must be 1 (forwards) or -1 (backwards); got {direction!r}.")
-    cuts = [0, *cusp_indices(pts, reach=4 * smoothing if smoothing else 0.0), pts.shape[0] - 1]
+    cuts = [0, *cusp_indices(pts, reach=CUSP_REACH * smoothing if smoothing else 0.0), pts.shape[0] - 1]
     segments = []
     for n, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
         seg = pts[a : b + 1]

@@ -40,7 +40,8 @@ class SampledTrajectory(Trajectory):
     velocities : array_like, shape (N, 2), optional
         The plan's velocities (m/s); only the first and the last are used, as end conditions.
     smoothing : float, optional
-        RMS distance (m) allowed between the samples and the curve (noisy recordings); the end
+        For noisy recordings: the standard deviation of the position noise per coordinate, m (the
+        smoothing spline's sum of squared distances is at most ``2 N smoothing²``); the end
         conditions are then those of the smoothing spline.
     field : str
         Scenario key used in messages.
@@ -79,7 +80,7 @@ class SampledTrajectory(Trajectory):
         if smoothing is not None:
             smoothing = real(smoothing, f"{field}.smoothing", nonnegative=True)
         if smoothing and t.size > 6:
-            spline, _ = make_splprep(p.T, u=t, k=5, s=t.size * smoothing**2)
+            spline, _ = make_splprep(p.T, u=t, k=5, s=2 * t.size * smoothing**2)
             from scipy.interpolate import BSpline
 
             c = np.asarray(spline.c)

@@ -40,7 +40,7 @@ def _smoothing(table: Mapping[str, Any]) -> float | None:
         return None
     value = _toml.number(table, "smoothing", "trajectory")
     if value < 0:
-        raise ScenarioError("trajectory.smoothing", f"must be >= 0 (an RMS distance, m); got {value:g}.")
+        raise ScenarioError("trajectory.smoothing", f"must be >= 0 (the noise of the points, m); got {value:g}.")
     return value
 
 

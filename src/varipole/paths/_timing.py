@@ -44,11 +44,15 @@ __all__ = ["TimedPath", "time_path", "demands", "SPEED_LIMITS", "DEFAULT_MARGIN"
 #: Default fraction of every limit the timed reference may use (the rest is the feedback's).
 DEFAULT_MARGIN = 0.8
 #: Longest default smoothing step of ``ṡ(t)``, s: longer is gentler on a sampled controller (smaller jerk) and slower.
-DEFAULT_SMOOTH_TIME = 0.25
+DEFAULT_SMOOTH_TIME = 0.1
 #: Demands that scale with ``ṡ`` (the others scale with ``ṡ²``).
 SPEED_LIMITS = ("wheel_speed", "max_speed")
 #: Slowest speed (m/s) a timing may need somewhere on a path before it is refused as infeasible there.
 MIN_SPEED = 1e-4
+#: Rounds of tightening the limits where the smoothed timing overshot them, before the final uniform stretch.
+REFINE = 3
+#: A timing faster than this somewhere (m/s) means nothing bounds the speed there.
+MAX_SPEED = 1e4
 #: Samples per smoothing step on the dense grid that checks the timed reference.
 CHECK_PER_STEP = 12
 
@@ -211,12 +215,16 @@ def _rows(seg: PathSegment, s: NDArray, limits: Limits, robot: RobotParams, marg
     return names, stack(P), stack(R), np.array(L), caps
 
 
-def _reachability(names: list[str], P: NDArray, R: NDArray, L: NDArray, caps: dict[str, NDArray], ds: float):
-    """TOPP on the grid: ``x_i = ṡ²`` at the grid points, at rest at both ends, and what bounds it."""
+def _reachability(names: list[str], P: NDArray, R: NDArray, L: NDArray, caps: dict[str, NDArray], ds: float,
+                  tight: NDArray):  # fmt: skip
+    """TOPP on the grid: ``x_i = ṡ²`` at the grid points, at rest at both ends, and what bounds it.
+
+    ``tight`` (per grid point, <= 1) scales every limit in units of ``x`` (accelerations, torques, ``ṡ²`` caps).
+    """
     n = P.shape[0]
     p = np.concatenate([P, -P], axis=1)
     r = np.concatenate([R, -R], axis=1)
-    lim = np.broadcast_to(np.concatenate([L, L]), p.shape)
+    lim = np.concatenate([L, L])[None, :] * tight[:, None]
     row_names = names + names
     tiny = 1e-12 * max(1.0, float(np.abs(p).max(initial=0.0)))
     up, lo = p > tiny, p < -tiny
@@ -233,7 +241,7 @@ def _reachability(names: list[str], P: NDArray, R: NDArray, L: NDArray, caps: di
     for j, name in enumerate(row_names):
         cap_by[name] = np.minimum(cap_by[name], np.minimum(zero_cap[:, j], pair[:, j, :].min(axis=1, initial=np.inf)))
     for name, cap in caps.items():
-        cap_by[name] = np.minimum(cap_by[name], np.nan_to_num(cap, nan=0.0))
+        cap_by[name] = np.minimum(cap_by[name], np.nan_to_num(cap, nan=0.0) * tight)
     xcap = np.min(np.stack(list(cap_by.values())), axis=0) if cap_by else np.full(n, np.inf)
     xcap = np.maximum(np.nan_to_num(xcap, nan=0.0), 0.0)
     # backward: the largest x from which the rest at the end stays reachable
@@ -255,11 +263,11 @@ def _reachability(names: list[str], P: NDArray, R: NDArray, L: NDArray, caps: di
 def _refuse_infeasible(seg_index: int, seg: PathSegment, s: NDArray, x: NDArray, xcap: NDArray,
                        cap_by: Mapping[str, NDArray]) -> None:  # fmt: skip
     """Raise naming the place on the path and the limit where no timing can move (or nothing bounds the speed)."""
-    if not np.all(np.isfinite(x)):
+    g = np.hypot(*seg.curve(s, 1).T)
+    if not np.all(np.sqrt(x) * g < MAX_SPEED):
         raise ScenarioError("limits", "nothing bounds the speed along the path (e.g. a straight stretch with only "
                             "an angular acceleration limit): set `limits.wheel_speed`, a linear acceleration or "
                             "torque limit, or `max_speed`.")  # fmt: skip
-    g = np.hypot(*seg.curve(s, 1).T)
     speed = np.sqrt(xcap) * g
     inner = np.arange(1, s.size - 1)
     slow = inner[speed[inner] < MIN_SPEED]
@@ -295,6 +303,14 @@ def _smooth(t: NDArray, q: NDArray, length: float, h: float):
     s_of_t = speed.antiderivative()
     s_of_t.extrapolate = True
     return s_of_t, total + 3 * h
+
+
+def _stretch_needed(ratios: Mapping[str, NDArray], margin: float) -> NDArray:
+    """Per sample, the time stretch that would bring every demand back within ``margin`` (1 where none is over)."""
+    out = np.ones(next(iter(ratios.values())).shape) if ratios else np.ones(1)
+    for key, value in ratios.items():
+        out = np.maximum(out, value / margin if key in SPEED_LIMITS else np.sqrt(value / margin))
+    return out
 
 
 def _stretched(s_of_t: Any, lam: float):
@@ -361,23 +377,34 @@ def time_path(
     grid_points = whole(grid_points, "grid_points", minimum=2)
     if smooth_time is not None:
         smooth_time = real(smooth_time, "smooth_time", positive=True)
+    from scipy.ndimage import maximum_filter1d
+
     pieces, start, stretches, check = [], 0.0, [], []
     for index, seg in enumerate(path.segments):
         n = max(50, round(grid_points * seg.length / path.length))
         s = np.linspace(0.0, seg.length, n + 1)
-        names, P, R, L, caps = _rows(seg, s, limits, robot, margin, max_speed)
-        x, xcap, cap_by = _reachability(names, P, R, L, caps, seg.length / n)
-        _refuse_infeasible(index, seg, s, x, xcap, cap_by)
-        q = np.sqrt(x)
-        with np.errstate(divide="ignore"):
-            dt = 2 * (s[1] - s[0]) / (q[:-1] + q[1:])
-        t = np.concatenate([[0.0], np.cumsum(dt)])
-        h = smooth_time if smooth_time is not None else min(DEFAULT_SMOOTH_TIME, max(t[-1] / 40, 1e-3))
-        s_of_t, duration = _smooth(t, q, seg.length, h)
-        tau = np.linspace(0.0, duration, CHECK_PER_STEP * math.ceil(duration / h) + 1)[1:-1]  # v = 0 at the ends
-        ratios = demands(_segment_flag(seg, s_of_t, tau), seg.direction, limits, robot, max_speed=max_speed)
-        lam = max([1.0] + [float(np.max(v)) / margin if k in SPEED_LIMITS else math.sqrt(float(np.max(v)) / margin)
-                           for k, v in ratios.items()])  # fmt: skip
+        rows = _rows(seg, s, limits, robot, margin, max_speed)
+        tight = np.ones(n + 1)
+        for sweep in range(REFINE + 1):
+            x, xcap, cap_by = _reachability(*rows, seg.length / n, tight)
+            if sweep == 0:
+                _refuse_infeasible(index, seg, s, x, xcap, cap_by)
+            q = np.sqrt(x)
+            with np.errstate(divide="ignore"):
+                t = np.concatenate([[0.0], np.cumsum(2 * (s[1] - s[0]) / (q[:-1] + q[1:]))])
+            h = smooth_time if smooth_time is not None else min(DEFAULT_SMOOTH_TIME, max(t[-1] / 40, 1e-3))
+            s_of_t, duration = _smooth(t, q, seg.length, h)
+            tau = np.linspace(0.0, duration, CHECK_PER_STEP * math.ceil(duration / h) + 1)[1:-1]  # v = 0 at the ends
+            ratios = demands(_segment_flag(seg, s_of_t, tau), seg.direction, limits, robot, max_speed=max_speed)
+            stretch = _stretch_needed(ratios, margin)
+            if sweep == REFINE or stretch.max() <= 1 + 1e-3:
+                break
+            # where the smoothing overshot a limit, tighten the limits around that place and time again
+            over = np.ones(n + 1)
+            np.maximum.at(over, np.clip(np.searchsorted(s, s_of_t(tau)), 0, n), stretch)
+            reach = max(1, math.ceil(3 * h * float(q.max()) / (s[1] - s[0])))
+            tight /= maximum_filter1d(over, 2 * reach + 1) ** 2
+        lam = max(1.0, float(stretch.max()))
         s_of_t = _stretched(s_of_t, lam)
         pieces.append(_TimedSegment(seg, s_of_t, start, duration * lam))
         check.append((seg, s_of_t, tau * lam))
