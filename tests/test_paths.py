@@ -420,3 +420,21 @@ def test_run_summary_shows_the_timing(tmp_path):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["trajectory"]["binding"] in summary["trajectory"]["ratios"]
     assert summary["trajectory"]["duration"] < 6.0
+
+
+def test_the_export_document_runs_and_its_plan_keeps_its_end_speed(tmp_path, monkeypatch):
+    """docs/exporting-plans.md: its python block writes the CSV its scenario block reads."""
+    pytest.importorskip("control.flatsys")
+    import re
+    from pathlib import Path
+
+    import tomllib
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "exporting-plans.md").read_text()
+    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    scenario = re.search(r"```toml\n(name = .*?)```", text, re.S).group(1)
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "exporting-plans.md", "exec"), {})
+    sc = from_dict(tomllib.loads(scenario), base=tmp_path)
+    speed = np.hypot(*sc.trajectory(np.array([0.0, 8.0]), 1).T)
+    assert np.abs(speed - 0.25).max() < 1e-9  # the plan's own end speeds (its rows hold them to ~1e-10)
