@@ -45,6 +45,12 @@ __all__ = ["TimedPath", "time_path", "demands", "SPEED_LIMITS", "DEFAULT_MARGIN"
 DEFAULT_MARGIN = 0.8
 #: Longest default smoothing step of ``ṡ(t)``, s: longer is gentler on a sampled controller (smaller jerk) and slower.
 DEFAULT_SMOOTH_TIME = 0.1
+#: Longest smoothing step where a segment starts and stops, s; and at most its unsmoothed time over ``END_SHARE``
+#: (the wider steps cost about ``3 END_SMOOTH_TIME`` of time per segment).
+END_SMOOTH_TIME = 0.5
+END_SHARE = 60.0
+#: The smoothing step widens to ``END_SMOOTH_TIME`` within this time of a start or a stop, s.
+END_WINDOW = 1.0
 #: Demands that scale with ``ṡ`` (the others scale with ``ṡ²``).
 SPEED_LIMITS = ("wheel_speed", "max_speed")
 #: Slowest speed (m/s) a timing may need somewhere on a path before it is refused as infeasible there.
@@ -285,24 +291,40 @@ def _refuse_infeasible(seg_index: int, seg: PathSegment, s: NDArray, x: NDArray,
         )
 
 
-def _smooth(t: NDArray, q: NDArray, length: float, h: float):
-    """``ṡ(t)`` sampled every ``h`` as the coefficients of a quartic B-spline; ``s(t)`` its integral (quintic)."""
+def _spacing(total: float, h: float, h_end: float) -> NDArray:
+    """Knots of the smoothing spline over ``[0, total]``: every ``h``, widening to ``h_end`` near both ends."""
+    window = min(END_WINDOW, total / 4)
+    knots = [0.0]
+    while knots[-1] < total:
+        x = knots[-1]
+        near = min(x, total - x)
+        w = float(np.clip(2 - near / window, 0.0, 1.0))  # 1 within `window` of an end, 0 beyond twice that
+        knots.append(x + h + (h_end - h) * w)
+    return np.array(knots) * (total / knots[-1])
+
+
+def _smooth(t: NDArray, q: NDArray, length: float, h: float, h_end: float):
+    """``ṡ(t)`` sampled at the Greville points of a quartic B-spline, as its coefficients; ``s(t)`` its integral.
+
+    A B-spline with non-negative coefficients taken from ``ṡ`` is a variation-diminishing smoother of it;
+    its integral is a quintic spline, continuous up to ``s⁗``. The knots are every ``h``, widening to
+    ``h_end`` where the robot starts and stops (where a sampled law is most sensitive to jerk).
+    """
     from scipy.interpolate import BSpline
 
-    total = float(t[-1])
-    m = max(2, math.ceil(total / h))
-    h = total / m
-    c = np.interp(np.arange(m + 1) * h, t, q)
-    c[0] = c[-1] = 0.0
     k = 4
-    coef = np.concatenate([np.zeros(k), c, np.zeros(k)])
-    # basis j centred on its sample: knots every h, shifted so that the motion starts at t = 0
-    knots = (np.arange(coef.size + k + 1) - k - (k + 1) / 2) * h + 1.5 * h
-    area = h * coef.sum()
-    speed = BSpline(knots, coef * (length / area), k, extrapolate=False)
+    inner = _spacing(float(t[-1]), h, max(h, h_end))
+    lead, tail = inner[1] - inner[0], inner[-1] - inner[-2]
+    knots = np.concatenate([inner[0] - lead * np.arange(2 * k, 0, -1), inner, inner[-1] + tail * np.arange(1, 2 * k + 1)])
+    greville = np.convolve(knots[1:-1], np.ones(k) / k, mode="valid")[: knots.size - k - 1]
+    coef = np.where((greville > 0) & (greville < t[-1]), np.interp(greville, t, q), 0.0)
+    live = np.nonzero(coef > 0)[0]
+    start, end = knots[live[0]], knots[live[-1] + k + 1]
+    area = float(np.sum(coef * (knots[k + 1 :] - knots[: -k - 1]) / (k + 1)))
+    speed = BSpline(knots - start, coef * (length / area), k, extrapolate=False)
     s_of_t = speed.antiderivative()
     s_of_t.extrapolate = True
-    return s_of_t, total + 3 * h
+    return s_of_t, float(end - start)
 
 
 def _stretch_needed(ratios: Mapping[str, NDArray], margin: float) -> NDArray:
@@ -393,7 +415,7 @@ def time_path(
             with np.errstate(divide="ignore"):
                 t = np.concatenate([[0.0], np.cumsum(2 * (s[1] - s[0]) / (q[:-1] + q[1:]))])
             h = smooth_time if smooth_time is not None else min(DEFAULT_SMOOTH_TIME, max(t[-1] / 40, 1e-3))
-            s_of_t, duration = _smooth(t, q, seg.length, h)
+            s_of_t, duration = _smooth(t, q, seg.length, h, min(END_SMOOTH_TIME, t[-1] / END_SHARE))
             tau = np.linspace(0.0, duration, CHECK_PER_STEP * math.ceil(duration / h) + 1)[1:-1]  # v = 0 at the ends
             ratios = demands(_segment_flag(seg, s_of_t, tau), seg.direction, limits, robot, max_speed=max_speed)
             stretch = _stretch_needed(ratios, margin)
@@ -402,7 +424,7 @@ def time_path(
             # where the smoothing overshot a limit, tighten the limits around that place and time again
             over = np.ones(n + 1)
             np.maximum.at(over, np.clip(np.searchsorted(s, s_of_t(tau)), 0, n), stretch)
-            reach = max(1, math.ceil(3 * h * float(q.max()) / (s[1] - s[0])))
+            reach = max(1, math.ceil(3 * max(h, END_SMOOTH_TIME) * float(q.max()) / (s[1] - s[0])))
             tight /= maximum_filter1d(over, 2 * reach + 1) ** 2
         lam = max(1.0, float(stretch.max()))
         s_of_t = _stretched(s_of_t, lam)
