@@ -412,7 +412,7 @@ def test_run_summary_shows_the_timing(tmp_path):
 
     write_csv(tmp_path / "route.csv", ("x", "y"), np.array([[0.0, 0.0], [0.5, 0.1], [1.0, 0.0]]))
     table = route_scenario({"type": "path", "file": "route.csv"}, duration=6.0)
-    lines = ['name = "route"', 'model = "dynamic"', "duration = 6.0", "[trajectory]", 'type = "path"',
+    lines = ['name = "route"', 'model = "dynamic"', "duration = 6.0", "dt = 0.005", "[trajectory]", 'type = "path"',
              'file = "route.csv"', "[poles]", 'x = ["-2", "-2.5", "-3"]', "[initial]", "x = 0.0", "y = 0.0",
              "theta = 0.2", "v = 0.0", "[limits]"] + [f"{k} = {v}" for k, v in table["limits"].items()]  # fmt: skip
     (tmp_path / "route.toml").write_text("\n".join(lines) + "\n")
@@ -438,3 +438,73 @@ def test_the_export_document_runs_and_its_plan_keeps_its_end_speed(tmp_path, mon
     sc = from_dict(tomllib.loads(scenario), base=tmp_path)
     speed = np.hypot(*sc.trajectory(np.array([0.0, 8.0]), 1).T)
     assert np.abs(speed - 0.25).max() < 1e-9  # the plan's own end speeds (its rows hold them to ~1e-10)
+
+
+# --- time scaling under saturation -----------------------------------------------
+
+
+def test_clock_is_continuous_and_its_s_integrates_its_rate():
+    from varipole.paths._scaling import ClockScale
+
+    clock = ClockScale(min_scale=0.3, bandwidth=5.0, margin=0.9)
+    clock.reset((), 0.0)
+    rng = np.random.default_rng(4)
+    for ratio in np.concatenate([rng.uniform(0.0, 3.0, 60), np.zeros(100)]):
+        clock.observe(ratio, 0.02)
+    edges = 0.02 * np.arange(1, 160)
+    for n in range(3):  # s, ṡ, s̈ continuous across the periods
+        left, right = clock.derivatives(edges - 1e-9, 3)[n], clock.derivatives(edges + 1e-9, 3)[n]
+        assert np.abs(left - right).max() < 1e-6, n
+    t = np.linspace(0.0, 3.2, 32001)
+    s, s_dot = clock.derivatives(t, 2)
+    integral = np.concatenate([[0.0], np.cumsum((s_dot[1:] + s_dot[:-1]) / 2 * np.diff(t))])
+    assert np.abs(s - integral).max() < 1e-8
+    assert s_dot.min() < 0.9 and abs(s_dot[-1] - 1.0) < 0.02  # slowed, then back to real time
+
+
+def test_time_scaled_trajectory_is_the_base_on_an_unslowed_clock():
+    from varipole.paths._scaling import TimeScaledTrajectory
+
+    base = SampledTrajectory(np.linspace(0, 4, 41), np.column_stack([np.linspace(0, 2, 41), np.sin(np.linspace(0, 4, 41))]))
+    scaled = TimeScaledTrajectory(base)
+    t = np.linspace(0.0, 4.0, 101)
+    assert np.abs(scaled.flag(t, 4) - base.flag(t, 4)).max() < 1e-12
+
+
+@pytest.mark.parametrize(
+    ("control", "extra", "message"),
+    [
+        ({"rate": 50.0, "time_scaling": 1}, {}, r"^`control\.time_scaling`: must be true or false"),
+        ({"rate": 50.0, "time_scaling": True}, {"limits": None}, r"^`control\.time_scaling`: .*needs a \[limits\]"),
+        ({"rate": 50.0, "time_scaling": True}, {"adaptive": True}, r"^`control\.time_scaling`: and limit-aware poles"),
+    ],
+    ids=["not-bool", "no-limits", "with-adaptive-poles"],
+)
+def test_time_scaling_settings_are_checked(control, extra, message):
+    table = route_scenario({"type": "waypoints", "points": [[0, 0, 0], [10, 1, 0.5]]}, duration=10.0) | {"control": control}
+    if "limits" in extra:
+        del table["limits"]
+    if "adaptive" in extra:
+        table["poles"] = dict(table["poles"], adaptive={})
+    with pytest.raises(ScenarioError, match=message):
+        from_dict(table)
+
+
+@pytest.mark.slow
+def test_time_scaling_rescues_the_saturated_figure_eight():
+    """The suite's dynamic figure-eight under all limits: without time scaling it ends 0.29 m off (issue 13)."""
+    from dataclasses import replace
+
+    from varipole.compare.suite import CONDITIONS, SUITE_TRAJECTORIES
+    from varipole.paths._scaling import TimeScaledTrajectory
+
+    traj = next(t for t in SUITE_TRAJECTORIES if t.name == "figure-eight")
+    limits = next(c for c in CONDITIONS if c.name == "limits")
+    sc = limits.apply(traj, from_dict(traj.table("dynamic")))
+    scaled = replace(sc, trajectory=TimeScaledTrajectory(sc.trajectory))
+    result = scaled.simulate()
+    err = np.hypot(*result.position_error.T)
+    assert err[-1] < 0.01
+    assert np.sqrt(np.mean(err[result.t >= 10.0] ** 2)) < 1e-3
+    t, s, s_dot = scaled.trajectory.clock.history()
+    assert s_dot.min() < 1.0 and s[-1] < t[-1]  # the clock did slow down

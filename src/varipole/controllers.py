@@ -231,8 +231,9 @@ class _FlatnessController(Controller):
 
     @property
     def adaptation(self):
-        """The :class:`~varipole.poles.PoleScale` of limit-aware poles, or ``None``."""
-        return getattr(self.poles_x, "scale", None) or getattr(self.poles_y, "scale", None)
+        """The :class:`~varipole.poles.PoleScale` of limit-aware poles (or of a time-scaled trajectory's clock), or ``None``."""
+        poles = getattr(self.poles_x, "scale", None) or getattr(self.poles_y, "scale", None)
+        return poles or getattr(self.trajectory, "clock", None)
 
     def initial_state(self, y0: ArrayLike, t0: float = 0.0) -> Array:
         """The prolonged state that matches the desired motion at ``t0`` along the robot's heading.

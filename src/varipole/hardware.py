@@ -62,12 +62,16 @@ class ControlSettings:
         See :data:`LOW_SPEED_POLICIES`.
     v_min : float
         Speed threshold of the low-speed policy, m/s.
+    time_scaling : bool
+        Slow the reference's clock when a command exceeds a limit
+        (:mod:`varipole.paths._scaling`); needs limits.
     """
 
     rate: float | None = None
     delay: int = 0
     low_speed: str = "guard"
     v_min: float = V_MIN
+    time_scaling: bool = False
 
     def __post_init__(self) -> None:
         if self.rate is not None:
@@ -83,6 +87,8 @@ class ControlSettings:
                 "control.low_speed", f"must be one of {', '.join(map(repr, LOW_SPEED_POLICIES))}; got {self.low_speed!r}."
             )
         object.__setattr__(self, "v_min", _positive("control", "v_min", self.v_min, optional=False))
+        if not isinstance(self.time_scaling, bool):
+            raise ScenarioError("control.time_scaling", f"must be true or false; got {self.time_scaling!r}.")
 
     @property
     def period(self) -> float | None:

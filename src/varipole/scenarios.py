@@ -365,7 +365,7 @@ def from_dict(data: Mapping[str, Any], *, base: Path | None = None) -> Scenario:
         raise ScenarioError(exc.field.replace("robot.", "plant.", 1), exc.message) from None
 
     control = _settings(data, "control", ControlSettings, {"rate": "number", "delay": "int", "low_speed": "str",
-                                                           "v_min": "number"})  # fmt: skip
+                                                           "v_min": "number", "time_scaling": "bool"})  # fmt: skip
     sensors = _settings(data, "sensors", SensorNoise, {k: "number" for k in ("x", "y", "theta", "v", "omega")}
                         | {"seed": "int"})  # fmt: skip
     if model == "kinematic" and (sensors.v or sensors.omega):
@@ -384,6 +384,8 @@ def from_dict(data: Mapping[str, Any], *, base: Path | None = None) -> Scenario:
     # a path is timed within the limits and the robot: read after them
     trajectory = trajectory_from_table(trajectory_t, base=base, limits=limits, robot=robot)
     _warn_late_end(trajectory, duration)
+    if control.time_scaling:
+        trajectory = _time_scaled(trajectory, limits, adaptive_t is not None)
 
     metrics_t = _toml.table(data, "metrics", required=False)
     _toml.check_keys(metrics_t, ("times", "settle_time"), "metrics")
@@ -425,6 +427,19 @@ def from_dict(data: Mapping[str, Any], *, base: Path | None = None) -> Scenario:
         settle_time=settle,
         source=MappingProxyType(dict(data)),
     )
+
+
+def _time_scaled(trajectory: Trajectory, limits: Limits, adaptive: bool) -> Trajectory:
+    """``[control] time_scaling = true``: the trajectory on a clock that slows under saturation."""
+    if not limits.active:
+        raise ScenarioError("control.time_scaling", "slows the reference when a command exceeds a limit: it needs "
+                            "a [limits] table.")  # fmt: skip
+    if adaptive:
+        raise ScenarioError("control.time_scaling", "and limit-aware poles ([poles.adaptive]) both answer the "
+                            "limits; choose one.")  # fmt: skip
+    from .paths._scaling import TimeScaledTrajectory
+
+    return TimeScaledTrajectory(trajectory)
 
 
 def _warn_late_end(trajectory: Trajectory, duration: float) -> None:
@@ -510,9 +525,10 @@ def _settings(data: Mapping[str, Any], key: str, cls: type, kinds: Mapping[str, 
             "number": not isinstance(v, bool) and isinstance(v, (int, float)),
             "int": not isinstance(v, bool) and isinstance(v, int),
             "str": isinstance(v, str),
+            "bool": isinstance(v, bool),
         }[kind]
         if not ok:
-            want = {"number": "a number", "int": "a whole number", "str": "a string"}[kind]
+            want = {"number": "a number", "int": "a whole number", "str": "a string", "bool": "true or false"}[kind]
             raise ScenarioError(f"{key}.{k}", f"must be {want}; got {describe(v)}.")
         if kind == "str":
             _toml.string(table, k, key)  # bounded length

@@ -39,7 +39,7 @@ from ..models import RobotParams
 from ..trajectories import Trajectory
 from ._geometry import GeometricPath, PathSegment, path_from_points
 
-__all__ = ["TimedPath", "time_path", "demands", "SPEED_LIMITS", "DEFAULT_MARGIN"]
+__all__ = ["TimedPath", "time_path", "demands", "compose", "SPEED_LIMITS", "DEFAULT_MARGIN"]
 
 #: Default fraction of every limit the timed reference may use (the rest is the feedback's).
 DEFAULT_MARGIN = 0.8
@@ -61,6 +61,33 @@ REFINE = 3
 MAX_SPEED = 1e4
 #: Samples per smoothing step on the dense grid that checks the timed reference.
 CHECK_PER_STEP = 12
+
+
+def compose(zs: list[NDArray], d: list[NDArray]) -> NDArray:
+    """Derivatives of ``z(s(t))`` by Faà di Bruno's formula: ``z^(n) = Σ_k Z^(k)(s) B_{n,k}(s', s'', …)``.
+
+    Parameters
+    ----------
+    zs : list of ndarray, shape (..., 2)
+        ``Z, Z', …`` at ``s(t)`` (as many as derivatives wanted).
+    d : list of ndarray, shape (...)
+        ``s', s'', …`` at ``t`` (one fewer).
+
+    Returns
+    -------
+    ndarray, shape (..., len(zs), 2)
+    """
+    out = [zs[0]]
+    bell = {(0, 0): np.ones_like(d[0]) if d else 1.0}  # Bell polynomials B_{n,k} by their recursion
+    for n in range(1, len(zs)):
+        bell[(n, 0)] = np.zeros_like(d[0])
+        total = np.zeros_like(zs[0])
+        for k in range(1, n + 1):
+            bell[(n, k)] = sum(math.comb(n - 1, i - 1) * d[i - 1] * bell[(n - i, k - 1)]
+                               for i in range(1, n - k + 2) if (n - i, k - 1) in bell)  # fmt: skip
+            total = total + zs[k] * np.asarray(bell[(n, k)])[..., None]
+        out.append(total)
+    return np.stack(out, axis=-2)
 
 
 @dataclass(frozen=True)
@@ -100,19 +127,7 @@ class TimedPath(Trajectory):
         tau = np.clip(tau, 0.0, piece.duration)
         s = piece.s_of_t(tau)
         d = [piece.s_of_t(tau, nu=k) if k <= 5 else np.zeros_like(tau) for k in range(1, count)]
-        zs = [piece.segment.curve(s, k) for k in range(count)]
-        out = [zs[0]]
-        # Faà di Bruno: z^(n) = sum_k Z^(k)(s) B_{n,k}(s', s'', ...), Bell polynomials by recursion
-        bell = {(0, 0): np.ones_like(tau)}
-        for n in range(1, count):
-            bell[(n, 0)] = np.zeros_like(tau)
-            total = np.zeros(tau.shape + (2,))
-            for k in range(1, n + 1):
-                bell[(n, k)] = sum(math.comb(n - 1, i - 1) * d[i - 1] * bell[(n - i, k - 1)]
-                                   for i in range(1, n - k + 2) if (n - i, k - 1) in bell)  # fmt: skip
-                total += zs[k] * bell[(n, k)][..., None]
-            out.append(total)
-        return np.stack(out, axis=-2)
+        return compose([piece.segment.curve(s, k) for k in range(count)], d)
 
     def flag(self, t: ArrayLike, count: int) -> NDArray[np.float64]:
         """Derivatives ``0 … count-1`` stacked: shape ``(..., count, 2)``; at rest outside ``[0, end_time]``."""
