@@ -13,6 +13,11 @@ Run from the repository root (not part of the test suite; needs toppra and numba
 3. The timed figure-eight tracked by the dynamic law (paper's poles, exact
    model, 50 Hz, the route's limits): commands cut after the first 2 s,
    largest error after settling (duration / 2) and over the cruise.
+4. Time scaling under saturation: every path and model of the comparison
+   suite under its ``limits`` condition, the variable-poles law without and
+   with ``[control] time_scaling`` (targets: the dynamic figure-eight ends
+   within 1 cm with an RMS error over the last half below 1 mm; every run
+   settles within 1 cm).
 """
 
 from __future__ import annotations
@@ -92,9 +97,10 @@ def main() -> None:
     result = sc.simulate()
     err = np.hypot(*result.position_error.T)
     t = result.t
-    cut = result.info.get("saturated_fraction")
+    ratio = result.signals.get("limit_ratio")
+    cut = float(np.mean(ratio[result.t >= 2.0] > 1.0 + 1e-12)) if ratio is not None else float("nan")
     end = sc.trajectory.end_time
-    print(f"tracking {sc.name}: duration {end:.3f} s, saturated fraction {cut:.4f} (whole run), "
+    print(f"tracking {sc.name}: duration {end:.3f} s, commands cut after 2 s {cut:.4f} (fraction of samples), "
           f"max error after {sc.settle_time:g} s {err[t >= sc.settle_time].max():.2e} m, "
           f"over [5, {end - 2:.0f}] s {err[(t >= 5) & (t <= end - 2)].max():.2e} m, final {err[-1]:.2e} m")
     relaxed = replace(sc, trajectory=time_path(path_from_points(routes()["figure-eight"][0]), sc.limits, sc.robot,
@@ -103,6 +109,26 @@ def main() -> None:
     e2 = np.hypot(*r2.position_error.T)
     print(f"  with smooth_time = 0.5 s: duration {relaxed.trajectory.end_time:.3f} s, max error after "
           f"{sc.settle_time:g} s {e2[r2.t >= sc.settle_time].max():.2e} m")
+    time_scaling()
+
+
+def time_scaling() -> None:
+    from varipole.compare.suite import CONDITIONS, MODELS, SUITE_TRAJECTORIES
+    from varipole.paths._scaling import TimeScaledTrajectory
+
+    limits = next(c for c in CONDITIONS if c.name == "limits")
+    print(f"{'suite path':<13} {'model':<9} {'scaling':<7} {'final m':>9} {'rms 2nd half m':>14} {'cut':>6} {'s(T)/T':>7}")
+    for traj in SUITE_TRAJECTORIES:
+        for model in MODELS:
+            sc = limits.apply(traj, scenarios.from_dict(traj.table(model)))
+            for scaled in (False, True):
+                run = replace(sc, trajectory=TimeScaledTrajectory(sc.trajectory)) if scaled else sc
+                r = run.simulate()
+                e = np.hypot(*r.position_error.T)
+                rms = float(np.sqrt(np.mean(e[r.t >= sc.duration / 2] ** 2)))
+                ratio = run.trajectory.clock.history()[1][-1] / sc.duration if scaled else 1.0
+                print(f"{traj.name:<13} {model:<9} {'on' if scaled else 'off':<7} {e[-1]:>9.2e} {rms:>14.2e} "
+                      f"{r.info['saturated_fraction']:>6.3f} {ratio:>7.4f}")
 
 
 if __name__ == "__main__":
