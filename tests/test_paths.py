@@ -508,3 +508,17 @@ def test_time_scaling_rescues_the_saturated_figure_eight():
     assert np.sqrt(np.mean(err[result.t >= 10.0] ** 2)) < 1e-3
     t, s, s_dot = scaled.trajectory.clock.history()
     assert s_dot.min() < 1.0 and s[-1] < t[-1]  # the clock did slow down
+
+
+def test_retime_takes_robot_and_limits_from_a_scenario(tmp_path, capsys):
+    from varipole.cli import main
+
+    write_csv(tmp_path / "route.csv", ("x", "y"), figure_eight(21))
+    out = tmp_path / "plan.csv"
+    assert main(["retime", str(tmp_path / "route.csv"), "--scenario", "paper-dynamic-limits", "--out", str(out),
+                 "--margin", "0.5"]) == 0  # fmt: skip
+    sc = load("paper-dynamic-limits")
+    expected = time_path(read_route(tmp_path / "route.csv"), sc.limits, sc.robot, margin=0.5)
+    plan = read_plan(out)
+    assert plan.end_time == pytest.approx(expected.end_time, abs=1e-9)
+    assert "wheel_torque" in capsys.readouterr().out
