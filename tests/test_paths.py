@@ -522,3 +522,16 @@ def test_retime_takes_robot_and_limits_from_a_scenario(tmp_path, capsys):
     plan = read_plan(out)
     assert plan.end_time == pytest.approx(expected.end_time, abs=1e-9)
     assert "wheel_torque" in capsys.readouterr().out
+
+
+def test_time_scaling_is_a_suite_controller_run_only_when_named():
+    from varipole.compare.run import select
+    from varipole.compare.suite import CONTROLLERS, ON_REQUEST, SUITE_TRAJECTORIES, _controller
+    from varipole.paths._scaling import TimeScaledTrajectory
+
+    traj = next(t for t in SUITE_TRAJECTORIES if t.name == "figure-eight")
+    base = from_dict(traj.table("dynamic"))
+    ctrl = _controller(base, {}, "time-scaling", None)
+    assert isinstance(ctrl.trajectory, TimeScaledTrajectory) and ctrl.adaptation is ctrl.trajectory.clock
+    assert "time-scaling" in CONTROLLERS["dynamic"] and "time-scaling" in ON_REQUEST
+    assert select(["time-scaling"], CONTROLLERS["dynamic"], "controllers") == ("time-scaling",)

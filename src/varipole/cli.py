@@ -282,7 +282,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     except VaripoleError as exc:
         raise _BadInput(str(exc)) from None
     if args.controllers is None:
-        keys = tuple(k for k in keys if k != "nmpc" or args.with_mpc)
+        keys = tuple(k for k in keys if k not in compare.ON_REQUEST or (k == "nmpc" and args.with_mpc))
     elif args.with_mpc and "nmpc" not in keys:
         keys = keys + ("nmpc",)
     if "nmpc" in keys:
@@ -374,8 +374,8 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--trajectories", metavar="NAMES", help="run only these (built-ins and added files' names)")
     c.add_argument("--conditions", metavar="NAMES",
                    help="ideal, 50hz, noise, limits, mismatch, large-error (default all)")  # fmt: skip
-    c.add_argument("--controllers", metavar="NAMES", help="variable-poles, constant-poles, kanayama, fierro-lewis, "
-                   "ltv-lqr, nmpc (default all but nmpc; each model runs its own)")  # fmt: skip
+    c.add_argument("--controllers", metavar="NAMES", help="variable-poles, time-scaling, constant-poles, kanayama, "
+                   "fierro-lewis, ltv-lqr, nmpc (default all but nmpc and time-scaling; each model runs its own)")  # fmt: skip
     c.add_argument("--rules", metavar="NAMES", help="tuning rules of the baselines: initial, mean "
                    "(default both; initial with --quick)")  # fmt: skip
     c.add_argument("--model", default="both", metavar="MODEL", help="kinematic, dynamic or both (default)")

@@ -29,13 +29,14 @@ from __future__ import annotations
 from .metrics import METRICS, SETTLE_TOLERANCE, effort, error_after, peak_effort, settle_time, step_times
 from .report import CSV_COLUMNS, csv_text, markdown, write_compare
 from .run import RunResult, Suite, run_suite, select
-from .suite import CONDITIONS, CONTROLLERS, MODELS, NOISE_SEED, SUITE_TRAJECTORIES, Condition, SuiteTrajectory
+from .suite import CONDITIONS, CONTROLLERS, MODELS, NOISE_SEED, ON_REQUEST, SUITE_TRAJECTORIES, Condition, SuiteTrajectory
 
 __all__ = [
     "SETTLE_TOLERANCE",
     "NOISE_SEED",
     "MODELS",
     "CONTROLLERS",
+    "ON_REQUEST",
     "SuiteTrajectory",
     "SUITE_TRAJECTORIES",
     "Condition",

@@ -39,6 +39,7 @@ from .suite import (
     MODELS,
     MPC_RATE,
     NOISE_SEED,
+    ON_REQUEST,
     SUITE_TRAJECTORIES,
     Condition,
     SuiteTrajectory,
@@ -323,13 +324,13 @@ def run_suite(
     rules = select(rules, POLE_RULES, "rules") if rules is not None else (POLE_RULES[:1] if quick else POLE_RULES)
     known = tuple(dict.fromkeys(k for m in MODELS for k in CONTROLLERS[m]))
     wanted = set(select(controllers, known, "controllers") if controllers is not None else
-                 (k for k in known if k != "nmpc" or with_mpc))  # fmt: skip
+                 (k for k in known if k not in ON_REQUEST or (k == "nmpc" and with_mpc)))  # fmt: skip
     tasks = []
     for traj in trajectories:
         for model in models:
             for key in CONTROLLERS[model]:
                 if key in wanted:
-                    for rule in ("",) if key == "variable-poles" else tuple(rules):
+                    for rule in ("",) if key in ("variable-poles", "time-scaling") else tuple(rules):
                         tasks.append(_Task(traj, model, key, rule, tuple(conditions), quick, seed))
     tasks.sort(key=lambda task: task.controller != "nmpc")  # the long jobs first
     start = time.perf_counter()

@@ -43,11 +43,14 @@ PAPER_DURATION = 20.0
 PAPER_GROWTH = 0.25
 #: The models; each runs its own laws on its own plant.
 MODELS = tuple(_REGISTRY)
-#: Controller keys, per model, in table order; ``nmpc`` only with ``with_mpc``.
+#: Controller keys, per model, in table order; ``nmpc`` only with ``with_mpc``; ``time-scaling`` (the
+#: variable-poles law with ``[control] time_scaling``) only when asked for by name.
 CONTROLLERS = {
-    "kinematic": ("variable-poles", "constant-poles", "kanayama", "ltv-lqr", "nmpc"),
-    "dynamic": ("variable-poles", "constant-poles", "fierro-lewis", "ltv-lqr", "nmpc"),
+    "kinematic": ("variable-poles", "time-scaling", "constant-poles", "kanayama", "ltv-lqr", "nmpc"),
+    "dynamic": ("variable-poles", "time-scaling", "constant-poles", "fierro-lewis", "ltv-lqr", "nmpc"),
 }
+#: Controllers of :data:`CONTROLLERS` run only when named (``nmpc`` also with ``with_mpc``).
+ON_REQUEST = ("nmpc", "time-scaling")
 #: Initial error of the nominal conditions, as in the paper: 0.1 m behind and 0.1 m
 #: left of the desired start, heading 0.5 rad clockwise of it, a third of its speed.
 NOMINAL_START = {"along": -0.1, "across": 0.1, "heading": -0.5, "speed": 1.0 / 3.0}
@@ -371,6 +374,10 @@ def _controller(
     ``|v| <= r ω_max`` and ``|ω| <= r ω_max / b`` around the wheel-speed
     limit (kinematic).
     """
+    if key == "time-scaling":  # the scenario's law on a clock that slows under saturation
+        from ..paths._scaling import TimeScaledTrajectory
+
+        return replace(base, trajectory=TimeScaledTrajectory(base.trajectory)).controller()
     if key != "nmpc":
         return suite[key]
     band = _bandwidth(base, suite["constant-poles"])
