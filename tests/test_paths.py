@@ -301,7 +301,7 @@ def test_path_scenario_uses_the_scenarios_limits(tmp_path):
     write_csv(tmp_path / "route.csv", ("x", "y"), figure_eight())
     sc = from_dict(route_scenario({"type": "path", "file": "route.csv"}), base=tmp_path)
     assert sc.trajectory.info["peak_ratio"] <= MARGIN * (1 + 1e-6)
-    loose = from_dict(route_scenario({"type": "path", "file": "route.csv", "margin": 0.4}), base=tmp_path)
+    loose = from_dict(route_scenario({"type": "path", "file": "route.csv", "margin": 0.4}, duration=80.0), base=tmp_path)
     assert loose.trajectory.end_time > sc.trajectory.end_time
 
 

@@ -122,7 +122,8 @@ class TimedPath(Trajectory):
         self._starts = np.array([p.start for p in pieces])
         self.info = info
 
-    def segment_flag(self, piece: _TimedSegment, tau: NDArray, count: int) -> NDArray:
+    @staticmethod
+    def segment_flag(piece: _TimedSegment, tau: NDArray, count: int) -> NDArray:
         """``z … z^(count-1)`` on one piece at local times ``tau`` (clipped to it): shape ``(..., count, 2)``."""
         tau = np.clip(tau, 0.0, piece.duration)
         s = piece.s_of_t(tau)
@@ -358,7 +359,7 @@ def _stretched(s_of_t: Any, lam: float):
 
 def _segment_flag(seg: PathSegment, s_of_t: Any, tau: NDArray) -> NDArray:
     piece = _TimedSegment(seg, s_of_t, 0.0, float(tau[-1]))
-    return TimedPath.segment_flag(None, piece, tau, 4)  # type: ignore[arg-type]
+    return TimedPath.segment_flag(piece, tau, 4)
 
 
 def time_path(
