@@ -535,3 +535,17 @@ def test_time_scaling_is_a_suite_controller_run_only_when_named():
     assert isinstance(ctrl.trajectory, TimeScaledTrajectory) and ctrl.adaptation is ctrl.trajectory.clock
     assert "time-scaling" in CONTROLLERS["dynamic"] and "time-scaling" in ON_REQUEST
     assert select(["time-scaling"], CONTROLLERS["dynamic"], "controllers") == ("time-scaling",)
+
+
+def test_table_options_direction_and_smooth_time():
+    pts = figure_eight(21).tolist()
+    fwd = trajectory_from_table({"type": "path", "points": pts}, limits=LIMITS)
+    rev = trajectory_from_table({"type": "path", "points": pts, "direction": "reverse"}, limits=LIMITS)
+    gentle = trajectory_from_table({"type": "path", "points": pts, "smooth_time": 0.5}, limits=LIMITS)
+    assert [p.segment.direction for p in fwd.pieces] == [1] and [p.segment.direction for p in rev.pieces] == [-1]
+    assert gentle.end_time > fwd.end_time
+
+    def jerk(traj):
+        return np.abs(traj(np.linspace(0.0, traj.end_time, 40001), 3)).max()
+
+    assert jerk(gentle) < jerk(fwd)
