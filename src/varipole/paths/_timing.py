@@ -276,10 +276,17 @@ def _reachability(names: list[str], P: NDArray, R: NDArray, L: NDArray, caps: di
             k_hi[i] = min(xcap[i], bound.min(initial=np.inf))
     # forward: as fast as the limits and the backward bound allow
     x = np.zeros(n)
-    for i in range(n - 1):
+    with np.errstate(over="ignore", invalid="ignore"):  # an unbounded speed is refused by the caller
+        x = _forward(x, alpha, beta, k_hi, ds)
+    return x, xcap, cap_by
+
+
+def _forward(x: NDArray, alpha: NDArray, beta: NDArray, k_hi: NDArray, ds: float) -> NDArray:
+    """TOPP's forward pass: from rest, the largest ``s̈`` the limits and the backward bound ``k_hi`` allow."""
+    for i in range(x.size - 1):
         u = min((alpha[i] - beta[i] * x[i]).min(initial=np.inf), (k_hi[i + 1] - x[i]) / (2 * ds))
         x[i + 1] = min(max(x[i] + 2 * ds * u, 0.0), k_hi[i + 1])
-    return x, xcap, cap_by
+    return x
 
 
 def _refuse_infeasible(seg_index: int, seg: PathSegment, s: NDArray, x: NDArray, xcap: NDArray,
