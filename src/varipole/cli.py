@@ -303,8 +303,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         rules = compare.select(_names(args.rules, "--rules"), POLE_RULES, "--rules")
     except VaripoleError as exc:
         raise _BadInput(str(exc)) from None
-    if args.controllers is None:  # the variants of the variable-pole law (issue 17) run when named
-        keys = tuple(k for k in keys if (k != "nmpc" or args.with_mpc) and k not in compare.VARIANTS)
+    if args.controllers is None:  # nmpc (with --with-mpc), time-scaling and the variable-pole variants: when named
+        keys = tuple(k for k in keys if (k not in compare.ON_REQUEST or (k == "nmpc" and args.with_mpc))
+                     and k not in compare.VARIANTS)  # fmt: skip
     elif args.with_mpc and "nmpc" not in keys:
         keys = keys + ("nmpc",)
     if "nmpc" in keys:
@@ -404,8 +405,9 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--conditions", metavar="NAMES",
                    help="ideal, 50hz, noise, limits, mismatch, large-error (default all)")  # fmt: skip
     c.add_argument("--controllers", metavar="NAMES", help="variable-poles, integral, flat-kalman, "
-                   "flat-kalman-bounded, constant-poles, kanayama, fierro-lewis, ltv-lqr, nmpc (default all but nmpc "
-                   "and the variable-pole variants integral, flat-kalman*; each model runs its own)")  # fmt: skip
+                   "flat-kalman-bounded, time-scaling, constant-poles, kanayama, fierro-lewis, ltv-lqr, nmpc (default "
+                   "all but nmpc, time-scaling and the variable-pole variants integral, flat-kalman*; each model runs "
+                   "its own)")  # fmt: skip
     c.add_argument("--rules", metavar="NAMES", help="tuning rules of the baselines: initial, mean "
                    "(default both; initial with --quick)")  # fmt: skip
     c.add_argument("--model", default="both", metavar="MODEL", help="kinematic, dynamic or both (default)")

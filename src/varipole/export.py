@@ -210,7 +210,7 @@ def summary(
     if header is None:
         header = run_table(scenario, result)[0]
     nominal = any(hasattr(p, "nominal") for p in (scenario.poles_x, scenario.poles_y))
-    return {
+    out = {
         "scenario": scenario.name,
         "description": scenario.description,
         "model": scenario.model,
@@ -248,6 +248,10 @@ def summary(
         "units": summary_units(metrics["peaks"]),
         "columns": column_docs(tuple(header), scenario.order, nominal=nominal),
     }
+    timing = getattr(scenario.trajectory, "info", None)
+    if timing:  # a path's limit-aware timing and its check, a plan's samples
+        out["trajectory"] = json_ready(dict(timing))
+    return out
 
 
 #: Packages whose version a summary records when the run loaded them (numpy always).

@@ -43,13 +43,16 @@ PAPER_DURATION = 20.0
 PAPER_GROWTH = 0.25
 #: The models; each runs its own laws on its own plant.
 MODELS = tuple(_REGISTRY)
-#: Controller keys, per model, in table order; ``nmpc`` only with ``with_mpc``.
+#: Controller keys, per model, in table order; ``nmpc`` only with ``with_mpc``; ``time-scaling`` (the
+#: variable-poles law with ``[control] time_scaling``) only when asked for by name.
 CONTROLLERS = {
-    "kinematic": ("variable-poles", "integral", "flat-kalman", "flat-kalman-bounded", "constant-poles", "kanayama",
-                  "ltv-lqr", "nmpc"),
-    "dynamic": ("variable-poles", "integral", "flat-kalman", "flat-kalman-bounded", "constant-poles", "fierro-lewis",
-                "ltv-lqr", "nmpc"),
+    "kinematic": ("variable-poles", "integral", "flat-kalman", "flat-kalman-bounded", "time-scaling", "constant-poles",
+                  "kanayama", "ltv-lqr", "nmpc"),
+    "dynamic": ("variable-poles", "integral", "flat-kalman", "flat-kalman-bounded", "time-scaling", "constant-poles",
+                "fierro-lewis", "ltv-lqr", "nmpc"),
 }  # fmt: skip
+#: Controllers of :data:`CONTROLLERS` run only when named (``nmpc`` also with ``with_mpc``), besides :data:`VARIANTS`.
+ON_REQUEST = ("nmpc", "time-scaling")
 #: Variants of the variable-pole law (issue 17), run when named in ``controllers`` (not by default), untuned:
 #: ``[poles] integral = true`` (default extra eigenvalue); the flat-output Kalman filter (noise levels those
 #: of :data:`NOISE`, in every sampled condition; the ``ideal`` condition has no measurements to filter);
@@ -382,6 +385,10 @@ def _controller(
     """
     if key in VARIANTS:
         return variant_controller(base, key)
+    if key == "time-scaling":  # the scenario's law on a clock that slows under saturation
+        from ..paths._scaling import TimeScaledTrajectory
+
+        return replace(base, trajectory=TimeScaledTrajectory(base.trajectory)).controller()
     if key != "nmpc":
         return suite[key]
     band = _bandwidth(base, suite["constant-poles"])
