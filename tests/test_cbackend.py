@@ -76,9 +76,9 @@ def test_auto_runs_single_robots_in_c_and_big_batches_on_numba(monkeypatch):
     y0, c0 = sc.initial_state()
     assert simulate(sc.plant(), sc.controller(), y0, c0, duration=0.5, sample_dt=0.1).info["backend"] == "c"
     pytest.importorskip("numba")
-    from varipole import simulation
+    from varipole import _engines
 
-    monkeypatch.setattr(simulation, "NUMBA_FROM", 1000)  # 500 steps x 4 robots is then "big"
+    monkeypatch.setattr(_engines, "NUMBA_FROM", 1000)  # 500 steps x 4 robots is then "big"
     many = np.tile(y0, (4, 1))
     assert simulate(sc.plant(), sc.controller(), many, c0, duration=0.5, sample_dt=0.1).info["backend"] == "numba"
 

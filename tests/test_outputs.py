@@ -277,6 +277,8 @@ def test_csv_writer_round_trips_every_double_through_numpy_loadtxt(tmp_path):
     assert text.splitlines()[0] == "a,b,c,d" and text.endswith("\n")
     back = np.loadtxt(tmp_path / "ours.csv", delimiter=",", skiprows=1)
     assert back.tobytes() == table.tobytes()  # bit for bit, the sign of -0.0 and the subnormal included
+    np.savetxt(tmp_path / "numpy.csv", table, delimiter=",", header="a,b,c,d", comments="", fmt="%.17g")
+    assert (tmp_path / "ours.csv").read_bytes() == (tmp_path / "numpy.csv").read_bytes()
 
 
 def test_progress_line_fits_the_terminal(loud, monkeypatch):

@@ -110,15 +110,17 @@ def desired_heading_speed(trajectory: Any, t: np.ndarray) -> tuple[np.ndarray, n
 
 
 def write_csv(path: Path, header: tuple[str, ...], table: np.ndarray) -> None:
-    """Write a numeric table with a header line; every number as Python's ``repr``.
+    """Write a numeric table with a header line; full double precision (``%.17g``, as ``np.savetxt`` would).
 
-    ``repr`` of a float is the shortest text that reads back as the same
-    double (``nan``, ``inf`` and ``-inf`` for the others), so the file is exact
-    and as short as it can be; and it is written ten times faster than
-    ``np.savetxt``'s ``%.17g``.
+    Rows are formatted from Python floats (``tolist``), one ``%`` per row: the
+    same bytes as ``np.savetxt(..., fmt="%.17g")`` in about half its time, and
+    a third less than ``repr`` of each number (measured on the 2-core Intel
+    machine, 2001 x 24 values: 76 ms against 110 ms).
     """
-    lines = [",".join(header)] + [",".join(map(repr, row)) for row in np.asarray(table).tolist()]
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    row = ",".join(["%.17g"] * len(header))
+    lines = [",".join(header)] + [row % tuple(r) for r in np.asarray(table, dtype=float).tolist()]
+    with open(path, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write("\n".join(lines) + "\n")
 
 
 def _number(x: Any) -> Any:

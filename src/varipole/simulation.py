@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import importlib.util
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
@@ -28,12 +27,12 @@ from typing import Any, Callable, Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import _cbackend
+from . import _engines
 from ._diagnosis import nonfinite_cause
-from ._errors import MissingDependency, ScenarioError, SimulationError
+from ._engines import BACKENDS, NUMBA_FROM  # noqa: F401  (public here)
+from ._errors import ScenarioError, SimulationError
 from ._failures import isolating, robot_seeds, stop_failed
 from ._grid import MAX_STEPS, TimeGrid, sample_grid  # noqa: F401  (MAX_STEPS, sample_grid: public here)
-from ._kernels import heading
 from ._memory import (  # noqa: F401  (public here)
     CHUNK_STEPS,
     LONG_RUN_STEPS,
@@ -45,7 +44,6 @@ from ._memory import (  # noqa: F401  (public here)
     scenario_size,
 )
 from ._numbers import describe, finite_array
-from ._rk4 import rk4_step
 from .controllers import Controller
 from .hardware import ControlSettings, Hardware, Limits, SensorNoise
 from .models import Plant, RobotParams
@@ -148,17 +146,8 @@ class SimulationResult:
 _POSE_SIGNALS = frozenset({"x", "y", "theta", "x_d", "y_d", "e1", "e2", "limit_ratio", "pole_scale"})
 
 
-def _closed_loop(plant: Plant, controller: Controller, ny: int) -> Callable[[Array, Array], Array]:
-    def f(ref: Array, s: Array) -> Array:
-        y, c = s[..., :ny], s[..., ny:]
-        u, c_dot = controller.law(ref, y, c)
-        return np.concatenate([plant.rhs(y, u), c_dot], axis=-1)
-
-    return f
-
-
 def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto", isolate=False):
-    engine, runner = _select_backend(plant, controller, s0, steps, backend, isolate)
+    engine, runner = _engines.select(plant, controller, s0, steps, backend, isolate)
     out = np.empty((steps // stride + 1,) + s0.shape)
     out[0] = s0
     s = s0
@@ -218,102 +207,11 @@ def _overlapped(integrate: Callable[[], tuple], prepare: Callable[[], Array]) ->
     return (*future.result(), nxt)
 
 
-def _select_backend(plant, controller, s0, steps, backend, isolate=False):
-    """``(name, runner)``: the engine that will integrate, ``"c"``, ``"numba"`` or ``"numpy"``, and its loop.
-
-    ``"auto"`` picks by the whole job's time, loading included: the C
-    extension (about 1 ms to load) for a built-in pair, unless the batch is
-    big enough (:data:`NUMBA_FROM` robot-steps) for numba's parallel loop to
-    repay its load (most of a second, and a one-time compile); numba where
-    the extension is missing; else numpy. With ``isolate`` the numpy loops
-    integrate on past a non-finite robot (the compiled loops always do).
-    """
-    if backend not in BACKENDS:
-        raise ScenarioError("backend", f"must be one of {sorted(BACKENDS)}; got {backend!r}.")
-    has_kernels = plant.kernel is not None and controller.kernel is not None
-    if backend != "numpy" and not has_kernels:
-        if backend != "auto":
-            raise ScenarioError("backend", f"{backend!r} needs a plant and controller with kernels (the built-ins).")
-    elif backend in ("auto", "c") and _cbackend.covers(plant, controller):
-        work = steps * int(np.prod(s0.shape[:-1], dtype=int))
-        if backend == "c" or work < NUMBA_FROM or importlib.util.find_spec("numba") is None:
-            return "c", _cbackend.rk4_runner(plant, controller, s0.shape)
-    elif backend == "c":
-        why = "was not built (no C compiler at install)" if _cbackend.load() is None else "does not hold this pair"
-        raise ScenarioError("backend", f"'c': the C extension varipole._ckernels {why}; use 'numba' or 'numpy'.")
-    if backend in ("auto", "numba") and has_kernels:
-        try:
-            from . import _jit
-        except ImportError:
-            if backend == "numba":
-                raise MissingDependency("backend 'numba'", "numba", "fast") from None
-        else:
-            return "numba", _jit.rk4_runner(plant, controller, s0.shape)
-    if has_kernels:
-        return "numpy", _kernel_runner(plant, controller, s0.ndim == 1, isolate)
-    return "numpy", _array_runner(plant, controller, isolate)
-
-
-#: Values of :func:`simulate`'s ``backend``.
-BACKENDS = ("auto", "c", "numba", "numpy")
-
-#: Robot-steps from which ``backend="auto"`` prefers numba's parallel loop to the C extension's serial one.
-NUMBA_FROM = 20_000_000
-
-
-def _kernel_runner(plant, controller, scalar, isolate=False):
-    """RK4 on component tuples: Python floats for one robot, arrays for a batch."""
-    law, rhs = controller.kernel, plant.kernel
-    pc, pp = controller.kernel_params, plant.kernel_params
-    ny = plant.n_state
-
-    def f(r, s):
-        y, c = s[:ny], s[ny:]
-        cs = heading(y)
-        u, c_dot, _ = law(pc, r, y, c, cs)
-        return rhs(pp, y, u, cs) + c_dot
-
-    def run(ref, s0, h, n, stride, out):
-        rows = ref.tolist() if scalar else list(ref)
-        s = tuple(s0.tolist()) if scalar else tuple(np.moveaxis(s0, -1, 0))
-        with np.errstate(all="ignore"):
-            for i in range(n):
-                s = rk4_step(f, s, h, (rows[2 * i], rows[2 * i + 1], rows[2 * i + 2]))
-                if (i + 1) % stride == 0:
-                    row = out[(i + 1) // stride - 1]
-                    row[...] = s if scalar else np.stack(np.broadcast_arrays(*s), axis=-1)
-                    if not isolate and not np.all(np.isfinite(row)):
-                        return row, i + 1
-        return np.array(s) if scalar else np.stack(np.broadcast_arrays(*s), axis=-1), -1
-
-    return run
-
-
-def _array_runner(plant, controller, isolate=False):
-    """RK4 on stacked arrays, for controllers without a kernel."""
-    closed = _closed_loop(plant, controller, plant.n_state)
-
-    def f(r: Array, s: tuple[Array]) -> tuple[Array]:  # the stacked state as one component
-        return (closed(r, s[0]),)
-
-    def run(ref, s, h, n, stride, out):
-        with np.errstate(all="ignore") if isolate else contextlib.nullcontext():
-            for i in range(n):
-                (s,) = rk4_step(f, (s,), h, (ref[2 * i], ref[2 * i + 1], ref[2 * i + 2]))
-                if (i + 1) % stride == 0:
-                    out[(i + 1) // stride - 1] = s
-                    if not isolate and not np.all(np.isfinite(s)):
-                        return s, i + 1
-        return s, -1
-
-    return run
-
-
 def _dop853(plant, controller, s0, t0, dt, steps, stride, *, rtol=1e-10, atol=1e-12):
     from scipy.integrate import solve_ivp
 
     ny = plant.n_state
-    f = _closed_loop(plant, controller, ny)
+    f = _engines.closed_loop(plant, controller, ny)
     shape = s0.shape
 
     def rhs(t: float, flat: Array) -> Array:

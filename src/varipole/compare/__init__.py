@@ -29,8 +29,17 @@ from __future__ import annotations
 from .metrics import METRICS, SETTLE_TOLERANCE, effort, error_after, peak_effort, settle_time, step_times
 from .report import CSV_COLUMNS, csv_text, markdown, write_compare
 from .run import RunResult, Suite, run_suite, select
-from .suite import (CONDITIONS, CONTROLLERS, MODELS, NOISE_SEED, ON_REQUEST, SUITE_TRAJECTORIES, VARIANTS, Condition,
-                    SuiteTrajectory)
+from .suite import (
+                    CONDITIONS,
+                    CONTROLLERS,
+                    MODELS,
+                    NOISE_SEED,
+                    ON_REQUEST,
+                    SUITE_TRAJECTORIES,
+                    VARIANTS,
+                    Condition,
+                    SuiteTrajectory,
+)
 
 __all__ = [
     "SETTLE_TOLERANCE",
