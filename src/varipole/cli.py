@@ -73,7 +73,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         gif = scratch / "run.gif" if args.gif else None
         figures = None
         if not args.no_plots:
-            from .plots import save_run_figures
+            from ._drawing import early_figures
+
+            save_run_figures = early_figures(scenario)  # matplotlib loads in a fork while the run simulates
 
             def figures(folder: Path) -> None:
                 save_run_figures(folder, scenario, result, ideal=ideal)
