@@ -43,6 +43,7 @@ from ._cli_common import (
     _writing,
 )
 from ._cli_features import add_feature_parsers
+from ._cli_pictures import add_picture_parsers
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:
@@ -389,6 +390,7 @@ def _parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_compare)
 
     add_feature_parsers(sub)
+    add_picture_parsers(sub)
     return p
 
 

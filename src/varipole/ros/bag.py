@@ -19,7 +19,6 @@ CDR); rosbags writes the bag and its ROS 2 message definitions.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import shutil
@@ -30,6 +29,7 @@ import numpy as np
 
 from .._errors import MissingDependency, ScenarioError
 from .._outdir import OutputFolder
+from .._run_folder import read_run
 from . import messages as msg
 
 try:
@@ -42,32 +42,6 @@ __all__ = ["STORAGES", "read_run", "write_bag"]
 
 #: ``--storage`` values and rosbags' plugins.
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
-
-
-def read_run(run_dir: str | os.PathLike[str], *, field: str = "DIR") -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """``(summary, columns)`` of a run folder: ``summary.json`` and ``trajectory.csv`` by column name.
-
-    Raises
-    ------
-    ScenarioError
-        Not a run folder of varipole (a file missing, unreadable or of another shape).
-    """
-    folder = Path(run_dir)
-    try:
-        summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
-        with open(folder / "trajectory.csv", encoding="utf-8") as f:
-            header = f.readline().strip().split(",")
-            table = np.loadtxt(f, delimiter=",", ndmin=2)
-    except (OSError, ValueError) as exc:
-        raise ScenarioError(field, f"must be a folder `varipole run` wrote (summary.json and trajectory.csv); "
-                            f"{os.fspath(run_dir)!r}: {getattr(exc, 'strerror', None) or exc}.") from None  # fmt: skip
-    model = summary.get("model") if isinstance(summary, dict) else None
-    need = {"t", "x", "y", "theta", "v", "omega", "x_d", "y_d", "e1", "e2"} | (
-        {"tau_r", "tau_l"} if model == "dynamic" else set())  # fmt: skip
-    if model not in ("kinematic", "dynamic") or not need <= set(header) or table.shape[1] != len(header):
-        raise ScenarioError(field, f"must be a folder `varipole run` wrote; {os.fspath(run_dir)!r} has no model "
-                            "or lacks columns of trajectory.csv.")  # fmt: skip
-    return summary, {name: table[:, j] for j, name in enumerate(header)}
 
 
 def _headings(x: np.ndarray, y: np.ndarray) -> np.ndarray:
