@@ -118,24 +118,30 @@ def path_figure(result: SimulationResult | Sequence[SimulationResult], *, names:
     return fig
 
 
-def _off_scale(ax, t: np.ndarray, y: np.ndarray, unit: str) -> None:
+def _off_scale(ax, t: np.ndarray | Sequence[np.ndarray], y: np.ndarray | Sequence[np.ndarray], unit: str) -> None:
     """Keep a start-up spike from flattening the panel: the y range of the rest, the spike's value written.
 
+    ``t`` and ``y`` are one series or several (each run drawn in the panel).
     The first 5 % of the run is left out of the range when its peak is over
     :data:`SPIKE` times the rest's; the clipped peak is named with its time and value.
     """
-    late = t >= t[0] + 0.05 * (t[-1] - t[0])
-    if late.sum() < 2 or not np.all(np.isfinite(y)):
+    ts, ys = (list(t), list(y)) if isinstance(y, (list, tuple)) else ([t], [y])
+    ts, ys = [np.asarray(a) for a in ts], [np.asarray(a) for a in ys]
+    late = [tk >= tk[0] + 0.05 * (tk[-1] - tk[0]) for tk in ts]
+    if any(m.sum() < 2 for m in late) or not all(np.all(np.isfinite(yk)) for yk in ys):
         return
-    lo, hi = float(np.min(y[late])), float(np.max(y[late]))
+    lo = min(float(np.min(yk[m])) for yk, m in zip(ys, late))
+    hi = max(float(np.max(yk[m])) for yk, m in zip(ys, late))
     half = max(abs(lo), abs(hi), 1e-300)
-    peak = int(np.argmax(np.abs(y)))
-    if abs(y[peak]) <= SPIKE * half:
+    k = int(np.argmax([np.max(np.abs(yk)) for yk in ys]))
+    peak = int(np.argmax(np.abs(ys[k])))
+    value, when = float(ys[k][peak]), float(ts[k][peak])
+    if abs(value) <= SPIKE * half:
         return
     pad = 0.12 * max(hi - lo, 1e-12)
     ax.set_ylim(lo - pad, hi + pad)
-    top = y[peak] > 0
-    ax.annotate(f"{y[peak]:.3g} {unit} at $t$ = {t[peak]:.3g} s (off scale)", xy=(t[peak], hi + pad if top else lo - pad),
+    top = value > 0
+    ax.annotate(f"{value:.3g} {unit} at $t$ = {when:.3g} s (off scale)", xy=(when, hi + pad if top else lo - pad),
                 xytext=(0.22, 0.9 if top else 0.1), textcoords="axes fraction", fontsize=7, va="center",
                 arrowprops=dict(arrowstyle="->", lw=0.6, color="0.3"))  # fmt: skip
 
@@ -244,7 +250,8 @@ def comparison_figure(result: SimulationResult, ideal: SimulationResult) -> Figu
             for res, n, c in runs:
                 ax.plot(res.t, res.u[..., j], color=c, lw=1.1, label=n)
             ax.set_ylabel(label(key))
-            _off_scale(ax, np.asarray(result.t), np.asarray(result.u[..., j]), "N m" if key.startswith("tau") else "")
+            _off_scale(ax, [res.t for res, _, _ in runs], [res.u[..., j] for res, _, _ in runs],
+                       {"tau_r": "N m", "tau_l": "N m", **_UNITS}.get(key, ""))  # fmt: skip
         for ax in axes[1:4]:
             ax.set_xlabel(label("t"))
         if slips:
