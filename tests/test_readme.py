@@ -33,7 +33,7 @@ BLOCKS = [(lang, body, README[: m.start()].count("\n") + 1) for m in BLOCK.findi
 
 #: ``varipole`` sub-commands too long for the suite (or nodes that wait for peers on the network, or that read
 #: a folder or file an earlier block wrote): their lines are parsed, not run.
-PARSED_ONLY = ("compare", "ros", "bag", "sweep")
+PARSED_ONLY = ("compare", "ros", "bag", "sweep", "animate", "report")
 
 
 def _blocks(lang: str) -> list[tuple[str, int]]:
