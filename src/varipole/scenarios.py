@@ -136,6 +136,17 @@ class Scenario:
     settle_time: float = 0.0
     source: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
+    def __repr__(self) -> str:
+        from ._reprs import scenario_repr
+
+        return scenario_repr(self)
+
+    def _repr_html_(self) -> str:
+        """Jupyter's view: model, grid, trajectory, poles, initial state, robot and limits as a table."""
+        from ._reprs import scenario_html
+
+        return scenario_html(self)
+
     @property
     def order(self) -> int:
         """Order of the error equation per axis (2 kinematic, 3 dynamic)."""

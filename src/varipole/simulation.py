@@ -142,6 +142,17 @@ class SimulationResult:
         """Largest magnitude over time of every input and internal signal, each shape ``(...)``."""
         return {k: np.abs(v).max(axis=-1) for k, v in self.signals.items() if k not in _POSE_SIGNALS}
 
+    def __repr__(self) -> str:
+        from ._reprs import result_repr
+
+        return result_repr(self)
+
+    def _repr_html_(self) -> str:
+        """Jupyter's view: the run and its metrics as a table, ``|e|`` as a small log-scale line."""
+        from ._reprs import result_html
+
+        return result_html(self)
+
 
 _POSE_SIGNALS = frozenset({"x", "y", "theta", "x_d", "y_d", "e1", "e2", "limit_ratio", "pole_scale"})
 

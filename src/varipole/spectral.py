@@ -418,6 +418,12 @@ class StabilityReport:
         """All conditions hold over the horizon checked."""
         return self.polynomial_order and self.negative_mean and self.distinct
 
+    def _repr_html_(self) -> str:
+        """Jupyter's view: the verdict and the numbers of both conditions as a table."""
+        from ._reprs import stability_html
+
+        return stability_html(self)
+
     def verdict(self) -> str:
         """One line: the verdict and the numbers behind it."""
         word = "stable" if self.stable else "NOT shown stable"
