@@ -134,6 +134,11 @@ def figure(rows: int, cols: int, *, panel: tuple[float, float] = (3.0, 1.9), lef
         axes = fig.subplots(rows, cols, squeeze=False, sharex=sharex,
                             gridspec_kw=dict(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
                                              wspace=wspace / panel[0], hspace=hspace / panel[1]))  # fmt: skip
+    from matplotlib.ticker import MaxNLocator
+
+    for ax in axes.flat:  # at most 6 labelled ticks an axis: readable, and each tick label costs text layout
+        ax.xaxis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
+        ax.yaxis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
     return fig, list(axes.flat)
 
 
@@ -163,12 +168,14 @@ def place_labels(fig: Figure, *, x: float = 0.27, y: float = 0.5) -> None:
 
 
 def log_axis(ax) -> None:  # noqa: ANN001
-    """Make the y axis logarithmic, labelled every decade that fits (plain-text labels, no minor labels)."""
-    from matplotlib.ticker import LogLocator, NullFormatter
+    """Make the y axis logarithmic, labelled every few decades (plain-text labels; no minor ticks: over
+    15 decades they are a grey smear, and each costs a drawn tick)."""
+    from matplotlib.ticker import LogLocator, NullFormatter, NullLocator
 
     ax.set_yscale("log")
     ax.yaxis.set_major_locator(LogLocator(base=10, numticks=6))
     ax.yaxis.set_major_formatter(LogTicks())
+    ax.yaxis.set_minor_locator(NullLocator())
     ax.yaxis.set_minor_formatter(NullFormatter())
 
 
