@@ -11,9 +11,9 @@ Prints, median of the repeats, each in fresh processes where it says so:
 * building and saving the ``paper-kinematic`` figures in process, per
   figure and format (``path``, ``signals``; PNG and SVG);
 * ``varipole run paper-kinematic`` whole-process wall time: without figures,
-  with figures drawn in the forked processes (the default), and with them
-  drawn in the process (``VARIPOLE_DRAW_INLINE=1``); the ratios to the run
-  without figures;
+  with figures drawn in the forked processes (``VARIPOLE_DRAW=fork``) and in
+  the process (``VARIPOLE_DRAW=inline``); the ratios to the run without
+  figures;
 * ``varipole animate`` of that run at 20 fps (401 frames, 720x540 GIF).
 """
 
@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -32,9 +33,22 @@ from _machine import describe
 
 
 def _wall(cmd: list[str], env: dict[str, str] | None = None) -> float:
+    return _timed(cmd, env)[0]
+
+
+def _timed(cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
+    """Wall time and CPU time (user + system of the process and every descendant it waited for), s."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True, env={**os.environ, **(env or {})})
-    return time.perf_counter() - t
+    wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def _median_pair(cmd: list[str], n: int, env: dict[str, str] | None = None) -> tuple[float, float]:
+    pairs = [_timed(cmd, env) for _ in range(n)]
+    return statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs)
 
 
 def main() -> None:
@@ -46,6 +60,7 @@ def main() -> None:
     bare = statistics.median(_wall([py, "-c", "pass"]) for _ in range(n))
     mpl = statistics.median(_wall([py, "-c", "import matplotlib.figure, matplotlib.backends.backend_agg"])
                             for _ in range(n)) - bare  # fmt: skip
+    _wall([py, "-m", "varipole", "scenarios"])  # warm the bytecode caches
     print(f"import matplotlib (Figure + Agg), fresh process: {mpl:.3f} s")
 
     from varipole import _style, plots
@@ -69,17 +84,18 @@ def main() -> None:
         out = str(Path(tmp) / "run")
         run = [py, "-m", "varipole", "run", "paper-kinematic", "--out", out]
         _wall(run)  # warm: numba's cache, the font cache
-        bare_run = statistics.median(_wall(run + ["--no-plots"]) for _ in range(n))
-        forked = statistics.median(_wall(run) for _ in range(n))
-        inline = statistics.median(_wall(run, {"VARIPOLE_DRAW_INLINE": "1"}) for _ in range(n))
-        print(f"varipole run paper-kinematic --no-plots: {bare_run:.3f} s")
-        print(f"varipole run paper-kinematic (figures drawn in forks, default): {forked:.3f} s "
-              f"({forked / bare_run:.2f}x the run without figures)")  # fmt: skip
-        print(f"varipole run paper-kinematic (VARIPOLE_DRAW_INLINE=1): {inline:.3f} s ({inline / bare_run:.2f}x); "
-              f"forks save {inline - forked:.3f} s")  # fmt: skip
+        bare_run, bare_cpu = _median_pair(run + ["--no-plots"], n)
+        forked, forked_cpu = _median_pair(run, n, {"VARIPOLE_DRAW": "fork"})
+        inline, inline_cpu = _median_pair(run, n, {"VARIPOLE_DRAW": "inline"})
+        print("whole process, wall (CPU of the process tree):")
+        print(f"  varipole run paper-kinematic --no-plots: {bare_run:.3f} s ({bare_cpu:.3f} s)")
+        print(f"  varipole run paper-kinematic (VARIPOLE_DRAW=fork): {forked:.3f} s ({forked_cpu:.3f} s); "
+              f"{forked / bare_run:.2f}x the run without figures")  # fmt: skip
+        print(f"  varipole run paper-kinematic (VARIPOLE_DRAW=inline): {inline:.3f} s ({inline_cpu:.3f} s); "
+              f"{inline / bare_run:.2f}x; the forks save {inline - forked:.3f} s of wall time")  # fmt: skip
         anim = [py, "-m", "varipole", "animate", out, "--out", str(Path(tmp) / "anim"), "--overwrite"]
-        walls = [_wall(anim) for _ in range(max(1, n // 2))]
-        print(f"varipole animate (20 s run, 20 fps: 401 frames, 720x540 GIF): {statistics.median(walls):.2f} s")
+        wall, cpu = _median_pair(anim, max(1, n // 2))
+        print(f"varipole animate (20 s run, 20 fps: 401 frames, 720x540 GIF): {wall:.2f} s ({cpu:.2f} s CPU)")
 
 
 if __name__ == "__main__":

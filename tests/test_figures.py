@@ -145,8 +145,13 @@ def test_pdf_on_request(kinematic, tmp_path):
     assert all(p.read_bytes()[:5] == b"%PDF-" for p in written)
 
 
+@pytest.fixture
+def fork(monkeypatch):
+    monkeypatch.setenv("VARIPOLE_DRAW", "fork")
+
+
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="the forked drawing needs os.fork")
-def test_the_forked_drawing_writes_the_same_files(kinematic, saved, tmp_path):
+def test_the_forked_drawing_writes_the_same_files(kinematic, saved, tmp_path, fork):
     sc, res = kinematic
     save = _drawing.early_figures(sc)
     written = save(tmp_path, sc, res)
@@ -158,7 +163,7 @@ def test_the_forked_drawing_writes_the_same_files(kinematic, saved, tmp_path):
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="the forked drawing needs os.fork")
-def test_a_drawing_process_never_asked_exits(kinematic):
+def test_a_drawing_process_never_asked_exits(kinematic, fork):
     sc, _ = kinematic
     save = _drawing.early_figures(sc)
     pid = save.pid
@@ -168,8 +173,13 @@ def test_a_drawing_process_never_asked_exits(kinematic):
 
 
 @pytest.mark.skipif(not hasattr(os, "fork"), reason="the forked drawing needs os.fork")
-def test_a_failure_in_the_drawing_process_is_raised(kinematic, tmp_path):
+def test_a_failure_in_the_drawing_process_is_raised(kinematic, tmp_path, fork):
     sc, _ = kinematic
     save = _drawing.early_figures(sc)
     with pytest.raises(RuntimeError, match="drawing the figures failed"):
         save(tmp_path, sc, {"not": "a result"})
+
+
+def test_inline_drawing_is_the_library_function(kinematic, monkeypatch):
+    monkeypatch.setenv("VARIPOLE_DRAW", "inline")
+    assert _drawing.early_figures(kinematic[0]) is plots.save_run_figures

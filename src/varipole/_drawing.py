@@ -6,10 +6,13 @@ the other they would be most of ``varipole run``'s time. :func:`early_figures`
 forks a drawing process at once (where ``os.fork`` exists): it imports
 :mod:`varipole.plots` while the caller simulates, receives the result
 through a pipe, and draws the figures in two processes (itself and one more
-fork), one format file after the other, so on two cores the figures cost
-little more than the import. Without ``os.fork`` (Windows, macOS' spawn
-default is not used here) or with ``VARIPOLE_DRAW_INLINE=1`` the figures are
-drawn in the calling process, the same files either way.
+fork), one format file after the other, so on two free cores the figures
+cost little more than the import. Forking costs CPU of its own (pages the
+children touch are copied, and each process loads its fonts), which only
+pays where a core is idle: the figures are drawn in the calling process
+instead when the load average leaves no core free, without ``os.fork``
+(Windows), or with ``VARIPOLE_DRAW=inline``; ``VARIPOLE_DRAW=fork`` forks
+whatever the load. The same files either way.
 
 A drawing process never outlives the command: if the caller never asks for
 the figures (the run failed) the pipe closes and the process exits; it
@@ -18,8 +21,10 @@ ignores SIGINT (the command reports an interrupt) and dies with SIGTERM.
 
 from __future__ import annotations
 
+import gc
 import os
 import pickle
+import select
 import signal
 import sys
 import weakref
@@ -37,11 +42,23 @@ def early_figures(scenario: Any) -> Callable[..., list[Path]]:
     written (the same as :func:`~varipole.plots.save_run_figures`) and raises
     :class:`RuntimeError` with the drawing process's error if it failed.
     """
-    if not hasattr(os, "fork") or os.environ.get("VARIPOLE_DRAW_INLINE") == "1":
+    if not _fork_pays():
         from .plots import save_run_figures
 
         return save_run_figures
     return _Worker(scenario)
+
+
+def _fork_pays() -> bool:
+    """Whether to draw in forks: ``VARIPOLE_DRAW`` says so, else if ``os.fork`` exists and a core is idle."""
+    choice = os.environ.get("VARIPOLE_DRAW", "")
+    if choice in ("inline", "fork"):
+        return choice == "fork" and hasattr(os, "fork")
+    try:
+        idle = (os.cpu_count() or 1) - os.getloadavg()[0]
+    except OSError:  # no load average
+        idle = 0.0
+    return hasattr(os, "fork") and idle >= 1.0
 
 
 class _Worker:
@@ -53,11 +70,13 @@ class _Worker:
         self._reply, reply_w = os.pipe()
         sys.stdout.flush()
         sys.stderr.flush()
+        gc.freeze()  # the collector would otherwise touch every object in the child: a copy of each page
         pid = os.fork()
         if pid == 0:  # pragma: no cover - the child (coverage does not follow forks)
             os.close(self._request)
             os.close(self._reply)
             _child(scenario, request_r, reply_w)
+        gc.unfreeze()
         os.close(request_r)
         os.close(reply_w)
         self.pid = pid
@@ -104,6 +123,8 @@ def _child(scenario: Any, request: int, reply: int) -> None:  # pragma: no cover
     try:
         from . import _style, plots
 
+        if not select.select([request], [], [], 0)[0]:  # the run is still simulating: warm up meanwhile
+            _warm_up(scenario)
         with os.fdopen(request, "rb") as pipe:
             data = pipe.read()
         if not data:  # the caller never asked: the run failed
@@ -138,3 +159,31 @@ def _child(scenario: Any, request: int, reply: int) -> None:  # pragma: no cover
         status = 0
     finally:
         os._exit(status)
+
+
+def _warm_up(scenario: Any) -> None:  # pragma: no cover - runs in the fork
+    """Draw the labels the run's figures use, once per format, into memory.
+
+    A fresh process's first figure pays for loading the fonts, building the
+    mathtext parser and parsing each typeset label (at each format's
+    resolution); done here, while the caller simulates, the real figures
+    find them cached, and so does the second drawing process forked later.
+    """
+    import io
+
+    import matplotlib
+    from matplotlib.figure import Figure
+
+    from . import _style, plots
+
+    keys = ["t", "x", "y", "errors", "distance", *plots._CONTROLS.get(scenario.model, ())]
+    texts = [_style.label(k) for k in keys] + [_style.NAME["e1"], _style.NAME["e2"], "0.1 −0.05 10⁻¹³ (a)"]
+    with matplotlib.rc_context(_style.RC):
+        fig = Figure(figsize=(3, 3))
+        ax = fig.add_subplot()
+        for i, text in enumerate(texts):
+            ax.text(0.0, i / len(texts), text)
+        ax.set_xlabel(_style.label("t"))
+        ax.set_ylabel(_style.label("y"))
+        for fmt in _style.FORMATS:
+            fig.savefig(io.BytesIO(), format=fmt, dpi=_style.RC["savefig.dpi"] if fmt == "png" else "figure")
