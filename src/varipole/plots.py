@@ -16,7 +16,7 @@ and those of ``varipole compare``: the error envelopes of each controller
 and the trade-off of settling time against peak effort.
 
 The look (colours per quantity, typeset labels with units, sizes) is
-:mod:`varipole._style`'s. No figure has a title: the file name and the
+:mod:`varipole._style`'s. No run figure has a title: the file name and the
 caption that cites it say what it shows.
 """
 

@@ -32,7 +32,7 @@ _CSS = """
 body{font-family:"DejaVu Serif",Georgia,serif;max-width:62rem;margin:2rem auto;padding:0 1rem;color:#222;
 line-height:1.45}
 h1{font-size:1.6rem;margin-bottom:.2rem}h2{font-size:1.2rem;border-bottom:1px solid #ccc;margin-top:2rem}
-table{border-collapse:collapse;margin:.6rem 0;font-size:.9rem}td,th{border:1px solid #ccc;padding:.2rem .5rem;
+table{border-collapse:collapse;margin:.6rem 0;font-size:.9rem;display:block;overflow-x:auto;max-width:100%}td,th{border:1px solid #ccc;padding:.2rem .5rem;
 text-align:left;vertical-align:top}th{background:#f3f3f3}td.n{text-align:right;font-family:monospace}
 pre{background:#f7f7f7;padding:.6rem;overflow:auto;font-size:.85rem}figure{margin:1rem 0}
 figure img,figure video{max-width:100%;height:auto;border:1px solid #eee}figcaption{font-size:.85rem;color:#555}
