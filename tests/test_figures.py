@@ -180,6 +180,6 @@ def test_a_failure_in_the_drawing_process_is_raised(kinematic, tmp_path, fork):
         save(tmp_path, sc, {"not": "a result"})
 
 
-def test_inline_drawing_is_the_library_function(kinematic, monkeypatch):
-    monkeypatch.setenv("VARIPOLE_DRAW", "inline")
+def test_drawing_is_inline_unless_forks_are_asked_for(kinematic, monkeypatch):
+    monkeypatch.delenv("VARIPOLE_DRAW", raising=False)
     assert _drawing.early_figures(kinematic[0]) is plots.save_run_figures

@@ -6,13 +6,11 @@ the other they would be most of ``varipole run``'s time. :func:`early_figures`
 forks a drawing process at once (where ``os.fork`` exists): it imports
 :mod:`varipole.plots` while the caller simulates, receives the result
 through a pipe, and draws the figures in two processes (itself and one more
-fork), one format file after the other, so on two free cores the figures
-cost little more than the import. Forking costs CPU of its own (pages the
-children touch are copied, and each process loads its fonts), which only
-pays where a core is idle: the figures are drawn in the calling process
-instead when the load average leaves no core free, without ``os.fork``
-(Windows), or with ``VARIPOLE_DRAW=inline``; ``VARIPOLE_DRAW=fork`` forks
-whatever the load. The same files either way.
+fork), one format file after the other. Forking costs CPU of its own
+(pages the children touch are copied, each process loads its fonts), and on
+the shared 2-core machine it was measured saving no wall time, so it is
+opt-in: ``VARIPOLE_DRAW=fork``; by default (and without ``os.fork``) the
+figures are drawn in the calling process. The same files either way.
 
 A drawing process never outlives the command: if the caller never asks for
 the figures (the run failed) the pipe closes and the process exits; it
@@ -50,15 +48,13 @@ def early_figures(scenario: Any) -> Callable[..., list[Path]]:
 
 
 def _fork_pays() -> bool:
-    """Whether to draw in forks: ``VARIPOLE_DRAW`` says so, else if ``os.fork`` exists and a core is idle."""
-    choice = os.environ.get("VARIPOLE_DRAW", "")
-    if choice in ("inline", "fork"):
-        return choice == "fork" and hasattr(os, "fork")
-    try:
-        idle = (os.cpu_count() or 1) - os.getloadavg()[0]
-    except OSError:  # no load average
-        idle = 0.0
-    return hasattr(os, "fork") and idle >= 1.0
+    """Whether to draw in forks: only when ``VARIPOLE_DRAW=fork`` asks (and ``os.fork`` exists).
+
+    Measured on the shared 2-core machine (benchmarks/bench_figures.py) the
+    forks cost CPU of their own and saved no wall time, so drawing in the
+    process is the default.
+    """
+    return os.environ.get("VARIPOLE_DRAW", "") == "fork" and hasattr(os, "fork")
 
 
 class _Worker:

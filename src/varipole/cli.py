@@ -76,7 +76,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if not args.no_plots:
             from ._drawing import early_figures
 
-            save_run_figures = early_figures(scenario)  # where a core is idle, matplotlib loads in a fork meanwhile
+            save_run_figures = early_figures(scenario)  # with VARIPOLE_DRAW=fork, matplotlib loads in a fork meanwhile
 
             def figures(folder: Path) -> None:
                 save_run_figures(folder, scenario, result, ideal=ideal)
