@@ -145,6 +145,16 @@ def test_pdf_on_request(kinematic, tmp_path):
     assert all(p.read_bytes()[:5] == b"%PDF-" for p in written)
 
 
+def test_run_pdf_adds_a_pdf_of_each_figure(tmp_path):
+    from varipole.cli import main
+
+    out = tmp_path / "out"
+    assert main(["run", "paper-kinematic", "--out", str(out), "--pdf"]) == 0
+    pdfs = sorted((out / "figures").glob("*.pdf"))
+    assert [p.name for p in pdfs] == ["path.pdf", "signals.pdf"]
+    assert all(p.read_bytes()[:5] == b"%PDF-" for p in pdfs)
+
+
 @pytest.fixture
 def fork(monkeypatch):
     monkeypatch.setenv("VARIPOLE_DRAW", "fork")
@@ -156,6 +166,7 @@ def test_the_forked_drawing_writes_the_same_files(kinematic, saved, tmp_path, fo
     save = _drawing.early_figures(sc)
     written = save(tmp_path, sc, res)
     assert sorted(p.name for p in written) == sorted(p.name for p in saved.iterdir())
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(p.name for p in saved.iterdir())
     for p in written:
         assert p.stat().st_size > 1000
         if p.suffix == ".png":

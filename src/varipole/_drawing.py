@@ -19,6 +19,7 @@ ignores SIGINT (the command reports an interrupt) and dies with SIGTERM.
 
 from __future__ import annotations
 
+import functools
 import gc
 import os
 import pickle
@@ -32,19 +33,20 @@ from typing import Any, Callable
 __all__ = ["early_figures"]
 
 
-def early_figures(scenario: Any) -> Callable[..., list[Path]]:
+def early_figures(scenario: Any, *, formats: tuple[str, ...] | None = None) -> Callable[..., list[Path]]:
     """A function like :func:`varipole.plots.save_run_figures` for ``scenario``, whose matplotlib is loading already.
 
     Call the returned function at most once, as
     ``save(folder, scenario, result, ideal=None)``; it returns the files
     written (the same as :func:`~varipole.plots.save_run_figures`) and raises
     :class:`RuntimeError` with the drawing process's error if it failed.
+    ``formats`` are the files' formats (default :data:`varipole._style.FORMATS`).
     """
     if not _fork_pays():
         from .plots import save_run_figures
 
-        return save_run_figures
-    return _Worker(scenario)
+        return save_run_figures if formats is None else functools.partial(save_run_figures, formats=formats)
+    return _Worker(scenario, formats)
 
 
 def _fork_pays() -> bool:
@@ -60,8 +62,9 @@ def _fork_pays() -> bool:
 class _Worker:
     """The parent's end of a forked drawing process (see the module docstring)."""
 
-    def __init__(self, scenario: Any) -> None:
+    def __init__(self, scenario: Any, formats: tuple[str, ...] | None = None) -> None:
         self._scenario = scenario
+        self._formats = formats
         request_r, self._request = os.pipe()
         self._reply, reply_w = os.pipe()
         sys.stdout.flush()
@@ -81,13 +84,13 @@ class _Worker:
 
     def __call__(self, folder: Path, scenario: Any, result: Any, *, ideal: Any = None) -> list[Path]:
         if scenario is not self._scenario:  # not the scenario the child has: draw here
-            from .plots import save_run_figures
+            from .plots import FORMATS, save_run_figures
 
             self._done()
-            return save_run_figures(folder, scenario, result, ideal=ideal)
+            return save_run_figures(folder, scenario, result, ideal=ideal, formats=self._formats or FORMATS)
         self._fds.remove(self._request)
         with os.fdopen(self._request, "wb") as pipe:  # closed after: the child reads to the end
-            pickle.dump((str(folder), result, ideal), pipe, protocol=pickle.HIGHEST_PROTOCOL)
+            pickle.dump((str(folder), result, ideal, self._formats), pipe, protocol=pickle.HIGHEST_PROTOCOL)
         self._fds.remove(self._reply)
         with os.fdopen(self._reply, "rb") as pipe:
             reply = pipe.read()
@@ -125,10 +128,10 @@ def _child(scenario: Any, request: int, reply: int) -> None:  # pragma: no cover
             data = pipe.read()
         if not data:  # the caller never asked: the run failed
             os._exit(0)
-        folder, result, ideal = pickle.loads(data)
+        folder, result, ideal, formats = pickle.loads(data)
         try:
             figs = plots.run_figures(scenario, result, ideal=ideal)
-            jobs = [(name, fmt) for fmt in _style.FORMATS for name in figs]
+            jobs = [(name, fmt) for fmt in formats or _style.FORMATS for name in figs]
             jobs.sort(key=lambda job: job[0] != "signals")  # the costliest first, then alternate
             helper = os.fork()
             if helper == 0:  # the grandchild: the other half, its failure said by its exit status

@@ -76,7 +76,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if not args.no_plots:
             from ._drawing import early_figures
 
-            save_run_figures = early_figures(scenario)  # with VARIPOLE_DRAW=fork, matplotlib loads in a fork meanwhile
+            save_run_figures = early_figures(scenario, formats=("png", "svg", "pdf") if args.pdf else None)
 
             def figures(folder: Path) -> None:
                 save_run_figures(folder, scenario, result, ideal=ideal)
@@ -343,6 +343,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", metavar="DIR", help=_OUT_HELP.format("<name>"))
     run.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
     run.add_argument("--no-plots", action="store_true", help="skip the figures")
+    run.add_argument("--pdf", action="store_true", help="also write each figure as PDF (fonts embedded, for print)")
     run.add_argument("--gif", action="store_true",
                      help='render a MuJoCo run (plant = "mujoco") offscreen into figures/run.gif')  # fmt: skip
     run.add_argument("--method", choices=("rk4", "dop853"), default="rk4",
