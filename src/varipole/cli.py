@@ -46,6 +46,7 @@ from ._cli_common import (
     command_seconds,
 )
 from ._cli_features import add_feature_parsers
+from ._cli_pictures import add_picture_parsers
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:
@@ -80,7 +81,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         gif = scratch / "run.gif" if args.gif else None
         figures = None
         if not args.no_plots:
-            from .plots import save_run_figures
+            from ._drawing import early_figures
+
+            save_run_figures = early_figures(scenario, formats=("png", "svg", "pdf") if args.pdf else None)
 
             def figures(folder: Path) -> None:
                 save_run_figures(folder, scenario, result, ideal=ideal)
@@ -369,6 +372,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", metavar="DIR", help=_OUT_HELP.format("<name>"))
     run.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
     run.add_argument("--no-plots", action="store_true", help="skip the figures")
+    run.add_argument("--pdf", action="store_true", help="also write each figure as PDF (fonts embedded, for print)")
     run.add_argument("--gif", action="store_true",
                      help='render a MuJoCo run (plant = "mujoco") offscreen into figures/run.gif')  # fmt: skip
     run.add_argument("--method", choices=("rk4", "dop853"), default="rk4",
@@ -419,6 +423,7 @@ def _parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_compare)
 
     add_feature_parsers(sub)
+    add_picture_parsers(sub)
     return p
 
 
