@@ -122,9 +122,13 @@ def test_the_c_law_refuses_wrong_sizes_types_and_short_parameters():
         law(ref, y.astype(np.int64), c)
     with pytest.raises(TypeError, match=r"^y: must be a numpy array; got list"):
         law(ref, [0.1, 0.0, 0.2], c)
+    with pytest.raises(TypeError, match=r"three positional arguments"):
+        law(ref, y)
     index = ext.LAWS["varipole._kernels.kinematic_flatness_law"][0]
     with pytest.raises(ValueError, match=r"^p: needs 1 float64 values; got 0"):
-        ext.law(index, 10, 3, 1, np.empty(0), ref, y, c)
+        ext.bind(index, 10, 3, 1, np.empty(0))
+    with pytest.raises(ValueError, match=r"cannot take sizes 10, 3 and 2"):
+        ext.bind(index, 10, 3, 2, np.array([0.02]))
 
 
 @needs_ext
@@ -185,3 +189,19 @@ def test_c_runs_the_integral_laws_on_the_disturbed_plants_as_the_python_kernels(
     assert a.info["backend"] == "c" and b.info["backend"] == "numpy"
     np.testing.assert_allclose(a.y, b.y, rtol=0, atol=C_TOL)
     np.testing.assert_allclose(a.c, b.c, rtol=0, atol=C_TOL)
+
+
+@needs_ext
+def test_an_extension_built_from_other_kernels_is_not_used(monkeypatch):
+    """A stale build (the kernels edited, the header regenerated, the extension not rebuilt) warns and steps aside."""
+    from varipole import _ckernels
+    from varipole._errors import VaripoleWarning
+
+    assert _cbackend._current(_ckernels)  # this build is the header's
+    monkeypatch.setattr(_ckernels, "KERNELS_DIGEST", "0" * 64)
+    monkeypatch.setattr(_cbackend, "_MODULE", [])
+    with pytest.warns(VaripoleWarning, match=r"built from other kernels than these \(rebuild it"):
+        assert _cbackend.load() is None
+    sc = builtin("paper-kinematic")
+    y0, c0 = sc.initial_state()
+    assert simulate(sc.plant(), sc.controller(), y0, c0, duration=0.2, sample_dt=0.1).info["backend"] != "c"

@@ -15,15 +15,17 @@ numpy.
 
 from __future__ import annotations
 
-import functools
+import hashlib
+import warnings
 from collections.abc import Callable
+from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import numpy as np
 
 from . import _backends
-from ._errors import ScenarioError
+from ._errors import ScenarioError, VaripoleWarning
 
 __all__ = ["load", "covers", "rk4_runner", "one_robot_law"]
 
@@ -31,16 +33,39 @@ _MODULE: list[ModuleType | None] = []
 
 
 def load() -> ModuleType | None:
-    """The extension module, or None if it was not built or is switched off (``_backends.disabled("c")``)."""
+    """The extension module, or None if it was not built, is stale or is switched off (``_backends.disabled("c")``).
+
+    Stale: built from another ``_ckernels_gen.h`` than the one beside it (an
+    edit of the kernels after the last build); it is then not used, with one
+    warning, until the package is built again.
+    """
     if not _MODULE:
         try:
             from . import _ckernels
         except ImportError:
             _ckernels = None  # type: ignore[assignment]
         else:
-            _backends.register("c", _ckernels)
+            if not _current(_ckernels):
+                warnings.warn(STALE_WARNING, VaripoleWarning, stacklevel=2)
+                _ckernels = None  # type: ignore[assignment]
+            else:
+                _backends.register("c", _ckernels)
         _MODULE.append(_ckernels)
     return None if _MODULE[0] is None else _backends.get("c")
+
+
+STALE_WARNING = ("the C extension varipole._ckernels was built from other kernels than these (rebuild it: "
+                 "pip install -e .); running on numba or numpy meanwhile")  # fmt: skip
+
+
+def _current(ext: ModuleType) -> bool:
+    """Whether ``ext`` was built from the header beside it (True when the header is not shipped)."""
+    header = Path(__file__).with_name("_ckernels_gen.h")
+    if not header.exists():
+        return True
+    text = header.read_text(encoding="utf-8")
+    body = text[: text.rfind("\n#define KERNELS_DIGEST")] if "#define KERNELS_DIGEST" in text else text
+    return hashlib.sha256(body.encode("utf-8")).hexdigest() == getattr(ext, "KERNELS_DIGEST", None)
 
 
 def _key(fn: Callable) -> str:
@@ -99,4 +124,4 @@ def one_robot_law(law: Callable, params: np.ndarray, sizes: tuple[int, int, int]
     if n_ref < n_r or ny < max(n_y, 3) or nc != n_cd:
         raise ScenarioError("", f"the compiled {law.__name__} takes a reference row, a plant state and an internal "
                                 f"state of sizes {n_r}, {max(n_y, 3)} and {n_cd}")  # fmt: skip
-    return functools.partial(ext.law, index, n_ref, ny, nc, np.ascontiguousarray(params, dtype=float))
+    return ext.bind(index, n_ref, ny, nc, np.array(params, dtype=float, order="C"))  # a private copy of the parameters

@@ -31,6 +31,7 @@ numpy function not in :data:`FUNCTIONS`) stops the translation with a
 from __future__ import annotations
 
 import ast
+import hashlib
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -306,7 +307,14 @@ def c_source() -> str:
         f"#define N_LAWS {len(laws)}\n#define N_PLANTS {len(plants)}",
         *_synthesis_source(),
     ]
-    return "\n".join(p.rstrip("\n") + "\n" for p in parts)
+    body = "\n".join(p.rstrip("\n") + "\n" for p in parts)
+    return body + f'\n#define KERNELS_DIGEST "{digest(body)}"\n'
+
+
+def digest(body: str) -> str:
+    """The SHA-256 of the generated header's text before its digest line: built into the extension, so that
+    :func:`varipole._cbackend.load` can tell an extension built from another header (a stale build)."""
+    return hashlib.sha256(body.encode("utf-8")).hexdigest()
 
 
 def _synthesis_source() -> list[str]:

@@ -15,6 +15,7 @@
 #define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
 #include <numpy/arrayobject.h>
 #include <math.h>
+#include <stddef.h>
 
 typedef void (*law_fn)(const double *, const double *, const double *, const double *, double, double,
                        double *, double *);
@@ -176,29 +177,13 @@ static PyObject *py_rk4(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     return PyLong_FromSsize_t(bad);
 }
 
-/* law(law, n_r, n_y, n_c, p, r, y, c) -> (u..., c'...) as one tuple of floats (heading taken from y).
- * r, y and c must have exactly n_r, n_y and n_c entries (the sizes the caller declared, checked
- * against the law's own when the caller was built); p at least what the law reads. */
-static PyObject *py_law(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    (void)self;
-    if (nargs != 8) {
-        PyErr_SetString(PyExc_TypeError, "law takes 8 arguments");
-        return NULL;
-    }
-    int li = entry_index(args[0], N_LAWS, "law");
-    if (li < 0) return NULL;
-    const law_entry *law = &LAWS[li];
-    Py_ssize_t n_r = PyLong_AsSsize_t(args[1]), n_y = PyLong_AsSsize_t(args[2]), n_c = PyLong_AsSsize_t(args[3]);
-    if (PyErr_Occurred()) return NULL;
-    if (n_r < law->n_r || n_y < law->n_y || n_y <= HEADING || n_c != law->n_cd) {
-        PyErr_Format(PyExc_ValueError, "law: %s cannot take sizes %zd, %zd and %zd", law->name, n_r, n_y, n_c);
-        return NULL;
-    }
-    Py_ssize_t np_, nr_, ny_, nc_;
-    const double *p = get_doubles(args[4], &np_, 0, "p"), *r = p ? get_doubles(args[5], &nr_, 0, "r") : NULL;
-    const double *y = r ? get_doubles(args[6], &ny_, 0, "y") : NULL, *c = y ? get_doubles(args[7], &nc_, 0, "c") : NULL;
+/* The law of one robot for given sizes and parameters: u + c' as one tuple of floats (heading from y). */
+static PyObject *call_law(const law_entry *law, Py_ssize_t n_r, Py_ssize_t n_y, Py_ssize_t n_c, const double *p,
+                          PyObject *const *args) {
+    Py_ssize_t nr_, ny_, nc_;
+    const double *r = get_doubles(args[0], &nr_, 0, "r");
+    const double *y = r ? get_doubles(args[1], &ny_, 0, "y") : NULL, *c = y ? get_doubles(args[2], &nc_, 0, "c") : NULL;
     if (c == NULL) return NULL;
-    if (np_ < law->n_p) return bad_size("p", law->n_p, np_);
     if (nr_ != n_r || ny_ != n_y || nc_ != n_c) {
         const char *name = strrchr(law->name, '.');
         PyErr_Format(PyExc_ValueError,
@@ -218,6 +203,77 @@ static PyObject *py_law(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         PyTuple_SET_ITEM(result, j, v);
     }
     return result;
+}
+
+/* A compiled law bound to its sizes and parameters: called as f(r, y, c) through vectorcall. */
+typedef struct {
+    PyObject_HEAD
+    vectorcallfunc vectorcall;
+    const law_entry *law;
+    Py_ssize_t n_r, n_y, n_c;
+    PyObject *params; /* a C-contiguous float64 array, owned */
+    const double *p;
+} BoundLaw;
+
+static PyObject *bound_law_call(PyObject *self, PyObject *const *args, size_t nargsf, PyObject *kwnames) {
+    BoundLaw *b = (BoundLaw *)self;
+    if (PyVectorcall_NARGS(nargsf) != 3 || (kwnames != NULL && PyTuple_GET_SIZE(kwnames) != 0)) {
+        PyErr_SetString(PyExc_TypeError, "a compiled law takes three positional arguments: (r, y, c)");
+        return NULL;
+    }
+    return call_law(b->law, b->n_r, b->n_y, b->n_c, b->p, args);
+}
+
+static void bound_law_dealloc(PyObject *self) {
+    Py_XDECREF(((BoundLaw *)self)->params);
+    Py_TYPE(self)->tp_free(self);
+}
+
+static PyObject *bound_law_repr(PyObject *self) {
+    BoundLaw *b = (BoundLaw *)self;
+    return PyUnicode_FromFormat("<compiled law %s (C) of sizes %zd, %zd, %zd>", b->law->name, b->n_r, b->n_y, b->n_c);
+}
+
+static PyTypeObject BoundLawType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "varipole._ckernels.BoundLaw",
+    .tp_basicsize = sizeof(BoundLaw),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_VECTORCALL,
+    .tp_vectorcall_offset = offsetof(BoundLaw, vectorcall),
+    .tp_call = PyVectorcall_Call,
+    .tp_dealloc = bound_law_dealloc,
+    .tp_repr = bound_law_repr,
+    .tp_doc = "f(r, y, c) -> u + c': a compiled law bound to its sizes and parameters",
+};
+
+/* bind(law, n_r, n_y, n_c, p) -> f(r, y, c); r, y and c must then have exactly n_r, n_y and n_c entries. */
+static PyObject *py_bind(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "bind takes 5 arguments");
+        return NULL;
+    }
+    int li = entry_index(args[0], N_LAWS, "law");
+    if (li < 0) return NULL;
+    const law_entry *law = &LAWS[li];
+    Py_ssize_t n_r = PyLong_AsSsize_t(args[1]), n_y = PyLong_AsSsize_t(args[2]), n_c = PyLong_AsSsize_t(args[3]);
+    if (PyErr_Occurred()) return NULL;
+    if (n_r < law->n_r || n_y < law->n_y || n_y <= HEADING || n_c != law->n_cd) {
+        PyErr_Format(PyExc_ValueError, "bind: %s cannot take sizes %zd, %zd and %zd", law->name, n_r, n_y, n_c);
+        return NULL;
+    }
+    Py_ssize_t np_;
+    const double *p = get_doubles(args[4], &np_, 0, "p");
+    if (p == NULL) return NULL;
+    if (np_ < law->n_p) return bad_size("p", law->n_p, np_);
+    BoundLaw *b = PyObject_New(BoundLaw, &BoundLawType);
+    if (b == NULL) return NULL;
+    b->vectorcall = bound_law_call;
+    b->law = law;
+    b->n_r = n_r, b->n_y = n_y, b->n_c = n_c;
+    Py_INCREF(args[4]);
+    b->params = args[4];
+    b->p = p;
+    return (PyObject *)b;
 }
 
 /* Largest order of the compiled synthesis (larger ones stay on numpy). */
@@ -299,7 +355,7 @@ static PyMethodDef methods[] = {
      "synthesis(rho, alpha_r, alpha_i, flags): the PD-spectral gains at every point"},
     {"rk4", (PyCFunction)(void (*)(void))py_rk4, METH_FASTCALL,
      "rk4(law, plant, pc, pp, ref, s, h, n, stride, out, n_ref) -> first non-finite step or -1"},
-    {"law", (PyCFunction)(void (*)(void))py_law, METH_FASTCALL, "law(law, n_r, n_y, n_c, p, r, y, c) -> u + c' as a tuple"},
+    {"bind", (PyCFunction)(void (*)(void))py_bind, METH_FASTCALL, "bind(law, n_r, n_y, n_c, p) -> f(r, y, c)"},
     {NULL, NULL, 0, NULL},
 };
 
@@ -308,6 +364,7 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_ckernels", "The gen
 
 PyMODINIT_FUNC PyInit__ckernels(void) {
     import_array();
+    if (PyType_Ready(&BoundLawType) < 0) return NULL;
     PyObject *m = PyModule_Create(&module);
     if (m == NULL) return NULL;
     PyObject *laws = PyDict_New(), *plants = PyDict_New();
@@ -324,6 +381,7 @@ PyMODINIT_FUNC PyInit__ckernels(void) {
         if (v == NULL || PyDict_SetItemString(plants, e->name, v) < 0) goto fail;
         Py_DECREF(v);
     }
+    if (PyModule_AddStringConstant(m, "KERNELS_DIGEST", KERNELS_DIGEST) < 0) goto fail;
     if (PyModule_AddObject(m, "LAWS", laws) < 0) goto fail;
     laws = NULL;
     if (PyModule_AddObject(m, "PLANTS", plants) < 0) goto fail;

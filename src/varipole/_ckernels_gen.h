@@ -1052,3 +1052,5 @@ static inline void synthesise_aaaaaa(arr tr, arr ti, arr ar, arr ai, arr xr, arr
 
 #define SYNTHESIS_SINGULAR 1
 #define SYNTHESIS_COMPLEX 2
+
+#define KERNELS_DIGEST "030ef122d620a920992d7c2e66cc5f91db0eb562853e500b5f8c3e3455fa7462"
