@@ -11,6 +11,7 @@ nav:
   - Getting started: index.md
   - Theory: theory.md
   - Scenario format: scenario-format.md
+  - Exporting plans: exporting-plans.md
   - Command line: cli.md
   - Gallery: gallery.md
   - API reference: api.md

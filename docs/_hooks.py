@@ -47,7 +47,19 @@ def _readme_section(title: str) -> str:
     start = text.index(f"## {title}")
     end = text.index("\n## ", start + 3)
     body = text[start:end].split("\n", 1)[1]
-    return re.sub(r"\]\(#[^)]*\)", "](index.md)", body)  # the README's own anchors are not pages here
+    body = re.sub(r"\]\(#[^)]*\)", "](index.md)", body)  # the README's own anchors are not pages here
+    return re.sub(r"(?<!!)\[([^\]]*)\]\(([^)#]+)\)", _site_link, body)
+
+
+def _site_link(m: re.Match) -> str:
+    """A README link to a file of the repository: to its page if the site has one, else its name as text."""
+    text, target = m.group(1), m.group(2)
+    if re.match(r"[a-z]+:", target):  # http:, https:, mailto:
+        return m.group(0)
+    inside = target[len("docs/"):] if target.startswith("docs/") else None
+    if inside and inside.endswith(".md") and (ROOT / "docs" / inside).is_file():
+        return f"[{text}]({inside})"
+    return text
 
 
 def _fields_table(cls: type, table: str) -> str:

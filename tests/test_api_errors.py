@@ -21,8 +21,7 @@ import numpy as np
 import pytest
 
 import varipole
-from varipole import ScenarioError, SimulationError, SingularityError, VaripoleError, VaripoleWarning
-from varipole import cli
+from varipole import ScenarioError, SimulationError, SingularityError, VaripoleWarning, cli
 from varipole.cli import main
 from varipole.controllers import ControlLoop, DynamicFlatnessController, KinematicFlatnessController
 from varipole.models import DynamicPlant, KinematicPlant

@@ -129,10 +129,9 @@ class Frames:
     """
 
     def __init__(self, summary: dict[str, Any], col: dict[str, np.ndarray], size: tuple[int, int]) -> None:
+        import matplotlib
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.patches import Polygon
-
-        import matplotlib
 
         from .. import _style
         from .._style import COLOUR
