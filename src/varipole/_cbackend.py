@@ -4,13 +4,12 @@ The extension is built when varipole is installed (it needs a C compiler; see
 ``setup.py``) from the kernels translated by :mod:`varipole._cgen`. It loads
 in about a millisecond, where numba takes most of a second, so a single run
 of a built-in pair is compiled from its first run on. :func:`rk4_runner`
-has the contract of ``simulation._kernel_runner`` and of
-:func:`varipole._jit.rk4_runner`; :func:`one_robot_law` that of
-:func:`varipole._jit.one_robot_law`.
+has the runner contract of :mod:`varipole._engines`; :func:`one_robot_law`
+returns what :func:`varipole._jit.one_robot_law` returns, faster.
 
-``load()`` answers None when the extension was not built (no compiler at
-install) or the kernel pair is not in it; callers then fall back to numba or
-numpy.
+:func:`load` answers None when the extension was not built (no compiler at
+install), is stale or is switched off, and :func:`covers` says whether it
+holds a pair; callers then fall back to numba or numpy.
 """
 
 from __future__ import annotations

@@ -328,7 +328,7 @@ PARALLEL_FROM = 64
 
 
 def rk4_runner(plant, controller, shape: tuple[int, ...]):
-    """A runner with the contract of ``simulation._kernel_runner``, compiled.
+    """A runner with the contract of :mod:`varipole._engines` (as ``kernel_runner``), compiled by numba.
 
     A serial runner (fewer than :data:`PARALLEL_FROM` robots) releases the
     GIL while it integrates and says so in its ``releases_gil`` attribute.
