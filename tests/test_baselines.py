@@ -120,6 +120,7 @@ def _robot_frame_errors(y, t, oracle):
 # --- the common contract --------------------------------------------------------------------
 
 
+@pytest.mark.slow  # compiles numba loops; the C backend is held to numpy on every baseline in test_cbackend
 @pytest.mark.parametrize("name", KERNEL_BASELINES)
 def test_numba_and_numpy_backends_agree(name, bands):
     plant, ctrl, y0 = _baselines(bands)[name]

@@ -64,7 +64,13 @@ def test_the_readme_has_the_blocks_it_promises():
     assert len(quick_start) == 2, "the quick start is exactly two commands"
 
 
-@pytest.mark.parametrize("body, line", _blocks("python"), ids=lambda v: f"line{v}" if isinstance(v, int) else "")
+def _python_blocks() -> list:
+    """The python blocks; those that run the MuJoCo body (tens of seconds each) are marked slow."""
+    return [pytest.param(body, line, marks=[pytest.mark.slow] if "mujoco" in body else [], id=f"line{line}")
+            for body, line in _blocks("python")]  # fmt: skip
+
+
+@pytest.mark.parametrize("body, line", _python_blocks())
 def test_python_block_runs(body, line, tmp_path):
     proc = subprocess.run([sys.executable, "-c", body], cwd=tmp_path, env=_env(), capture_output=True, text=True,
                           timeout=600)  # fmt: skip

@@ -543,6 +543,7 @@ _NOW = textwrap.dedent(
 )
 
 
+@pytest.mark.slow  # compiles numba loops in a fresh cache
 def test_numba_cache_written_with_other_options_is_not_reused(tmp_path):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     subprocess.run([sys.executable, "-c", _OLD_OPTIONS], env=env, check=True, capture_output=True, timeout=120)
@@ -576,6 +577,7 @@ _KERNEL_USER = textwrap.dedent(
 _SPIN_LAW = "def law(p, r, y, c, cs):\n    return (0.5, {omega}), (0.0,), ()\n"
 
 
+@pytest.mark.slow  # compiles numba loops in a fresh cache
 def test_numba_loop_cache_follows_edits_of_the_kernels(tmp_path):
     """A constant-turn law ω = 0.3, then edited to ω = 0.7: θ(1 s) must be 0.7 (θ = ω t)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))

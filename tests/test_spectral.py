@@ -467,7 +467,7 @@ def test_solve_small_does_not_modify_inputs():
 
 
 # ------------------------------------------------------ compiled synthesis
-@pytest.fixture(params=["c", "numba"])
+@pytest.fixture(params=["c", pytest.param("numba", marks=pytest.mark.slow)])  # numba: compiles per order
 def jit(request, monkeypatch):
     """A compiled synthesis (the C extension's, or numba's with C switched off), and a spy on the loops handed out."""
     from varipole import _backends, _cbackend
