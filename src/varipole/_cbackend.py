@@ -26,7 +26,7 @@ import numpy as np
 from . import _backends
 from ._errors import ScenarioError, VaripoleWarning
 
-__all__ = ["load", "covers", "rk4_runner", "one_robot_law"]
+__all__ = ["load", "holds_law", "covers", "rk4_runner", "one_robot_law"]
 
 _MODULE: list[ModuleType | None] = []
 
@@ -69,6 +69,12 @@ def _current(ext: ModuleType) -> bool:
 
 def _key(fn: Callable) -> str:
     return f"{fn.__module__}.{fn.__name__}"
+
+
+def holds_law(law: Callable) -> bool:
+    """Whether the (loaded, current) extension holds the law kernel ``law``."""
+    ext = load()
+    return ext is not None and _key(law) in ext.LAWS
 
 
 def covers(plant: Any, controller: Any) -> bool:

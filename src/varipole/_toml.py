@@ -25,7 +25,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 __all__ = ["MAX_FILE_SIZE", "MAX_NESTING", "REQUIRED", "read_file", "decode", "parse", "check_nesting", "key_text",
-           "check_keys", "table", "number", "string"]  # fmt: skip
+           "check_keys", "table", "number", "number_rows", "string"]  # fmt: skip
 
 #: Largest file read, bytes (a scenario is a few kilobytes).
 MAX_FILE_SIZE = 1_000_000
@@ -146,6 +146,26 @@ def number(data: Mapping[str, Any], key: str, where: str, default: Any = REQUIRE
             raise ScenarioError(name, "is missing (a number is required).")
         return float(default)
     return real(data[key], name, positive=positive)
+
+
+def number_rows(table: Mapping[str, Any], key: str, where: str, width: int, rows: str, row: str) -> list[list[float]]:
+    """``table[key]`` as a non-empty list of rows of ``width`` finite reals, named ``where.key[i]`` in messages.
+
+    ``rows`` and ``row`` describe the list and one row in the messages
+    ("a list of {rows}", "must be {row}"), e.g. ``"[t, x, y] waypoints"`` and
+    ``"[t, x, y]"``.
+    """
+    field = f"{where}.{key}" if where else key
+    value = table.get(key)
+    if not isinstance(value, list) or not value:
+        raise ScenarioError(field, f"must be a list of {rows}; got {describe(value)}.")
+    out = []
+    for i, item in enumerate(value):
+        name = f"{field}[{i}]"
+        if not isinstance(item, list) or len(item) != width:
+            raise ScenarioError(name, f"must be {row}; got {describe(item)}.")
+        out.append([number({name: v}, name, "") for v in item])
+    return out
 
 
 def string(data: Mapping[str, Any], key: str, where: str = "", default: Any = REQUIRED, *,

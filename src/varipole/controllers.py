@@ -141,8 +141,7 @@ class Controller(ABC):
             n_plant_state = self.plant_state_size
         ny = whole(n_plant_state, "n_plant_state", minimum=1)
         sizes = (int(np.shape(self.reference(0.0))[-1]), ny, self.n_state)
-        ext = _cbackend.load()
-        if backend != "numba" and ext is not None and f"{self.kernel.__module__}.{self.kernel.__name__}" in ext.LAWS:
+        if backend != "numba" and _cbackend.holds_law(self.kernel):
             return _cbackend.one_robot_law(self.kernel, self.kernel_params, sizes)
         if backend == "c":
             raise ScenarioError("backend", f"'c': the C extension does not hold {self.kernel.__name__} (or was not built).")

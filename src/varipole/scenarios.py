@@ -572,15 +572,7 @@ def trajectory_from_table(
         raise ScenarioError("trajectory.type", "must be 'expression', 'waypoints', 'samples', 'path' or 'bag'; "
                             f"got {quoted(kind)}.")  # fmt: skip
     _toml.check_keys(table, ("type", "points", "stops", "max_speed", "max_acceleration"), "trajectory")
-    points = table.get("points")
-    if not isinstance(points, list) or not points:
-        raise ScenarioError("trajectory.points", f"must be a list of [t, x, y] waypoints; got {describe(points)}.")
-    rows = []
-    for i, row in enumerate(points):
-        name = f"trajectory.points[{i}]"
-        if not isinstance(row, list) or len(row) != 3:
-            raise ScenarioError(name, f"must be [t, x, y]; got {describe(row)}.")
-        rows.append([_toml.number({name: v}, name, "") for v in row])
+    rows = _toml.number_rows(table, "points", "trajectory", 3, "[t, x, y] waypoints", "[t, x, y]")
     stops = table.get("stops", [])
     if not isinstance(stops, list):
         raise ScenarioError("trajectory.stops", f"must be a list of waypoint times; got {describe(stops)}.")

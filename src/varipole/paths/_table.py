@@ -45,16 +45,9 @@ def _smoothing(table: Mapping[str, Any]) -> float | None:
 
 
 def _rows(table: Mapping[str, Any], width: int, what: str) -> np.ndarray:
-    points = table.get("points")
-    if not isinstance(points, list) or not points:
-        raise ScenarioError("trajectory.points", f"must be a list of {what}; got {describe(points)}.")
-    rows = []
-    for i, row in enumerate(points):
-        name = f"trajectory.points[{i}]"
-        if not isinstance(row, list) or len(row) != width:
-            raise ScenarioError(name, f"must be {what.rstrip('s')}; got {describe(row)}.")
-        rows.append([_toml.number({name: v}, name, "") for v in row])
-    return np.array(rows, dtype=float).reshape(-1, width)
+    """``table["points"]`` as rows of ``width`` numbers (``what``: "[x, y] points", the messages' words)."""
+    return np.array(_toml.number_rows(table, "points", "trajectory", width, what, what.rstrip("s")),
+                    dtype=float).reshape(-1, width)  # fmt: skip
 
 
 def read_route(path: str | Path, *, smoothing: float | None = None, direction: int = 1,
