@@ -7,6 +7,10 @@ Python's headers and numpy's (numpy is a build requirement: its C API reads
 an array in nanoseconds, where the buffer protocol takes a third of a
 microsecond). ``optional=True``: without a compiler the install goes on, with
 a warning, and varipole runs on numba or numpy.
+
+``varipole.expressions._ctape`` is the interpreter of the expression tapes
+(the scenario files' trajectories and PD-eigenvalues, recorded from numpy's
+own evaluation), written by hand in ``_ctape.c``; optional likewise.
 """
 
 import numpy
@@ -21,6 +25,14 @@ setup(
             include_dirs=[numpy.get_include()],
             extra_compile_args=["-O2", "-ffp-contract=off", "-std=c99"],
             optional=True,
-        )
+        ),
+        Extension(
+            "varipole.expressions._ctape",
+            sources=["src/varipole/expressions/_ctape.c"],
+            include_dirs=[numpy.get_include()],
+            libraries=["m"],  # the C library's complex functions
+            extra_compile_args=["-O2", "-ffp-contract=off", "-std=c99"],
+            optional=True,
+        ),
     ]
 )

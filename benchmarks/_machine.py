@@ -42,15 +42,18 @@ def simd() -> str:
 
 
 def tape_kernels() -> str:
-    """The float64 kernels the compiled tape reproduces here (imports numba)."""
-    try:
-        import varipole._jit  # noqa: F401
-        from varipole.expressions import _tape
-    except ImportError:
-        return "no numba"
+    """The interpreter of the expression tapes here and the float64 kernels it reproduces."""
+    from varipole.expressions import _tape
+
+    if _tape.vm_kind() is None:
+        try:
+            import varipole._jit  # noqa: F401  (numba's interpreter, where the C one was not built)
+        except ImportError:
+            return "no tape interpreter"
     real = sorted(_tape.reproduced(np.float64))
     missing = sorted(set(_tape._CHECKED) - set(real))
-    return f"tape reproduces {', '.join(real)}" + (f"; numpy keeps {', '.join(missing)}" if missing else "")
+    return (f"{_tape.vm_kind()} tape reproduces {', '.join(real)}"
+            + (f"; numpy keeps {', '.join(missing)}" if missing else ""))  # fmt: skip
 
 
 def describe() -> str:

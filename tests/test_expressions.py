@@ -329,14 +329,20 @@ TAPE_CORPUS = [case[0] for case in SYMPY_CASES] + FD_TEXTS + [
 TAPE_ORDERS = range(5)
 
 
-@pytest.fixture(scope="module")
-def tape():
-    """varipole.expressions._tape, with the compiled path on (the simulator's backend, varipole._jit, loaded)."""
-    pytest.importorskip("numba")
-    import varipole._jit  # noqa: F401
+@pytest.fixture(scope="module", params=["c", "numba"])
+def tape(request):
+    """varipole.expressions._tape with the compiled path on, on each interpreter: the C extension's, and
+    numba's (with the simulator's backend, varipole._jit, loaded)."""
     from varipole.expressions import _tape
 
-    return _tape
+    if request.param == "c" and _tape._c_extension() is None:
+        pytest.skip("the C extension varipole.expressions._ctape was not built")
+    if request.param == "numba":
+        pytest.importorskip("numba")
+        import varipole._jit  # noqa: F401
+    saved, _tape.VM = _tape.VM, request.param
+    yield _tape
+    _tape.VM = saved
 
 
 def _tape_times(tape):
@@ -403,7 +409,7 @@ def _taped_here(tape, monkeypatch, expr, order):
     real kernel is, on Intel with AVX-512 numpy's own SIMD ``exp``, ``log``, ``tan`` and ``pow`` are not.
     """
     dtype = np.complex128 if expr.is_complex else np.float64
-    if expr.is_complex and not tape.COMPLEX:
+    if expr.is_complex and not tape.runs(True):
         return False
     return _kernels_of(tape, monkeypatch, (expr._plan(order)[-1][0],), dtype) <= tape.reproduced(dtype)
 
@@ -496,6 +502,35 @@ def test_tape_runs_every_order_and_shape_with_the_same_contract(tape):
             real(np.ones(100), order)
 
 
+def test_the_c_interpreter_refuses_programs_that_would_leave_its_registers():
+    """``_ctape.run`` checks every slot, column and opcode before it runs: no tape can read or write out of bounds."""
+    from varipole.expressions import _tape
+
+    ext = _tape._c_extension()
+    if ext is None:
+        pytest.skip("the C extension varipole.expressions._ctape was not built")
+    t, out = np.linspace(0.0, 1.0, 5), np.empty((5, 1))
+    good = np.array([[1, 2, 0, 1, 1]], dtype=np.int64)  # slot 2 = t * 3.0
+    consts, roots, cols = np.array([3.0]), np.array([2], dtype=np.int64), np.array([0], dtype=np.int64)
+    ext.run(good, consts, 3, roots, cols, t, out, False)
+    np.testing.assert_array_equal(out[:, 0], 3.0 * t)
+    for row in ([99, 2, 0, 1, 1], [1, 3, 0, 1, 1], [1, 1, 0, 1, 1], [1, 2, 0, -1, 1], [1, 2, 0, 1, 7]):
+        with pytest.raises(ValueError, match="opcode or a slot"):
+            ext.run(np.array([row], dtype=np.int64), consts, 3, roots, cols, t, out, False)
+    with pytest.raises(ValueError, match="root slot or column"):
+        ext.run(good, consts, 3, roots, np.array([1], dtype=np.int64), t, out, False)
+    with pytest.raises(ValueError, match="root slot or column"):
+        ext.run(good, consts, 3, np.array([3], dtype=np.int64), cols, t, out, False)
+    with pytest.raises(TypeError, match="code must be"):
+        ext.run(good.astype(np.int32), consts, 3, roots, cols, t, out, False)
+    with pytest.raises(TypeError, match="complex tape writes complex128"):
+        ext.run(good, consts.astype(complex), 3, roots, cols, t, out, False)
+    with pytest.raises(TypeError, match="real tape takes float64"):
+        ext.run(good, consts, 3, roots, cols, t.astype(complex), out, False)
+    with pytest.raises(ValueError, match="out \\(len\\(t\\), c\\)"):
+        ext.run(good, consts, 3, roots, cols, t, np.empty((4, 1)), False)
+
+
 def test_tape_threshold(tape, monkeypatch):
     expr = Expression("t**2 + 3*t")  # products and sums: reproduced everywhere
     expr(np.ones(0), 1)  # an empty array stays with numpy
@@ -554,7 +589,7 @@ def test_the_probe_accepts_the_kernels_numpy_shares_with_libm(tape):
         libm = [math.pow(v, 1.37) if name == "pow" else getattr(math, name)(v) for v in x.tolist()]
         assert name in tape.reproduced(np.float64) or ours.tolist() != libm
     assert {"mul", "div", "sqrt"} <= tape.reproduced(np.float64)
-    if tape.COMPLEX and tape._complex_products() is not None:
+    if tape.runs(True) and tape._complex_products() is not None:
         assert {"mul", "div"} <= tape.reproduced(np.complex128)
 
 
@@ -619,17 +654,22 @@ def test_tape_recording_is_linear_in_the_plan(tape, monkeypatch):
 
 
 def test_evaluating_does_not_import_numba():
-    """The tape waits for the simulator's backend: importing and evaluating stay cheap without it."""
+    """Importing and evaluating stay cheap: the C interpreter runs the tape where it was built, and numba's
+    waits for the simulator's backend."""
+    from varipole.expressions import _tape
+
+    taped = "is not None" if _tape._c_extension() is not None else "is None"
     code = ("import sys, numpy as np, varipole, varipole.expressions as ex; "
             "e = ex.Expression('sin(t)**2 + 3*I*t'); e(np.linspace(0, 1, 5000), 2); "
             "ex.Stack([(e, 0)], complex)(np.ones(5000)); "
-            "assert 'numba' not in sys.modules and 'varipole.expressions._tape' not in sys.modules")
+            f"assert 'numba' not in sys.modules and e._tapes.get(2) {taped}")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
-def test_the_tape_runs_once_the_simulators_backend_is_loaded():
+def test_the_numba_tape_runs_once_the_simulators_backend_is_loaded():
     pytest.importorskip("numba")
-    code = ("import sys, numpy as np, varipole._jit, varipole.expressions as ex; "
+    code = ("import sys, numpy as np, varipole._jit, varipole.expressions as ex, varipole.expressions._tape as tp; "
+            "tp._c_extension.cache_clear(); tp._c_extension = lambda: None; "  # as where the extension was not built
             "e = ex.Expression('sin(t)**2'); e(np.linspace(0, 1, 5000)); "
-            "assert 'varipole.expressions._tape' in sys.modules and e._tapes[0] is not None")
+            "assert tp.vm_kind() == 'numba' and e._tapes[0] is not None and 'numba' in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=600)

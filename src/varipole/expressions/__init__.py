@@ -6,9 +6,10 @@ is never executed: it is parsed with :func:`ast.parse` and the syntax tree is
 checked against a strict whitelist while an immutable expression tree of our
 own is built.  Derivatives are computed symbolically on that tree and every
 tree is evaluated with numpy, vectorised over ``t``; from :data:`TAPE_FROM`
-times on, once the simulator's compiled backend is loaded, the same numpy
-operations run instead as a flat tape in a numba interpreter
-(:mod:`varipole.expressions._tape`), with the same results bit for bit.
+times on, the same numpy operations run instead as a flat tape in a compiled
+interpreter (:mod:`varipole.expressions._tape`: the C extension built at
+install, else numba's once the simulator has loaded it), with the same
+results bit for bit.
 
 Whitelist: int/float literals, the name ``t``, the constants ``pi`` and ``I``
 (imaginary unit), binary ``+ - * / **``, unary ``+ -``, parentheses and calls
@@ -37,7 +38,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .. import _backends
 from .._errors import ExpressionError, ScenarioError
 from .._numbers import whole
 from ._parse import MAX_DEPTH, MAX_EXPONENT, MAX_LENGTH, MAX_NODES, _check_text, _convert, _snippet
@@ -48,8 +48,8 @@ __all__ = ["MAX_LENGTH", "MAX_NODES", "MAX_DEPTH", "MAX_EXPONENT", "MAX_DERIVATI
 TAPE_FROM: int = 1
 """Times from which evaluation runs on the compiled tape (:mod:`varipole.expressions._tape`).
 
-Only once ``varipole._jit`` is imported (the simulator imports it to run its
-compiled backend, so numba is present and loaded). Measured crossover: a VM
+When the C interpreter was built, or once ``varipole._jit`` is imported (the
+simulator imports it to run numba's backend, so numba is loaded). Measured crossover: a VM
 call costs about as much as numpy spends on two nodes of a tree, so the tape
 wins from one point on (8 vs 47 µs for a cubic at one point, 84 vs 450 µs
 for a trajectory's flag at 4097); empty arrays stay with numpy.
@@ -281,13 +281,13 @@ class Stack:
 def _tape_module(size: int, is_complex: bool) -> Any:
     """:mod:`varipole.expressions._tape` if ``size`` points of a (complex) tree should run on it, else None.
 
-    Never imports numba itself: the tape is used only once ``varipole._jit``
-    has been imported (see :data:`TAPE_FROM`).
+    Never imports numba itself: without the C interpreter the tape is used
+    only once ``varipole._jit`` has been imported (see :data:`TAPE_FROM`).
     """
-    if size < TAPE_FROM or _backends.get("numba") is None:
+    if size < TAPE_FROM:
         return None
     tapes = _import_tape()
-    return tapes if tapes.COMPLEX or not is_complex else None
+    return tapes if tapes.runs(is_complex) else None
 
 
 @functools.cache

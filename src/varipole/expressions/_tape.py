@@ -1,4 +1,4 @@
-"""Compiled evaluation of expression trees: a flat tape run by a numba VM.
+"""Compiled evaluation of expression trees: a flat tape run by a compiled VM.
 
 :class:`varipole.expressions.Expression` evaluates a tree with numpy, one
 numpy call per node of a post-order plan. This module records that very walk
@@ -6,9 +6,12 @@ instead: every node's ``_eval`` runs on :class:`_Value` stand-ins whose
 arithmetic appends instructions to a tape (an instruction already on the tape
 is not recorded twice), so the tape performs numpy's operations in numpy's
 order, operand for operand. The tape is data (opcodes, operand slots and a
-constant pool); nothing is compiled per expression. One numba-compiled
-interpreter per kind (float64, complex128) runs any tape over blocks of
-:data:`BLOCK` times that stay in cache, one tight loop per instruction.
+constant pool); nothing is compiled per expression. One interpreter per kind
+(float64, complex128) runs any tape over blocks of :data:`BLOCK` times that
+stay in cache, one tight loop per instruction: the C extension
+``varipole.expressions._ctape`` built at install, or where it was not built
+the numba twin of :mod:`._tape_numba` (once the simulator has loaded numba).
+:data:`VMS` names them, :func:`vm_kind` says which runs.
 
 The VM reproduces numpy's kernels, so results are bitwise identical to the
 numpy path: IEEE arithmetic; the C library's real functions and ``pow``;
@@ -21,43 +24,26 @@ float64 functions, e.g. SVML on AVX-512; numba vectorising with SVML; other
 complex kernels) is not taped, and a tree that needs it stays with numpy
 (:meth:`Tape.record` gives None).
 
-Importing this module imports numba; :mod:`varipole.expressions` imports it
-only once the simulator has imported :mod:`varipole._jit`.
+Importing this module imports neither numba nor the extension.
 """
 
 from __future__ import annotations
 
 import collections
-import ctypes
-import ctypes.util
 import functools
-import math
-import platform
-import sys
-import types
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import llvmlite.binding
-import numba
 import numpy as np
-from llvmlite import ir
-from numba.core import cgutils
-from numba.core.extending import intrinsic, register_jitable
 from numpy.typing import NDArray
 
-from .. import _jit
+from .. import _backends
+from ._opcodes import _ADD, _DIV, _MUL, _MULADD, _MULADDC, _POW, _SQRT, _UNARY, BLOCK
 from ._tree import Node, _plan, _walk
 
-__all__ = ["BLOCK", "COMPLEX", "FUSED", "Tape", "reproduced"]
+__all__ = ["BLOCK", "FUSED", "VMS", "Tape", "reproduced", "runs", "vm_kind"]
 
-#: Times per block: the VM's registers (slots x BLOCK) stay in the L1/L2 cache.
-BLOCK = 256
-
-# opcodes; an instruction is (opcode, destination slot, operand slots x, y, w)
-_ADD, _MUL, _DIV, _POW, _SIN, _COS, _TAN, _EXP, _LOG, _SQRT, _MULADD, _MULADDC = range(12)
-_UNARY = {"sin": _SIN, "cos": _COS, "tan": _TAN, "exp": _EXP, "log": _LOG, "sqrt": _SQRT}
 _CHECKED = {"mul": _MUL, "div": _DIV, "pow": _POW, **_UNARY}  # kernels checked against numpy (sums are exact)
 _NAMES = {code: name for name, code in _CHECKED.items()}
 
@@ -267,225 +253,6 @@ def _assemble(rec: _Recorder, roots: list[int]) -> Tape:
     )
 
 
-# -------------------------------------------------------------- element kernels
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """``a*b + c`` rounded once (llvm.fma)."""
-    sig = numba.float64(numba.float64, numba.float64, numba.float64)
-    return sig, lambda context, builder, signature, args: builder.fma(*args)
-
-
-def _libm_complex(name: str, arity: int) -> Callable:
-    """An intrinsic calling the C library's ``double complex name(double complex, ...)``.
-
-    A ``double complex`` argument or result travels as two doubles in the
-    floating-point registers on the platforms of :data:`COMPLEX`.
-    """
-
-    def codegen(context, builder, signature, args):
-        double = ir.DoubleType()
-        fnty = ir.FunctionType(ir.LiteralStructType([double, double]), [double] * (2 * arity))
-        fn = cgutils.get_or_insert_function(builder.module, fnty, name)
-        parts = []
-        for z in args:
-            z = context.make_complex(builder, numba.complex128, value=z)
-            parts += [z.real, z.imag]
-        res = builder.call(fn, parts)
-        out = context.make_complex(builder, numba.complex128)
-        out.real, out.imag = builder.extract_value(res, 0), builder.extract_value(res, 1)
-        return out._getvalue()
-
-    sig = numba.complex128(*[numba.complex128] * arity)
-
-    def unary(typingctx, z):
-        return sig, codegen
-
-    def binary(typingctx, z, w):
-        return sig, codegen
-
-    impl = unary if arity == 1 else binary
-    impl.__name__ = impl.__qualname__ = f"_{name}"
-    return intrinsic(impl)
-
-
-_csin, _ccos, _ctan, _cexp, _clog, _csqrt = (_libm_complex(f"c{n}", 1) for n in _UNARY)
-_cpow_libm = _libm_complex("cpow", 2)
-
-
-@register_jitable
-def _cmul_plain(a: complex, b: complex) -> complex:
-    return complex(a.real * b.real - a.imag * b.imag, a.real * b.imag + a.imag * b.real)
-
-
-@register_jitable
-def _cmul_fused(a: complex, b: complex) -> complex:
-    """numpy's SIMD complex product on FMA hardware (``a`` the first operand)."""
-    return complex(_fma(a.real, b.real, -(a.imag * b.imag)), _fma(a.real, b.imag, a.imag * b.real))
-
-
-@register_jitable
-def _cdiv(a: complex, b: complex) -> complex:
-    """numpy's complex division (Smith's method with a reciprocal)."""
-    ar, ai, br, bi = a.real, a.imag, b.real, b.imag
-    abs_br, abs_bi = abs(br), abs(bi)
-    if abs_br >= abs_bi:
-        if abs_br == 0 and abs_bi == 0:
-            return complex(ar / abs_br, ai / abs_bi)
-        rat = bi / br
-        scl = 1.0 / (br + bi * rat)
-        return complex((ar + ai * rat) * scl, (ai - ar * rat) * scl)
-    rat = br / bi
-    scl = 1.0 / (bi + br * rat)
-    return complex((ar * rat + ai) * scl, (ai * rat - ar) * scl)
-
-
-@register_jitable
-def _cpow(a: complex, b: complex) -> complex:
-    """numpy's ``npy_cpow``: small integer powers by unfused products, else ``cpow``."""
-    if b.real == 0 and b.imag == 0:
-        return complex(1.0, 0.0)
-    if a.real == 0 and a.imag == 0:
-        return complex(0.0, 0.0) if b.real > 0 else complex(np.nan, np.nan)
-    if b.imag == 0 and -100 < b.real < 100 and int(b.real) == b.real:
-        n = int(b.real)
-        if n == 1:
-            return a
-        if n == 2:
-            return _cmul_plain(a, a)
-        if n == 3:
-            return _cmul_plain(a, _cmul_plain(a, a))
-        n, mask, acc, p = abs(n), 1, complex(1.0, 0.0), a
-        while True:
-            if n & mask:
-                acc = _cmul_plain(acc, p)
-            mask <<= 1
-            if n < mask:
-                break
-            p = _cmul_plain(p, p)
-        return _cdiv(complex(1.0, 0.0), acc) if b.real < 0 else acc
-    return _cpow_libm(a, b)
-
-
-@register_jitable
-def _mul(a, b):
-    return a * b
-
-
-@register_jitable
-def _div(a, b):
-    return a / b
-
-
-@register_jitable
-def _pow(a, b):
-    return a ** b
-
-
-@register_jitable
-def _load_real(r, s, i):
-    return r[s, i]
-
-
-@register_jitable
-def _store_real(r, s, i, v):
-    r[s, i] = v
-
-
-@register_jitable
-def _load_complex(r, s, i):
-    return complex(r[2 * s, i], r[2 * s + 1, i])
-
-
-@register_jitable
-def _store_complex(r, s, i, v):
-    r[2 * s, i] = v.real
-    r[2 * s + 1, i] = v.imag
-
-
-# ------------------------------------------------------------------------ VM
-def _vm(code, constants, n_slots, roots, columns, t, out):
-    """Run ``code`` over ``t`` block by block; ``out[:, columns[j]]`` gets slot ``roots[j]``.
-
-    The element kernels (``mul`` … ``sqrt``) and the register layout
-    (``width``, ``load``, ``store``) are globals bound per kind by
-    :func:`_compiled`. A complex slot is two float64 rows (real, imaginary
-    parts) so that the loops vectorise; rows are indexed in two dimensions,
-    not through views, which would cost reference counting per instruction.
-    """
-    n = t.shape[0]
-    block = max(1, min(BLOCK, n))  # no larger than needed for a few points
-    r = np.empty((n_slots * width, block))  # noqa: F821
-    nc = constants.shape[0]
-    for c in range(nc):
-        for i in range(block):
-            store(r, 1 + c, i, constants[c])  # noqa: F821
-    for start in range(0, n, block):
-        m = min(block, n - start)
-        for i in range(m):
-            store(r, 0, i, t[start + i])  # noqa: F821
-        for k in range(code.shape[0]):
-            op, z, x, y, w = code[k, 0], code[k, 1], code[k, 2], code[k, 3], code[k, 4]
-            if op == _MULADD:  # w + c*y
-                a = load(r, x, 0)  # noqa: F821
-                for i in range(m):
-                    store(r, z, i, load(r, w, i) + mul(a, load(r, y, i)))  # noqa: F821
-            elif op == _MULADDC:  # c*y + d
-                a, b = load(r, x, 0), load(r, w, 0)  # noqa: F821
-                for i in range(m):
-                    store(r, z, i, mul(a, load(r, y, i)) + b)  # noqa: F821
-            elif op == _ADD and 0 < y <= nc:  # x + constant (a sum's constant comes last)
-                b = load(r, y, 0)  # noqa: F821
-                for i in range(m):
-                    store(r, z, i, load(r, x, i) + b)  # noqa: F821
-            elif op == _ADD:
-                for i in range(m):
-                    store(r, z, i, load(r, x, i) + load(r, y, i))  # noqa: F821
-            elif op == _MUL and 0 < x <= nc:  # coefficient * product
-                a = load(r, x, 0)  # noqa: F821
-                for i in range(m):
-                    store(r, z, i, mul(a, load(r, y, i)))  # noqa: F821
-            elif op == _MUL:
-                for i in range(m):
-                    store(r, z, i, mul(load(r, x, i), load(r, y, i)))  # noqa: F821
-            elif op == _DIV:
-                for i in range(m):
-                    store(r, z, i, div(load(r, x, i), load(r, y, i)))  # noqa: F821
-            elif op == _POW:
-                for i in range(m):
-                    store(r, z, i, power(load(r, x, i), load(r, y, i)))  # noqa: F821
-            elif op == _SIN:
-                for i in range(m):
-                    store(r, z, i, sin(load(r, x, i)))  # noqa: F821
-            elif op == _COS:
-                for i in range(m):
-                    store(r, z, i, cos(load(r, x, i)))  # noqa: F821
-            elif op == _TAN:
-                for i in range(m):
-                    store(r, z, i, tan(load(r, x, i)))  # noqa: F821
-            elif op == _EXP:
-                for i in range(m):
-                    store(r, z, i, exp(load(r, x, i)))  # noqa: F821
-            elif op == _LOG:
-                for i in range(m):
-                    store(r, z, i, log(load(r, x, i)))  # noqa: F821
-            else:
-                for i in range(m):
-                    store(r, z, i, sqrt(load(r, x, i)))  # noqa: F821
-        quads = roots.shape[0] - roots.shape[0] % 4
-        for j in range(0, quads, 4):  # strided stores cost most: four columns per pass
-            s0, s1, s2, s3 = roots[j], roots[j + 1], roots[j + 2], roots[j + 3]
-            c0, c1, c2, c3 = columns[j], columns[j + 1], columns[j + 2], columns[j + 3]
-            for i in range(m):
-                out[start + i, c0] = load(r, s0, i)  # noqa: F821
-                out[start + i, c1] = load(r, s1, i)  # noqa: F821
-                out[start + i, c2] = load(r, s2, i)  # noqa: F821
-                out[start + i, c3] = load(r, s3, i)  # noqa: F821
-        for j in range(quads, roots.shape[0]):
-            s, c = roots[j], columns[j]
-            for i in range(m):
-                out[start + i, c] = load(r, s, i)  # noqa: F821
-
-
 def _complex_products() -> str | None:
     """How numpy rounds a complex product's real part ``ar*br - ai*bi``.
 
@@ -500,21 +267,62 @@ def _complex_products() -> str | None:
     return "fused" if np.all(real == 2.0**-60) else "plain" if np.all(real == 0.0) else None
 
 
-def _libm_has_complex() -> bool:
-    """Whether the C library's complex functions can be called (and are registered for the JIT)."""
-    if sys.platform == "win32" or platform.machine().lower() not in ("x86_64", "amd64", "arm64", "aarch64"):
-        return False
-    name = ctypes.util.find_library("m")
-    if name is None or not all(hasattr(ctypes.CDLL(name), f"c{n}") for n in (*_UNARY, "pow")):
-        return False
-    llvmlite.binding.load_library_permanently(name)
-    return True
-
-
 #: numpy fuses complex products (its SIMD kernel on FMA hardware); the VM follows.
 FUSED: bool = _complex_products() == "fused"
-#: Complex tapes can run here: the VM can call the C library's complex functions.
-COMPLEX: bool = _libm_has_complex()
+
+#: The interpreters, in order of preference: the C extension, numba's.
+VMS = ("c", "numba")
+#: The interpreter to use, or None to pick (tests set it to check each).
+VM: str | None = None
+
+
+@functools.cache
+def _c_extension() -> Any:
+    try:
+        from . import _ctape
+    except ImportError:
+        return None
+    return _ctape
+
+
+def vm_kind() -> str | None:
+    """The interpreter tapes run on here: ``"c"`` when the extension was built, else ``"numba"`` once the
+    simulator has loaded numba (``varipole._jit``), else None (numpy evaluates)."""
+    if VM is not None:
+        return VM
+    if _c_extension() is not None:
+        return "c"
+    return "numba" if _backends.get("numba") is not None else None
+
+
+def runs(is_complex: bool) -> bool:
+    """Whether a (complex) tape can run here now."""
+    kind = vm_kind()
+    if kind is None or not is_complex or kind == "c":
+        return kind is not None
+    from ._tape_numba import COMPLEX
+
+    return COMPLEX
+
+
+@functools.cache
+def _vm(dtype: type, kind: str) -> Callable:
+    """``vm(code, constants, n_slots, roots, columns, t, out)`` of one kind on one interpreter."""
+    if kind == "numba":
+        from ._tape_numba import compiled
+
+        return compiled(dtype, FUSED)
+    run, fused = _c_extension().run, bool(dtype is np.complex128 and FUSED)
+    return lambda code, constants, n_slots, roots, columns, t, out: run(code, constants, n_slots, roots, columns, t,
+                                                                        out, fused)  # fmt: skip
+
+
+def _compiled(dtype: type) -> Callable:
+    """The VM of one kind on the interpreter :func:`vm_kind` names."""
+    kind = vm_kind()
+    if kind is None:
+        raise RuntimeError("no tape interpreter here: neither varipole.expressions._ctape nor numba is loaded")
+    return _vm(dtype, kind)
 
 
 def _probe_values(dtype: type) -> NDArray:
@@ -530,9 +338,9 @@ def _probe_values(dtype: type) -> NDArray:
     return z
 
 
-@functools.cache
 def reproduced(dtype: type) -> frozenset[str]:
-    """The kernels (of :data:`_CHECKED`) whose VM results equal numpy's bit for bit here.
+    """The kernels (of :data:`_CHECKED`) whose VM results (on :func:`vm_kind`'s interpreter) equal numpy's bit
+    for bit here.
 
     Checked once per kind, on first use: the VM runs each operation on probe
     values (``c * x``, ``x * x``, ``1 / x``, ``x ** c``, ``c ** x``,
@@ -543,6 +351,11 @@ def reproduced(dtype: type) -> frozenset[str]:
     ----------
     dtype : {numpy.float64, numpy.complex128}
     """
+    return _reproduced(dtype, vm_kind())
+
+
+@functools.cache
+def _reproduced(dtype: type, kind: str) -> frozenset[str]:
     x = _probe_values(dtype)
     c = dtype(1.37 if dtype is np.float64 else 0.3 - 0.7j)
     with np.errstate(all="ignore"):
@@ -555,7 +368,7 @@ def reproduced(dtype: type) -> frozenset[str]:
     flat = [(name, op, want) for name, pairs in cases.items() for op, want in pairs]
     code = np.array([(op, 3 + j, a, b, b) for j, (_, (op, a, b), _) in enumerate(flat)], dtype=np.int64)
     columns = np.arange(len(flat), dtype=np.int64)
-    tape = Tape(code, np.array([c, 1.0], dtype=dtype), 3 + len(flat), 3 + columns, _compiled(dtype))
+    tape = Tape(code, np.array([c, 1.0], dtype=dtype), 3 + len(flat), 3 + columns, _vm(dtype, kind))
     out = np.empty((x.size, len(flat)), dtype=dtype)
     tape.run(x, out, columns)
     wrong = {name for j, (name, _, want) in enumerate(flat) if not _same_bits(out[:, j].copy(), want)}
@@ -569,21 +382,3 @@ def _same_bits(a: NDArray, b: NDArray) -> bool:
     return bool(np.array_equal(nan, np.isnan(b)) and np.array_equal(a[~nan].view(np.int64), b[~nan].view(np.int64)))
 
 
-_KERNELS: dict[type, dict[str, Any]] = {
-    np.float64: {"width": 1, "load": _load_real, "store": _store_real, "mul": _mul, "div": _div, "power": _pow,
-                 "sin": math.sin, "cos": math.cos, "tan": math.tan, "exp": math.exp, "log": math.log,
-                 "sqrt": math.sqrt},
-    np.complex128: {"width": 2, "load": _load_complex, "store": _store_complex,
-                    "mul": _cmul_fused if FUSED else _cmul_plain, "div": _cdiv, "power": _cpow,
-                    "sin": _csin, "cos": _ccos, "tan": _ctan, "exp": _cexp, "log": _clog, "sqrt": _csqrt},
-}  # fmt: skip
-
-
-@functools.cache
-def _compiled(dtype: type) -> Callable:
-    """The VM for one kind, compiled once and cached on disk under a source digest."""
-    kind = f"{np.dtype(dtype).name}{'_fused' if dtype is np.complex128 and FUSED else ''}"
-    ns = {**vars(sys.modules[__name__]), **_KERNELS[dtype]}
-    fn = types.FunctionType(_vm.__code__, ns, "_vm")
-    fn.__qualname__ = f"tape_vm__{kind}__{_jit._tag(sys.modules[__name__], extra=kind)}"
-    return _jit._njit(fn, **_jit._OPTIONS)  # without the disk cache if numba has nowhere to write it
