@@ -258,7 +258,7 @@ class _Function:
             params += [f"{_C_TYPES[t]} *_out{k}" for k, t in enumerate(rets)]
         ret = _C_TYPES[rets[0]] if len(rets) == 1 else "void"
         decls = [f"    {_C_TYPES[self.types[v]]} {v};" for v in self.locals]
-        return f"static inline {ret} {self.name}({', '.join(params) or 'void'}) {{\n" + "\n".join(decls + self.body) + "\n}\n"
+        return f"static inline __attribute__((always_inline)) {ret} {self.name}({', '.join(params) or 'void'}) {{\n" + "\n".join(decls + self.body) + "\n}\n"
 
 
 class _Module:

@@ -630,13 +630,13 @@ static const plant_entry PLANTS[] = {
 
 /* varipole._synthesis, function by function */
 
-static inline void cmul_dddd(double ar, double ai, double br, double bi, double *_out0, double *_out1) {
+static inline __attribute__((always_inline)) void cmul_dddd(double ar, double ai, double br, double bi, double *_out0, double *_out1) {
     *_out0 = ((double)((double)ar * (double)br) - (double)((double)ai * (double)bi));
     *_out1 = ((double)((double)ar * (double)bi) + (double)((double)ai * (double)br));
     return;
 }
 
-static inline void riccati_aal(arr tr, arr ti, long k) {
+static inline __attribute__((always_inline)) void riccati_aal(arr tr, arr ti, long k) {
     long m;
     long n;
     long j;
@@ -691,7 +691,7 @@ static inline void riccati_aal(arr tr, arr ti, long k) {
     }
 }
 
-static inline double cabs_dd(double re, double im) {
+static inline __attribute__((always_inline)) double cabs_dd(double re, double im) {
     double x;
     double y;
     double big;
@@ -705,7 +705,7 @@ static inline double cabs_dd(double re, double im) {
     return ((double)big * (double)sqrt(((double)1.0 + (double)((double)r * (double)r))));
 }
 
-static inline double det_scale_aa(arr ar, arr ai) {
+static inline __attribute__((always_inline)) double det_scale_aa(arr ar, arr ai) {
     long n;
     double c;
     long k;
@@ -741,7 +741,7 @@ static inline double det_scale_aa(arr ar, arr ai) {
     return scale;
 }
 
-static inline void crecip_dd(double br, double bi, double *_out0, double *_out1) {
+static inline __attribute__((always_inline)) void crecip_dd(double br, double bi, double *_out0, double *_out1) {
     double s;
     double cr;
     double ci;
@@ -757,7 +757,7 @@ static inline void crecip_dd(double br, double bi, double *_out0, double *_out1)
     return;
 }
 
-static inline void cramer_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, double *_out1) {
+static inline __attribute__((always_inline)) void cramer_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, double *_out1) {
     double t1r;
     double t1i;
     double t2r;
@@ -838,11 +838,11 @@ static inline void cramer_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, do
     return;
 }
 
-static inline double cabs1_dd(double re, double im) {
+static inline __attribute__((always_inline)) double cabs1_dd(double re, double im) {
     return ((double)fabs(re) + (double)fabs(im));
 }
 
-static inline long pivot_aal(arr ar, arr ai, long k) {
+static inline __attribute__((always_inline)) long pivot_aal(arr ar, arr ai, long k) {
     long p;
     double best;
     long i;
@@ -863,7 +863,7 @@ static inline long pivot_aal(arr ar, arr ai, long k) {
     return p;
 }
 
-static inline void swap_rows_aall(arr ar, arr ai, long k, long p) {
+static inline __attribute__((always_inline)) void swap_rows_aall(arr ar, arr ai, long k, long p) {
     long j;
     for (j = k; j < ar.sh[1L]; j += 1L) {
         const double _v71 = ar.p[(p) * ar.st[0] + (j) * ar.st[1]];
@@ -877,7 +877,7 @@ static inline void swap_rows_aall(arr ar, arr ai, long k, long p) {
     }
 }
 
-static inline void eliminate_aaldd(arr ar, arr ai, long k, double detr, double deti, double *_out0, double *_out1) {
+static inline __attribute__((always_inline)) void eliminate_aaldd(arr ar, arr ai, long k, double detr, double deti, double *_out0, double *_out1) {
     long n;
     double invr;
     double invi;
@@ -933,7 +933,7 @@ static inline void eliminate_aaldd(arr ar, arr ai, long k, double detr, double d
     return;
 }
 
-static inline void back_substitute_aaaa(arr ar, arr ai, arr xr, arr xi) {
+static inline __attribute__((always_inline)) void back_substitute_aaaa(arr ar, arr ai, arr xr, arr xi) {
     long n;
     long k;
     double sr;
@@ -970,7 +970,7 @@ static inline void back_substitute_aaaa(arr ar, arr ai, arr xr, arr xi) {
     }
 }
 
-static inline void gauss_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, double *_out1) {
+static inline __attribute__((always_inline)) void gauss_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, double *_out1) {
     double detr;
     double deti;
     long k;
@@ -1002,7 +1002,7 @@ static inline void gauss_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, dou
     return;
 }
 
-static inline void solve_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, double *_out1) {
+static inline __attribute__((always_inline)) void solve_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, double *_out1) {
     if ((ar.sh[0L] == 2L)) {
         cramer_aaaa(ar, ai, xr, xi, _out0, _out1);
         return;
@@ -1011,15 +1011,15 @@ static inline void solve_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, dou
     return;
 }
 
-static inline int complex_gain_dd(double re, double im) {
+static inline __attribute__((always_inline)) int complex_gain_dd(double re, double im) {
     return (fabs(im) > ((double)1e-08 * (double)np_maximum(fabs(re), 1.0)));
 }
 
-static inline int regular_ddd(double detr, double deti, double scale) {
+static inline __attribute__((always_inline)) int regular_ddd(double detr, double deti, double scale) {
     return (cabs_dd(detr, deti) > ((double)1e-12 * (double)scale));
 }
 
-static inline void synthesise_aaaaaa(arr tr, arr ti, arr ar, arr ai, arr xr, arr xi, int *_out0, int *_out1) {
+static inline __attribute__((always_inline)) void synthesise_aaaaaa(arr tr, arr ti, arr ar, arr ai, arr xr, arr xi, int *_out0, int *_out1) {
     long n;
     long k;
     double scale;
@@ -1053,4 +1053,4 @@ static inline void synthesise_aaaaaa(arr tr, arr ti, arr ar, arr ai, arr xr, arr
 #define SYNTHESIS_SINGULAR 1
 #define SYNTHESIS_COMPLEX 2
 
-#define KERNELS_DIGEST "030ef122d620a920992d7c2e66cc5f91db0eb562853e500b5f8c3e3455fa7462"
+#define KERNELS_DIGEST "893b3cffb2b35bf261fe3ac19612933e5f55c6ef51ce42f8754104dc836b53aa"
