@@ -111,7 +111,9 @@ static void run_real(const int64_t *code, Py_ssize_t n_code, double *r, int m, P
     }
 }
 
-static void run_complex(const int64_t *code, Py_ssize_t n_code, cplx *r, int m, Py_ssize_t nc, int fused) {
+/* The complex program; `fused` a constant in each caller, so that its branches fold. */
+static inline __attribute__((always_inline)) void complex_program(const int64_t *code, Py_ssize_t n_code, cplx *r,
+                                                                  int m, const int fused) {
     for (Py_ssize_t k = 0; k < n_code; k++) {
         const int64_t *c = code + 5 * k;
         cplx *Z = r + c[1] * BLOCK;
@@ -140,6 +142,37 @@ static void run_complex(const int64_t *code, Py_ssize_t n_code, cplx *r, int m, 
         case LOG: LOOP(clog(X[i])); break;
         default: LOOP(csqrt(X[i])); break;
         }
+    }
+}
+
+static void run_plain(const int64_t *code, Py_ssize_t n_code, cplx *r, int m) { complex_program(code, n_code, r, m, 0); }
+
+/* Fused products: where the processor has FMA (numpy fuses only there), compiled for it, so that fma is one
+ * instruction rather than a call into the C library (whose result is the same, exactly rounded). */
+#if defined(__GNUC__) && defined(__x86_64__)
+__attribute__((target("fma"))) static void run_fused_fma(const int64_t *code, Py_ssize_t n_code, cplx *r, int m) {
+    complex_program(code, n_code, r, m, 1);
+}
+#endif
+static void run_fused(const int64_t *code, Py_ssize_t n_code, cplx *r, int m) {
+#if defined(__GNUC__) && defined(__x86_64__)
+    if (__builtin_cpu_supports("fma")) {
+        run_fused_fma(code, n_code, r, m);
+        return;
+    }
+#endif
+    complex_program(code, n_code, r, m, 1);
+}
+
+/* Slot `src` of a block (m times, `width` doubles each) into column `col` of out (rows of n_cols values of
+ * `ow` doubles): real into real, complex into complex, real into complex (imaginary part 0). */
+static void store_column(const double *src, int width, double *dst, Py_ssize_t n_cols, int ow, int m) {
+    const Py_ssize_t step = n_cols * ow;
+    if (ow == width) {
+        if (width == 1) for (int i = 0; i < m; i++) dst[i * step] = src[i];
+        else for (int i = 0; i < m; i++) dst[i * step] = src[2 * i], dst[i * step + 1] = src[2 * i + 1];
+    } else {
+        for (int i = 0; i < m; i++) dst[i * step] = src[i], dst[i * step + 1] = 0.0;
     }
 }
 
@@ -230,17 +263,12 @@ static PyObject *py_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
                 r[2 * i + 1] = t_complex ? td[2 * (start + i) + 1] : 0.0;
             }
         }
-        if (is_complex) run_complex(c, n_code, (cplx *)r, m, nc, fused);
-        else run_real(c, n_code, r, m, nc);
+        if (!is_complex) run_real(c, n_code, r, m, nc);
+        else if (fused) run_fused(c, n_code, (cplx *)r, m);
+        else run_plain(c, n_code, (cplx *)r, m);
         const int ow = out_complex ? 2 : 1;
-        for (Py_ssize_t j = 0; j < n_roots; j++) {
-            const double *src = r + rt[j] * BLOCK * width;
-            double *dst = od + (start * n_cols + col[j]) * ow;
-            for (int i = 0; i < m; i++) {
-                dst[i * n_cols * ow] = src[i * width];
-                if (ow == 2) dst[i * n_cols * ow + 1] = width == 2 ? src[i * width + 1] : 0.0;
-            }
-        }
+        for (Py_ssize_t j = 0; j < n_roots; j++)
+            store_column(r + rt[j] * BLOCK * width, width, od + (start * n_cols + col[j]) * ow, n_cols, ow, m);
     }
     Py_END_ALLOW_THREADS
     free(r);
