@@ -17,9 +17,13 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 from matplotlib.figure import Figure
+
+if TYPE_CHECKING:
+    from matplotlib.typing import RcKeyType  # matplotlib >= 3.9 names the keys; the run does not need it
 
 __all__ = ["RC", "COLOUR", "LABEL", "NAME", "label", "colour", "figure", "panel_letter", "place_labels", "log_axis",
            "save", "FORMATS", "ALL_FORMATS"]
@@ -29,7 +33,7 @@ FORMATS = ("png", "svg")
 ALL_FORMATS = ("png", "svg", "pdf")
 
 #: matplotlib settings of every figure (applied with ``matplotlib.rc_context``).
-RC = {
+RC: dict[RcKeyType, Any] = {
     "font.family": "serif",
     "font.serif": ["DejaVu Serif"],
     "mathtext.fontset": "dejavuserif",

@@ -51,7 +51,7 @@ class BoundedPoles(PoleSchedule):
         if count > MAX_ORDER + 1:
             raise ScenarioError("poles.max_bandwidth", f"provides derivatives up to order {MAX_ORDER}; {count - 1} asked.")
         rho = [np.asarray(self.nominal(t, order=j)) for j in range(count)]
-        u = [sum(comb(j, i) * (rho[i] * np.conj(rho[j - i])).real for i in range(j + 1)).mean(axis=-1)
+        u = [np.sum([comb(j, i) * (rho[i] * np.conj(rho[j - i])).real for i in range(j + 1)], axis=0).mean(axis=-1)
              for j in range(count)]  # fmt: skip
         base = self.bound**2 + u[0]
         # f(u) = B (B² + u)^(-1/2) and its derivatives in u
@@ -68,7 +68,7 @@ class BoundedPoles(PoleSchedule):
 
     def __call__(self, t: ArrayLike, order: int = 0) -> NDArray[np.complex128]:
         sigma = self.factor(t, order + 1)
-        return sum(comb(order, i) * sigma[i][..., None] * self.nominal(t, order - i) for i in range(order + 1))
+        return np.sum([comb(order, i) * sigma[i][..., None] * self.nominal(t, order - i) for i in range(order + 1)], axis=0)
 
     def __repr__(self) -> str:
         return f"BoundedPoles({self.nominal!r}, max_bandwidth={self.bound!r})"

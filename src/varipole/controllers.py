@@ -330,7 +330,7 @@ class KinematicFlatnessController(_FlatnessController):
 
     order = 2
     model = "kinematic"
-    state_names = ("v",)
+    state_names: tuple[str, ...] = ("v",)
     input_names = ("v", "omega")
     plant_state_size = 3
     kernel = staticmethod(_k.kinematic_flatness_law)
@@ -371,7 +371,7 @@ class DynamicFlatnessController(_FlatnessController):
 
     order = 3
     model = "dynamic"
-    state_names = ("a",)
+    state_names: tuple[str, ...] = ("a",)
     input_names = ("tau_r", "tau_l")
     plant_state_size = 5
     kernel = staticmethod(_k.dynamic_flatness_law)

@@ -93,10 +93,12 @@ class Disturbance:
 
     def __post_init__(self) -> None:
         high = MAX_MAGNITUDE
-        for name, rule in (("drag", {}), ("viscous", {"nonnegative": True}), ("coulomb", {"nonnegative": True}),
-                           ("coulomb_speed", {"positive": True}), ("slope", {"nonnegative": True}),
-                           ("slope_direction", {}), ("servo_gain", {"positive": True})):  # fmt: skip
-            object.__setattr__(self, name, real(getattr(self, name), f"plant.{name}", high=high, low=-high, **rule))
+        for name, positive, nonnegative in (("drag", False, False), ("viscous", False, True), ("coulomb", False, True),
+                                            ("coulomb_speed", True, False), ("slope", False, True),
+                                            ("slope_direction", False, False), ("servo_gain", True, False)):  # fmt: skip
+            value = real(getattr(self, name), f"plant.{name}", high=high, low=-high, positive=positive,
+                         nonnegative=nonnegative)  # fmt: skip
+            object.__setattr__(self, name, value)
         if not self.slope < math.pi / 2:
             raise ScenarioError("plant.slope", f"must be less than pi/2 rad (a climbable incline); got {self.slope!r}.")
         bias = self.torque_bias

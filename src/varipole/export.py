@@ -284,7 +284,7 @@ def _trajectory(scenario: Scenario) -> dict[str, Any]:
     out: dict[str, Any] = {"type": kind}
     if hasattr(traj, "texts"):
         out.update(x=traj.texts[0], y=traj.texts[1])
-    if hasattr(traj, "time_scale"):
+    if hasattr(traj, "time_scale") and hasattr(traj, "end_time"):
         out.update(time_scale=float(traj.time_scale), end_time=float(traj.end_time))
     return out
 

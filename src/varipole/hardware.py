@@ -75,7 +75,7 @@ class ControlSettings:
 
     def __post_init__(self) -> None:
         if self.rate is not None:
-            rate = _positive("control", "rate", self.rate)
+            rate = real(self.rate, "control.rate", positive=True)
             if rate < 1.0:
                 raise ScenarioError("control.rate", f"must be at least 1 Hz; got {rate!r}.")
             object.__setattr__(self, "rate", rate)

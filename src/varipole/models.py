@@ -221,7 +221,8 @@ def dynamic_decoupling(
     with np.errstate(divide="ignore", invalid="ignore"):
         theta, v = np.asarray(theta, float), np.asarray(v, float)
         cs = (np.cos(theta), np.sin(theta))
-        return _k.dynamic_decoupling(cs, *(np.asarray(x, float) for x in (v, omega, a, uxbar, uybar)), v)
+        omega, a, uxbar, uybar = (np.asarray(x, float) for x in (omega, a, uxbar, uybar))
+        return _k.dynamic_decoupling(cs, v, omega, a, uxbar, uybar, v)
 
 
 def prolonged_kinematic_rhs(q: ArrayLike, u: ArrayLike) -> Array:

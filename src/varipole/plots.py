@@ -188,7 +188,7 @@ def limits_figure(result: SimulationResult, scenario: Scenario) -> Figure:
     s, t = result.signals, np.asarray(result.t)
     lim, geo = scenario.limits, scenario.robot
     r, b = geo.wheel_radius, geo.half_track
-    panels = []
+    panels: list[tuple[str, list[tuple[str, np.ndarray]], float | None]] = []
     if scenario.model == "dynamic" and "tau_r" in s and lim.wheel_torque is not None:
         panels.append(("torque", [("right", s["tau_r"]), ("left", s["tau_l"])], lim.wheel_torque))
     if lim.wheel_speed is not None:

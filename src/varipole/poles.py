@@ -200,6 +200,7 @@ class PoleScale:
     def follow(self, target: ArrayLike, period: float) -> None:
         """Advance the filter one period towards ``target`` (shape ``batch``): ``σ``, ``σ'``, ``σ''`` stay continuous."""
         sigma, d1, d2 = self.state[..., 0], self.state[..., 1], self.state[..., 2]
+        target = np.asarray(target, dtype=float)
         k = min(self.bandwidth, 0.5 / period)
         jerk = k**3 * (target - sigma) - 3 * k**2 * d1 - 3 * k * d2  # (s + k)^3 = s^3 + 3k s^2 + 3k^2 s + k^3
         T = period
@@ -234,11 +235,9 @@ class LimitAwarePoles(PoleSchedule):
         self.n = nominal.n
 
     def __call__(self, t: ArrayLike, order: int = 0) -> NDArray[np.complex128]:
-        out = 0j
-        for i in range(order + 1):
-            sig = np.asarray(self.scale.derivative(t, i))
-            out = out + comb(order, i) * sig[..., None] * self.nominal(t, order - i)
-        return out
+        terms = [comb(order, i) * np.asarray(self.scale.derivative(t, i))[..., None] * self.nominal(t, order - i)
+                 for i in range(order + 1)]  # fmt: skip
+        return np.sum(terms, axis=0)
 
     def __repr__(self) -> str:
         return f"LimitAwarePoles({self.nominal!r})"

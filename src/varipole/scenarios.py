@@ -195,7 +195,7 @@ class Scenario:
             ctrl = _REGISTRY[self.model].controller(self.trajectory, self.poles_x, self.poles_y, robot=self.robot,
                                                    v_min=v_min)  # fmt: skip
         if self.estimator is not None:
-            ctrl.estimator = self.flat_kalman()  # type: ignore[attr-defined]
+            ctrl.estimator = self.flat_kalman()
         return ctrl
 
     def flat_kalman(self):
@@ -378,7 +378,7 @@ def from_dict(data: Mapping[str, Any], *, base: Path | None = None) -> Scenario:
     if "x" not in poles_t:
         raise ScenarioError("poles.x", f"is missing (a list of {order} PD-eigenvalues is required).")
     px_texts = _poles(poles_t, "x", order, model, integral)
-    poles_x = ExpressionPoles(px_texts, field="poles.x")
+    poles_x: PoleSchedule = ExpressionPoles(px_texts, field="poles.x")
     if "y" in poles_t:
         poles_y: PoleSchedule = ExpressionPoles(_poles(poles_t, "y", order, model, integral), field="poles.y")
     else:
@@ -577,10 +577,11 @@ def trajectory_from_table(
     if not isinstance(stops, list):
         raise ScenarioError("trajectory.stops", f"must be a list of waypoint times; got {describe(stops)}.")
     stops = [_toml.number({"trajectory.stops": v}, "trajectory.stops", "") for v in stops]
-    limits = {k: _toml.number(table, k, "trajectory", None, positive=True) if k in table else None
-              for k in ("max_speed", "max_acceleration")}  # fmt: skip
+    max_speed, max_acceleration = (_toml.number(table, k, "trajectory", None, positive=True) if k in table else None
+                                   for k in ("max_speed", "max_acceleration"))  # fmt: skip
     arr = np.array(rows)
-    return WaypointTrajectory(arr[:, 0], arr[:, 1:], stops=stops, **limits)
+    return WaypointTrajectory(arr[:, 0], arr[:, 1:], stops=stops, max_speed=max_speed,
+                              max_acceleration=max_acceleration)  # fmt: skip
 
 
 def _settings(data: Mapping[str, Any], key: str, cls: type, kinds: Mapping[str, str]) -> Any:

@@ -22,7 +22,7 @@ import contextlib
 import functools
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -48,6 +48,9 @@ from .controllers import Controller
 from .hardware import ControlSettings, Hardware, Limits, SensorNoise
 from .models import Plant, RobotParams
 from .registry import model_of
+
+if TYPE_CHECKING:
+    from ._sampled import SteppedPlant, Stepper
 
 __all__ = [
     "SimulationResult", "simulate", "METHODS", "sample_grid", "RunSize", "estimate_run", "scenario_size",
@@ -243,7 +246,7 @@ METHODS: dict[str, Callable[..., tuple[Array, int, str]]] = {"rk4": _rk4, "dop85
 
 
 def simulate(
-    plant: Plant,
+    plant: Plant | SteppedPlant,
     controller: Controller,
     y0: ArrayLike,
     c0: ArrayLike | None = None,
@@ -263,7 +266,7 @@ def simulate(
     on_failure: str = "raise",
     noise_seeds: ArrayLike | None = None,
     signals: bool = True,
-    **options: float,
+    **options: Any,
 ) -> SimulationResult:
     """Simulate the closed loop of ``plant`` and ``controller``.
 
@@ -361,7 +364,7 @@ def simulate(
         The loop became non-finite, the speed fell below ``control.v_min``
         under the ``error`` policy, or the solver failed.
     """
-    from ._sampled import SteppedPlant
+    from ._sampled import ModelStepper, SteppedPlant, run_sampled
 
     y0, c0, batch = _entry_checks(plant, controller, y0, c0, float(t0))
     isolate = isolating(on_failure)
@@ -371,28 +374,28 @@ def simulate(
     stepped = isinstance(plant, SteppedPlant)
     sampled = hardware.sampled or stepped
     if sampled and method != "rk4":
-        what = f"the {plant.method} plant steps itself" if stepped else "sampled control uses 'rk4'"
+        what = f"the {plant.method} plant steps itself" if isinstance(plant, SteppedPlant) else "sampled control uses 'rk4'"
         raise ScenarioError("method", f"{method!r} integrates continuous control only; {what}.")
     sample_dt = dt if sample_dt is None else sample_dt
     grid = TimeGrid(duration, dt, sample_dt, hardware.control.period if sampled else None)
     steps, stride = grid.steps, grid.stride
-    extra = plant.extra_bytes(steps, float(dt)) if stepped else (0, {})
+    extra = plant.extra_bytes(steps, float(dt)) if isinstance(plant, SteppedPlant) else (0, {})
     _size(plant, controller, grid, batch, sampled, extra).check(max_memory)
     start = time.perf_counter()
     info: dict[str, Any] = {"sampled": sampled}
     if sampled:
-        from ._sampled import ModelStepper, run_sampled
-
-        stepper = plant.stepper(y0, batch=batch, dt=float(dt)) if stepped else ModelStepper(plant, y0, batch)
+        stepper: Stepper = (plant.stepper(y0, batch=batch, dt=float(dt)) if isinstance(plant, SteppedPlant)
+                            else ModelStepper(plant, y0, batch))  # fmt: skip
         rec = run_sampled(
             stepper, controller, c0, t0=float(t0), grid=grid, hardware=hardware, model=model_of(plant),
             u0=None if u0 is None else np.asarray(u0, dtype=float), isolate=isolate,
             noise_seeds=robot_seeds(noise_seeds, batch),
         )  # fmt: skip
         traj_y, traj_c, n_rhs = rec.y, rec.c, (rec.n_steps if stepped else 4 * steps)
-        engine = plant.method if stepped else "numpy"  # the sampled loop runs in Python
-        method = plant.method if stepped else method
+        engine = plant.method if isinstance(plant, SteppedPlant) else "numpy"  # the sampled loop runs in Python
+        method = plant.method if isinstance(plant, SteppedPlant) else method
     else:
+        assert isinstance(plant, Plant)  # a stepped plant always runs sampled
         s0 = np.concatenate(
             [np.broadcast_to(y0, batch + y0.shape[-1:]), np.broadcast_to(c0, batch + c0.shape[-1:])], axis=-1
         )
@@ -407,22 +410,22 @@ def simulate(
     if sampled:
         y = y[..., : plant.n_state]  # a view: stopping a failed robot below also stops its records
         info.update(rec.info())
-        if stepped:
+        if isinstance(plant, SteppedPlant):
             info.update(plant.info(stepper))
     if isolate:
         failed = stop_failed(controller, plant.state_names, t, y, c, *((rec.t_ctrl, rec.u_ctrl) if sampled else ()))
         info.update(failed)
     with np.errstate(all="ignore") if isolate else contextlib.nullcontext():
         if sampled:
-            u, signals = rec.signals(controller, t, stepper.state_names, stepper.record_names)
+            u, named = rec.signals(controller, t, stepper.state_names, stepper.record_names)
         else:
-            u, signals = _continuous_outputs(plant, controller, t, y, c, hardware.control, signals)
+            u, named = _continuous_outputs(plant, controller, t, y, c, hardware.control, signals)
     return SimulationResult(
         t=t,
         y=y,
         c=c,
         u=u,
-        signals=signals,
+        signals=named,
         state_names=plant.state_names,
         input_names=controller.input_names,
         method=method,
@@ -469,7 +472,7 @@ def _hardware(hardware, control, sensors, limits, controller) -> Hardware:
 
 
 def _entry_checks(
-    plant: Plant, controller: Controller, y0: ArrayLike, c0: ArrayLike | None, t0: float = 0.0
+    plant: Plant | SteppedPlant, controller: Controller, y0: ArrayLike, c0: ArrayLike | None, t0: float = 0.0
 ) -> tuple[Array, Array, tuple]:
     """``(y0, c0, batch)``: the initial states as float arrays and their batch shape, once the pair fits.
 

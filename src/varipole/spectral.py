@@ -55,9 +55,12 @@ __all__ = [
 #: numpy, and the per-sample loops of limit-aware poles ask for one point.
 COMPILED_FROM = 1
 
-#: numpy's warnings silenced where the vectorised path divides by zero or
-#: overflows: the results are checked, and the compiled path cannot warn.
-_QUIET = {"divide": "ignore", "invalid": "ignore", "over": "ignore"}
+def _quiet() -> np.errstate:
+    """numpy's warnings silenced where the vectorised path divides by zero or overflows.
+
+    The results are checked, and the compiled path cannot warn.
+    """
+    return np.errstate(divide="ignore", invalid="ignore", over="ignore")
 
 
 def riccati_polynomials(rho: ArrayLike, n: int | None = None) -> NDArray[np.complex128]:
@@ -99,7 +102,7 @@ def _riccati(rho: NDArray[np.complex128], n: int) -> tuple[NDArray, NDArray]:
     ti = np.zeros_like(tr)
     d = np.moveaxis(rho, -1, 0)
     tr[0, :m, 1], ti[0, :m, 1] = d.real, d.imag
-    with np.errstate(**_QUIET):
+    with _quiet():
         _s.riccati(tr, ti, 0)
     return tr[0, :, : n + 1], ti[0, :, : n + 1]
 
@@ -142,7 +145,7 @@ def gains_from_spectrum(
         raise ScenarioError("rho", f"must have shape (..., n, n); got {rho.shape}.")
     batch, n = rho.shape[:-2], rho.shape[-1]
     flat = rho.reshape((-1, n, n))
-    alpha_r, alpha_i, flags = (_compiled if _compiles(flat.shape[0]) else _vectorised)(flat)
+    alpha_r, alpha_i, flags = (_compiled if _compiles(len(flat)) else _vectorised)(flat)
     if np.any(flags):
         _raise(flags.reshape(batch), np.abs(alpha_i), t, field)
     return alpha_r.reshape(batch + (n,))
@@ -196,7 +199,7 @@ def _vectorised(rho: NDArray[np.complex128]) -> tuple[NDArray, NDArray, NDArray]
     """
     n = rho.shape[-1]
     ar, ai = (np.ascontiguousarray(np.moveaxis(p[0], -1, 0)) for p in _riccati(rho, n))  # (n, n + 1, N)
-    with np.errstate(**_QUIET):
+    with _quiet():
         scale = _s.det_scale(ar, ai)
         xr, xi, (detr, deti) = _solve(ar, ai)
         singular = ~_s.regular(detr, deti, scale)
@@ -255,7 +258,7 @@ def solve_small(M: NDArray, b: NDArray) -> tuple[NDArray, NDArray]:
     A = np.concatenate([M, b[..., None]], axis=-1).reshape((-1, n, n + 1))
     comp = np.moveaxis(A, 0, -1)  # (n, n + 1, N)
     ar, ai = np.array(comp.real, dtype=float, order="C"), np.array(comp.imag, dtype=float, order="C")
-    with np.errstate(**_QUIET):
+    with _quiet():
         xr, xi, (detr, deti) = _solve(ar, ai)
     x, det = xr.T.reshape(b.shape), detr.reshape(M.shape[:-2])
     if np.iscomplexobj(A):
@@ -368,7 +371,7 @@ def _raise_overflow(rho: NDArray, alpha: NDArray | None, t: NDArray, field: str)
     alpha : ndarray, shape (..., n), or None
     """
     rho = np.asarray(rho, dtype=complex)
-    with np.errstate(**_QUIET):
+    with _quiet():
         tr, ti = _riccati(rho, rho.shape[-1])  # (n + 1, n + 1, ..., n): P_j^(l) of every eigenvalue
     axes = (0, 1, tr.ndim - 1)
     over = ~(np.isfinite(tr).all(axis=axes) & np.isfinite(ti).all(axis=axes))

@@ -187,7 +187,7 @@ class WaypointTrajectory(Trajectory):
                 "max_speed": np.hypot(*self(t, 1).T).max() / max_speed if max_speed else 1.0,
                 "max_acceleration": np.sqrt(np.hypot(*self(t, 2).T).max() / max_acceleration) if max_acceleration else 1.0,
             }  # fmt: skip
-            key = max(stretch, key=stretch.get)
+            key = max(stretch, key=lambda name: stretch[name])
             if not stretch[key] <= MAX_TIME_SCALE:
                 raise ScenarioError(f"{field}.{key}", f"would slow the waypoint times down {stretch[key]:.3g} times; "
                                     f"at most {MAX_TIME_SCALE:g}: raise `{key}`.")  # fmt: skip

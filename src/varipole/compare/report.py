@@ -185,7 +185,7 @@ def write_compare(
     out_dir: str | os.PathLike[str] | OutputFolder,
     suite: Suite,
     *,
-    figures: Callable[[Path, Suite], None] | None = None,
+    figures: Callable[[Path, Suite], object] | None = None,
     overwrite: bool = False,
 ) -> list[Path]:
     """Write ``compare.csv``, ``compare.md``, ``compare.json`` (and ``figures/``) into ``out_dir`` atomically.

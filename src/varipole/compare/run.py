@@ -166,7 +166,8 @@ class RunResult:
             settle_time=settle, rms_after=rms_after, peak_after=peak_after, rms_late=error_after(t, d, late)[0],
             rms_run=float(np.sqrt(np.mean(d**2))), final_error=float(d[-1]),
             effort=effort(t, u), peak_effort=peak_effort(u),
-            **{f"peak_{n}": peaks.get(n, math.nan) for n in ("v", "omega", "tau_r", "tau_l")},
+            peak_v=peaks.get("v", math.nan), peak_omega=peaks.get("omega", math.nan),
+            peak_tau_r=peaks.get("tau_r", math.nan), peak_tau_l=peaks.get("tau_l", math.nan),
             saturated_fraction=float(info.get("saturated_fraction", 0.0)),
             peak_limit_ratio=float(info.get("peak_limit_ratio", 0.0)),
             step_us_median=float(np.median(timing)), step_us_p99=float(np.percentile(timing, 99)),
@@ -178,7 +179,7 @@ class RunResult:
     def failed(cls, key: tuple[str, str, str, str, str], message: str, duration: float) -> RunResult:
         """A run that stopped with an error: every metric NaN."""
         given = {"status", "duration", "control_rate", "seed", "t", "distance"}
-        metrics = {f.name: math.nan for f in fields(cls)[len(key):] if f.name not in given}
+        metrics: dict[str, Any] = {f.name: math.nan for f in fields(cls)[len(key):] if f.name not in given}
         return cls(*key, status=message, duration=duration, control_rate=None, seed=None, **metrics)
 
 

@@ -345,11 +345,17 @@ CONDITIONS: tuple[Condition, ...] = (
 
 
 @dataclass(frozen=True)
-class _MiscalibratedUnicycle(KinematicPlant):
-    """The unicycle whose wheels are ``scale`` times larger than believed: it moves at ``scale·(v, ω)``."""
+class _MiscalibratedUnicycle(Plant):
+    """The unicycle whose wheels are ``scale`` times larger than believed: it moves at ``scale·(v, ω)``.
+
+    A :class:`~varipole.models.Plant` of the kinematic model without a component kernel (the engines compile
+    the built-in kernels, which know nothing of ``scale``): its :meth:`rhs` runs on arrays.
+    """
 
     scale: float = 1.0
-    kernel = None
+    model = "kinematic"
+    state_names = KinematicPlant.state_names
+    input_names = KinematicPlant.input_names
 
     def rhs(self, y: Array, u: Array) -> Array:
         # asarray: the sampled loop hands a plant without a kernel tuples when it drives one robot
@@ -429,9 +435,9 @@ def tuning(base: Scenario, rule: str) -> dict[str, Any]:
     }
     for key, ctrl in suite.items():
         if hasattr(ctrl, "gains"):
-            out[key] = asdict(ctrl.gains)  # type: ignore[attr-defined]
+            out[key] = asdict(ctrl.gains)
         elif hasattr(ctrl, "weights"):
-            out[key] = asdict(ctrl.weights)  # type: ignore[attr-defined]
+            out[key] = asdict(ctrl.weights)
     out["nmpc"] = {"rate": MPC_RATE, "horizon": MPCSettings.horizon, "substeps": MPCSettings.substeps,
                    "weights": "those of ltv-lqr", "terminal": "the LQR's Riccati matrix"}  # fmt: skip
     return out

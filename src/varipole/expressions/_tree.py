@@ -62,6 +62,10 @@ class Node:
     def __repr__(self) -> str:
         return f"<Node {self}>"
 
+    def _eval(self, v: dict, t: np.ndarray) -> Any:
+        """The node's value on ``t`` from its children's values ``v`` (each subclass says how)."""
+        raise NotImplementedError(type(self).__name__)
+
 
 _INTERNED: weakref.WeakValueDictionary = weakref.WeakValueDictionary()
 

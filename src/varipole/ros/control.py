@@ -26,7 +26,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, replace
-from typing import Any, Callable
+from typing import Any, Callable, cast
 
 import numpy as np
 
@@ -34,6 +34,7 @@ from .._errors import SimulationError, VaripoleError
 from .._kernels import heading
 from .._numbers import real
 from .._sampled import DigitalController
+from ..controllers import Controller
 from ..hardware import Hardware, SensorNoise
 from ..poles import LimitAwarePoles, PoleScale
 from ..spectral import check_stability
@@ -165,10 +166,10 @@ class LiveLaw:
         count = 0  # a stateful reference (limit-aware poles) depends on the run
         if controller.adaptation is None:  # the time-only part does not: ahead, on the grid
             count = min(MAX_GRID_ROWS, int(math.ceil(scenario.duration / period)) + 1)
-        controller = _OneRobot(controller, t0, period, count)
+        one = cast(Controller, _OneRobot(controller, t0, period, count))  # forwards every other attribute to it
         _, c0 = scenario.initial_state()
         self.digital = DigitalController(
-            controller, c0, batch=(), state_names=scenario.plant().state_names, n_ctrl=1, t0=t0, period=period,
+            one, c0, batch=(), state_names=scenario.plant().state_names, n_ctrl=1, t0=t0, period=period,
             hardware=Hardware(replace(scenario.control, delay=0), SensorNoise(), scenario.limits, scenario.robot),
             model=scenario.model,
         )  # fmt: skip
@@ -318,6 +319,9 @@ class ControllerNode:
 
     def request_scale(self, value: float) -> None:
         """Head for the PD-eigenvalues times ``value``; log the stability verdict of that schedule."""
+        if self.live is None:
+            self.log(f"ignored pole scale {value!r}: the node runs without live poles (--live-poles)")
+            return
         try:
             r = real(value, self.options.topics.pole_scale, positive=True, high=MAX_POLE_SCALE)
         except VaripoleError as exc:

@@ -13,7 +13,9 @@ heading and quaternion, and the message a pose becomes.
 
 import math
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Annotated, TypeVar
 
 from .._errors import MissingDependency
 
@@ -46,7 +48,10 @@ def _plain_cdr(strings_after_stamp: tuple[str, ...], stamp: "Time", doubles: lis
     return _CDR_LE + bytes(out) + struct.pack(f"<{len(doubles)}d", *doubles)
 
 
-def _fast_cdr(cls: type) -> type:
+_S = TypeVar("_S", bound=type[IdlStruct])
+
+
+def _fast_cdr(cls: _S) -> _S:
     """Give a message class with a ``_fields`` method a :mod:`struct` writer for plain CDR.
 
     Each node writes one or more of these every cycle; Cyclone DDS's generic
@@ -61,7 +66,7 @@ def _fast_cdr(cls: type) -> type:
         return generic(self, buffer, endianness, use_version_2)
 
     serialize.__doc__ = generic.__doc__
-    cls.serialize = serialize
+    setattr(cls, "serialize", serialize)  # a method replaced on the class (mypy forbids assigning to one)
     return cls
 
 
@@ -133,7 +138,7 @@ class PoseStamped(IdlStruct, typename="geometry_msgs::msg::dds_::PoseStamped_"):
 @dataclass
 class PoseWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::PoseWithCovariance_"):
     pose: Pose = field(default_factory=Pose)
-    covariance: array[float64, 36] = _zeros(36)
+    covariance: Annotated[Sequence[float64], array(float64, 36)] = _zeros(36)
 
 
 @dataclass
@@ -161,7 +166,7 @@ class TwistStamped(IdlStruct, typename="geometry_msgs::msg::dds_::TwistStamped_"
 @dataclass
 class TwistWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::TwistWithCovariance_"):
     twist: Twist = field(default_factory=Twist)
-    covariance: array[float64, 36] = _zeros(36)
+    covariance: Annotated[Sequence[float64], array(float64, 36)] = _zeros(36)
 
 
 @_fast_cdr
@@ -190,13 +195,13 @@ class Odometry(IdlStruct, typename="nav_msgs::msg::dds_::Odometry_"):
                 return _odometry_le(memoryview(data)[4:])
             except (struct.error, UnicodeDecodeError, ValueError):
                 pass  # malformed: let the generic deserializer say so
-        return cls.__idl__.deserialize(data, has_header=has_header, use_version_2=use_version_2)
+        return super().deserialize(data, has_header=has_header, use_version_2=use_version_2)
 
 
 @dataclass
 class Path(IdlStruct, typename="nav_msgs::msg::dds_::Path_"):
     header: Header = field(default_factory=Header)
-    poses: sequence[PoseStamped] = field(default_factory=list)
+    poses: Annotated[Sequence[PoseStamped], sequence(PoseStamped)] = field(default_factory=list)
 
 
 @dataclass
@@ -214,7 +219,7 @@ class TransformStamped(IdlStruct, typename="geometry_msgs::msg::dds_::TransformS
 
 @dataclass
 class TFMessage(IdlStruct, typename="tf2_msgs::msg::dds_::TFMessage_"):
-    transforms: sequence[TransformStamped] = field(default_factory=list)
+    transforms: Annotated[Sequence[TransformStamped], sequence(TransformStamped)] = field(default_factory=list)
 
 
 @dataclass
@@ -231,14 +236,14 @@ class MultiArrayDimension(IdlStruct, typename="std_msgs::msg::dds_::MultiArrayDi
 
 @dataclass
 class MultiArrayLayout(IdlStruct, typename="std_msgs::msg::dds_::MultiArrayLayout_"):
-    dim: sequence[MultiArrayDimension] = field(default_factory=list)
+    dim: Annotated[Sequence[MultiArrayDimension], sequence(MultiArrayDimension)] = field(default_factory=list)
     data_offset: uint32 = 0
 
 
 @dataclass
 class Float64MultiArray(IdlStruct, typename="std_msgs::msg::dds_::Float64MultiArray_"):
     layout: MultiArrayLayout = field(default_factory=MultiArrayLayout)
-    data: sequence[float64] = field(default_factory=list)
+    data: Annotated[Sequence[float64], sequence(float64)] = field(default_factory=list)
 
     def serialize(self, buffer=None, endianness=None, use_version_2: bool | None = None) -> bytes:
         """Cyclone DDS's serializer, with a fast path for plain CDR (the efforts a controller sends each cycle)."""
@@ -294,14 +299,14 @@ def _twist_doubles(t: Twist) -> list[float]:
     return [a.x, a.y, a.z, b.x, b.y, b.z]
 
 
-def ros_name(cls: type) -> str:
+def ros_name(cls: type[IdlStruct]) -> str:
     """The ROS 2 name of a message class: ``geometry_msgs::msg::dds_::Twist_`` -> ``geometry_msgs/msg/Twist``."""
     package, kind, _, name = cls.__idl_typename__.split("::")
     return f"{package}/{kind}/{name[:-1]}"
 
 
 #: The ROS 2 name of every message type above, e.g. ``"geometry_msgs/msg/Twist"``, to its class.
-TYPES: dict[str, type] = {
+TYPES: dict[str, type[IdlStruct]] = {
     ros_name(c): c
     for c in (Time, Header, Vector3, Vector3Stamped, Point, Quaternion, Pose, PoseStamped, PoseWithCovariance,
               Twist, TwistStamped, TwistWithCovariance, Odometry, Path, Transform, TransformStamped, TFMessage,

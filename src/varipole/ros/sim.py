@@ -230,7 +230,8 @@ class SimNode:
                 # the first odometry is a handshake: sent again until its command comes (a reader that has not
                 # matched this writer yet drops it), and the real-time clock starts then
                 step_locked = self.lockstep or k == 0
-                got, tick_end = [], start + (k + 1) * self.period
+                got: list[tuple[float, float]] = []
+                tick_end = start + (k + 1) * self.period
                 deadline = time.monotonic() + (self.wait if k == 0 else self.options.timeout)
                 deadline = deadline if step_locked else tick_end
                 resend = time.monotonic() + RESEND

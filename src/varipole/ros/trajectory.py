@@ -67,7 +67,7 @@ def trajectory_from_bag(table: Any) -> Any:
             raise ScenarioError("trajectory.topic", f"must be a nav_msgs/msg/Odometry or nav_msgs/msg/Path topic; "
                                 f"{table['topic']!r} is {kind}.")  # fmt: skip
         store = get_typestore(Stores.ROS2_HUMBLE)
-        decoded = [store.deserialize_cdr(data, kind) for _, _, data in reader.messages(connections=conns)]
+        decoded: list[Any] = [store.deserialize_cdr(data, kind) for _, _, data in reader.messages(connections=conns)]
     finally:
         reader.close()
     if kind == "nav_msgs/msg/Path":
