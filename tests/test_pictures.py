@@ -1,4 +1,4 @@
-"""``varipole animate`` and ``varipole report`` on a finished run's folder.
+"""``varipole animate`` and ``varipole report`` on a finished run's folder (and ``animate`` on a sweep's).
 
 Oracles: Pillow's GIF decoder and ffmpeg's own frame count (through
 imageio-ffmpeg) for the files; the frame count and frame duration from the
@@ -98,6 +98,55 @@ def test_animate_and_report_refuse_a_folder_that_is_no_run(tmp_path, capsys):
     for command in ("animate", "report"):
         assert main([command, str(tmp_path), "--out", str(tmp_path / "x")]) == 2
         assert "varipole: error: `DIR`" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def sweep_dir(tmp_path_factory):
+    """A sweep of four robots started across the path at -1.6, -0.8, 0.8 and 1.6 m, its trajectories kept."""
+    pytest.importorskip("pyarrow")
+    root = tmp_path_factory.mktemp("sweep")
+    (root / "s.toml").write_text('base = "paper-kinematic"\nruns = 1\nseed = 3\n'
+                                 '[axes."initial.across"]\nvalues = [-1.6, -0.8, 0.8, 1.6]\n', encoding="utf-8")
+    out = root / "sweep"
+    assert main(["sweep", str(root / "s.toml"), "--out", str(out), "--save-trajectories", "50", "--no-plots"]) == 0
+    return out
+
+
+def test_animate_draws_every_robot_of_a_sweep(sweep_dir):
+    out = sweep_dir.with_name("anim")
+    assert main(["animate", str(sweep_dir), "--out", str(out), "--fps", "2", "--speed", "10", "--size", "480x360"]) == 0
+    robots = animate.read_robots(sweep_dir)
+    assert robots.count == 4 and robots.what == "sweep"
+    with Image.open(out / "animation.gif") as img:
+        assert img.n_frames == len(animate.frame_times(20.0, 2.0, 10.0))
+        first = np.asarray(img.convert("RGB")).astype(int)
+    # where each robot starts, in pixels, by the axes' own transform (matplotlib's, not the drawing code's)
+    frames = animate.Frames(robots, (480, 360))
+    x0, y0 = robots.x[:, 0], robots.y[:, 0]
+    across = np.hypot(x0 - robots.x_d[:, 0], y0 - robots.y_d[:, 0])
+    assert np.allclose(np.sort(across), [0.8, 0.8, 1.6, 1.6])  # the saved trajectories start where the sweep put them
+
+    def pixel(x, y):
+        px, py = frames.ax.transData.transform((x, y))
+        return first[int(round(360 - py)), int(round(px))]
+
+    blue = [pixel(x, y) for x, y in zip(x0, y0)]  # the chassis, the robot's colour at low alpha over white
+    assert all(p[2] - p[0] > 20 for p in blue), blue
+    spread = np.stack([x0 - x0.mean(), y0 - y0.mean()], axis=1)
+    order = np.argsort(spread @ np.linalg.svd(spread)[2][0])  # along the line they start on
+    gaps = [pixel((x0[a] + x0[b]) / 2, (y0[a] + y0[b]) / 2) for a, b in zip(order[:-1], order[1:])]
+    assert sum(int(p[2] - p[0] > 20) for p in gaps) <= 1, "the robots run into one blob"  # the middle gap: the path
+
+
+def test_animate_refuses_a_sweep_without_trajectories(sweep_dir, tmp_path, capsys):
+    bare = tmp_path / "bare"
+    shutil.copytree(sweep_dir, bare)
+    pq = pytest.importorskip("pyarrow.parquet")
+    table = pq.read_table(bare / "results.parquet")
+    pq.write_table(table.drop_columns(["trajectory"]), bare / "results.parquet")
+    assert main(["animate", str(bare), "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--save-trajectories" in err[0]
 
 
 @pytest.fixture(scope="module")

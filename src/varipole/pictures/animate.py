@@ -13,19 +13,22 @@ every browser).
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
-from .._errors import MissingDependency, ScenarioError
+from .._errors import MissingDependency, ScenarioError, VaripoleError
 from .._numbers import real, whole
 from .._run_folder import read_run
 
-__all__ = ["AnimationOptions", "Frames", "frame_times", "parse_size", "write_animation", "FORMATS"]
+__all__ = ["AnimationOptions", "Frames", "Robots", "read_robots", "frame_times", "parse_size", "write_animation",
+           "FORMATS"]
 
 #: The file formats and their default names.
 FORMATS = {"gif": "animation.gif", "mp4": "animation.mp4"}
@@ -85,20 +88,34 @@ def frame_times(t_end: float, fps: float, speed: float) -> np.ndarray:
     return times if math.isclose(times[-1], t_end, abs_tol=1e-9 * max(1.0, t_end)) else np.append(times, t_end)
 
 
-def _body(x: float, y: float, theta: float, b: float, r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Outlines (``(k, 2)`` world points) of the chassis, right wheel, left wheel and heading arrow."""
-    c, s = math.cos(theta), math.sin(theta)
-    rot = np.array([[c, -s], [s, c]])
+def _bodies(
+    x: np.ndarray, y: np.ndarray, theta: np.ndarray, b: np.ndarray, r: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Outlines of ``N`` robots: chassis ``(N, 4, 2)``, right and left wheels ``(N, 4, 2)``, heading arrows ``(N, 3, 2)``.
 
-    def place(points: list[tuple[float, float]]) -> np.ndarray:
-        return np.asarray(points) @ rot.T + (x, y)
+    ``x, y, theta`` (m, m, rad) place each robot; ``b`` (half-track, m) and ``r`` (wheel radius, m) size it; all
+    broadcast to shape ``(N,)``.
+    """
+    x, y, theta, b, r = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, dtype=float)) for a in (x, y, theta, b, r)))
+    c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    bb, rr = b, r
 
-    w = 0.12 * b  # wheel width
-    chassis = place([(-0.9 * b, -0.8 * b), (0.9 * b, -0.8 * b), (0.9 * b, 0.8 * b), (-0.9 * b, 0.8 * b)])
-    right = place([(-r, -b - w), (r, -b - w), (r, -b + w), (-r, -b + w)])
-    left = place([(-r, b - w), (r, b - w), (r, b + w), (-r, b + w)])
-    arrow = place([(0.2 * b, -0.35 * b), (1.25 * b, 0.0), (0.2 * b, 0.35 * b)])
+    def place(px: list[np.ndarray], py: list[np.ndarray]) -> np.ndarray:
+        u, v = np.stack(px, axis=-1), np.stack(py, axis=-1)  # the body frame's points, (N, k) each
+        return np.stack([x[:, None] + c * u - s * v, y[:, None] + s * u + c * v], axis=-1)
+
+    w = 0.12 * bb  # wheel width
+    chassis = place([-0.9 * bb, 0.9 * bb, 0.9 * bb, -0.9 * bb], [-0.8 * bb, -0.8 * bb, 0.8 * bb, 0.8 * bb])
+    right = place([-rr, rr, rr, -rr], [-bb - w, -bb - w, -bb + w, -bb + w])
+    left = place([-rr, rr, rr, -rr], [bb - w, bb - w, bb + w, bb + w])
+    arrow = place([0.2 * bb, 1.25 * bb, 0.2 * bb], [-0.35 * bb, 0.0 * bb, 0.35 * bb])
     return chassis, right, left, arrow
+
+
+def _body(x: float, y: float, theta: float, b: float, r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Outlines (``(k, 2)`` world points) of one robot's chassis, right wheel, left wheel and heading arrow."""
+    chassis, right, left, arrow = _bodies(np.array([x]), np.array([y]), np.array([theta]), np.array([b]), np.array([r]))
+    return chassis[0], right[0], left[0], arrow[0]
 
 
 def _equal_limits(ax, lo: tuple[float, float], hi: tuple[float, float], size: tuple[int, int]) -> None:  # noqa: ANN001
@@ -106,7 +123,7 @@ def _equal_limits(ax, lo: tuple[float, float], hi: tuple[float, float], size: tu
     box = ax.get_position()
     aspect = (box.height * size[1]) / (box.width * size[0])  # height/width of the axes in pixels
     (x0, y0), (x1, y1) = lo, hi
-    w, h = x1 - x0, y1 - y0
+    w, h = max(x1 - x0, 1e-9), max(y1 - y0, 1e-9)
     if h / w < aspect:
         y0, y1 = (y0 + y1) / 2 - w * aspect / 2, (y0 + y1) / 2 + w * aspect / 2
     else:
@@ -115,34 +132,144 @@ def _equal_limits(ax, lo: tuple[float, float], hi: tuple[float, float], size: tu
     ax.set_ylim(y0, y1)
 
 
+@dataclass(frozen=True)
+class Robots:
+    """The motion of ``N`` robots on one time grid, what :class:`Frames` draws.
+
+    Attributes
+    ----------
+    t : ndarray, shape (T,)
+        Sample times, s (increasing).
+    x, y, theta : ndarray, shape (N, T)
+        Poses, m and rad (NaN once a robot failed).
+    x_d, y_d : ndarray, shape (N, T)
+        The desired point of each robot, m.
+    half_track, wheel_radius : ndarray, shape (N,)
+        Each robot's geometry, m.
+    what : str
+        Where they come from (``"run"`` or ``"sweep"``), for the time stamp.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    x_d: np.ndarray
+    y_d: np.ndarray
+    half_track: np.ndarray
+    wheel_radius: np.ndarray
+    what: str = "run"
+
+    @property
+    def count(self) -> int:
+        """``N``, the number of robots."""
+        return int(self.x.shape[0])
+
+    @property
+    def distance(self) -> np.ndarray:
+        """``|e|``, the distance of each robot to its desired point, m, shape ``(N, T)``."""
+        return np.hypot(self.x - self.x_d, self.y - self.y_d)
+
+
+def _geometry(summary: dict[str, Any]) -> tuple[float, float]:
+    params = summary.get("parameters", {})
+    robot = params.get("plant_robot") or params.get("robot") or {}
+    return float(robot.get("half_track", 0.2)), float(robot.get("wheel_radius", 0.05))
+
+
+def read_robots(folder: str | os.PathLike[str]) -> Robots:
+    """The robots of a finished run's folder (one robot) or of a sweep's (every run it kept the trajectory of).
+
+    A sweep folder (``results.parquet``, from ``varipole sweep --save-trajectories N``) holds each run's
+    ``(t, x, y, theta, e1, e2)`` every N-th sample; the desired point is ``(x - e1, y - e2)`` there, as in a
+    run's ``trajectory.csv``. The geometry is the base scenario's simulated robot, or each run's where the
+    sweep varied ``plant.half_track`` or ``plant.wheel_radius``.
+
+    Raises
+    ------
+    ScenarioError
+        Neither a run folder nor a sweep folder with trajectories.
+    """
+    path = Path(folder)
+    if not (path / "results.parquet").is_file():
+        summary, col = read_run(folder)
+        b, r = _geometry(summary)
+        one = {k: col[k][None, :] for k in ("x", "y", "theta", "x_d", "y_d")}
+        return Robots(t=col["t"], **one, half_track=np.array([b]), wheel_radius=np.array([r]), what="run")
+    return _sweep_robots(path)
+
+
+def _sweep_robots(path: Path) -> Robots:
+    from ..sweep.output import read_results
+
+    shown = os.fspath(path)
+    try:
+        table = read_results(path)
+        summary = json.loads((path / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ScenarioError("DIR", f"{shown!r}: not a sweep folder varipole wrote: {exc}.") from None
+    if "trajectory" not in table.column_names:
+        raise ScenarioError("DIR", f"{shown!r}: the sweep kept no trajectories; run it with `--save-trajectories N` "
+                            "to animate it.")  # fmt: skip
+    runs = table.column("trajectory").to_pylist()
+    kept = [j for j, rows in enumerate(runs) if rows]
+    lengths = {len(runs[j]) for j in kept}
+    if not kept or len(lengths) != 1 or lengths == {1}:
+        raise ScenarioError("DIR", f"{shown!r}: the sweep's trajectories are missing or of unequal lengths "
+                            f"({sorted(lengths)[:3]} samples); nothing to animate.")  # fmt: skip
+    data = np.array([runs[j] for j in kept], dtype=float)  # (N, T, 6): t, x, y, theta, e1, e2
+    t = data[0, :, 0]
+    x, y, theta, e1, e2 = (data[:, :, k] for k in range(1, 6))
+    from .. import scenarios
+
+    base = str(summary.get("base"))
+    copy = path / Path(base).name  # the sweep folder holds a copy of a base scenario file
+    try:
+        sc = scenarios.load(copy) if copy.is_file() else scenarios.builtin(base)
+        b0, r0 = sc.plant_robot.half_track, sc.plant_robot.wheel_radius
+    except VaripoleError:  # the geometry is for drawing only: a default body if the base cannot be read
+        b0, r0 = 0.2, 0.05
+    geometry = []
+    for key, default in (("plant.half_track", b0), ("plant.wheel_radius", r0)):
+        values = np.asarray(table.column(key).to_pylist(), dtype=float)[kept] if key in table.column_names else None
+        geometry.append(values if values is not None else np.full(len(kept), default))
+    return Robots(t=t, x=x, y=y, theta=theta, x_d=x - e1, y_d=y - e2, half_track=geometry[0],
+                  wheel_radius=geometry[1], what="sweep")  # fmt: skip
+
+
 class Frames:
-    """The frames of a run, drawn on one matplotlib figure by blitting.
+    """The frames of a run (or of a batch of robots), drawn on one matplotlib figure by blitting.
 
     Parameters
     ----------
-    summary : dict
-        The run's ``summary.json``.
-    col : dict of str to ndarray
-        The run's ``trajectory.csv`` by column, each ``(T,)``.
+    robots : Robots
+        What moves (one robot for a run, every kept run of a sweep).
     size : tuple of int
         ``(width, height)`` pixels.
+
+    Notes
+    -----
+    One robot leaves its whole trail and its inset shows its ``|e|``; a batch
+    leaves trails of the last tenth of the run, and its inset shows the
+    envelope of ``|e|`` (median, 5-95 % and min-max bands across robots).
     """
 
-    def __init__(self, summary: dict[str, Any], col: dict[str, np.ndarray], size: tuple[int, int]) -> None:
+    def __init__(self, robots: Robots, size: tuple[int, int]) -> None:
         import matplotlib
         from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.patches import Polygon
+        from matplotlib.collections import LineCollection, PolyCollection
 
         from .. import _style
         from .._style import COLOUR
 
-        self.col = col
-        robot = summary.get("parameters", {}).get("plant_robot") or summary.get("parameters", {}).get("robot") or {}
-        self.b = float(robot.get("half_track", 0.2))
-        self.r = float(robot.get("wheel_radius", 0.05))
-        self.t = col["t"]
-        self.theta = np.unwrap(col["theta"])
-        self.distance = np.maximum(np.hypot(col["e1"], col["e2"]), 1e-16)
+        self.robots, self.t = robots, robots.t
+        self.theta = np.unwrap(np.nan_to_num(robots.theta), axis=-1)
+        n = robots.count
+        self.batch = n > 1
+        self.trail_window = (self.t[-1] - self.t[0]) / 10 if self.batch else math.inf
+        with np.errstate(all="ignore"):
+            d = np.maximum(robots.distance, 1e-16)
+            self.distance = d[0] if not self.batch else np.nanmedian(d, axis=0)
         dpi = 100
         with matplotlib.rc_context({**_style.RC, "axes.grid": True}):
             from matplotlib.figure import Figure
@@ -150,37 +277,55 @@ class Frames:
             fig = Figure(figsize=(size[0] / dpi, size[1] / dpi), dpi=dpi)
             canvas = FigureCanvasAgg(fig)
             ax = fig.add_axes((0.1, 0.1, 0.86, 0.86))
-            x, y, xd, yd = col["x"], col["y"], col["x_d"], col["y_d"]
-            pad = 1.6 * self.b
-            lo = np.minimum(np.min(x), np.min(xd)) - pad, np.minimum(np.min(y), np.min(yd)) - pad
-            hi = np.maximum(np.max(x), np.max(xd)) + pad, np.maximum(np.max(y), np.max(yd)) + pad
+            pad = 1.6 * float(np.max(robots.half_track))
+            xs = np.concatenate([robots.x.ravel(), robots.x_d.ravel()])
+            ys = np.concatenate([robots.y.ravel(), robots.y_d.ravel()])
+            lo = float(np.nanmin(xs)) - pad, float(np.nanmin(ys)) - pad
+            hi = float(np.nanmax(xs)) + pad, float(np.nanmax(ys)) + pad
             _equal_limits(ax, lo, hi, size)
-            ax.plot(xd, yd, "--", color=COLOUR["desired"], lw=0.9, label="desired path")
+            same = np.allclose(robots.x_d, robots.x_d[:1], equal_nan=True) and np.allclose(
+                robots.y_d, robots.y_d[:1], equal_nan=True)  # fmt: skip
+            paths = np.stack([robots.x_d[:1] if same else robots.x_d, robots.y_d[:1] if same else robots.y_d], axis=-1)
+            ax.add_collection(LineCollection(list(paths), colors=COLOUR["desired"], linestyles="--", lw=0.9,
+                                             alpha=1.0 if same else 0.3))  # fmt: skip
             ax.set_xlabel(_style.label("x"))
             ax.set_ylabel(_style.label("y"))
-            self.trail, = ax.plot([], [], color=COLOUR["run"], lw=1.6, alpha=0.7, label="robot trail")
-            self.point, = ax.plot([], [], "x", color=COLOUR["desired"], ms=8, mew=1.6, label="desired point")
-            style = dict(closed=True, animated=True)
-            self.chassis = ax.add_patch(Polygon(np.zeros((4, 2)), fc=COLOUR["run"], ec="k", lw=0.6, alpha=0.5,
-                                                **style))  # fmt: skip
-            self.wheels = [ax.add_patch(Polygon(np.zeros((4, 2)), fc="#222222", ec="k", lw=0.4, **style)) for _ in "rl"]
-            self.arrow = ax.add_patch(Polygon(np.zeros((3, 2)), fc="white", ec="k", lw=0.5, **style))
-            for artist in (self.trail, self.point):
-                artist.set_animated(True)
+            alpha = 0.5 if not self.batch else max(0.15, 0.5 / math.sqrt(n))
+            self.trails = LineCollection([], colors=COLOUR["run"], lw=1.6 if not self.batch else 0.7,
+                                         alpha=0.7 if not self.batch else min(0.7, 3 * alpha), animated=True)  # fmt: skip
+            self.points, = ax.plot([], [], "x", color=COLOUR["desired"], ms=8 if not self.batch else 4,
+                                   mew=1.6 if not self.batch else 0.8, ls="", animated=True)  # fmt: skip
+            self.chassis = PolyCollection([], facecolors=COLOUR["run"], edgecolors="k", lw=0.6 if not self.batch else 0.3,
+                                          alpha=alpha, animated=True)  # fmt: skip
+            self.wheels = PolyCollection([], facecolors="#222222", edgecolors="k", lw=0.4 if not self.batch else 0.2,
+                                         animated=True)  # fmt: skip
+            self.arrows = PolyCollection([], facecolors="white", edgecolors="k", lw=0.5 if not self.batch else 0.2,
+                                         animated=True)  # fmt: skip
+            for artist in (self.trails, self.chassis, self.wheels, self.arrows):
+                ax.add_collection(artist, autolim=False)
             from matplotlib.lines import Line2D
             from matplotlib.patches import Patch
 
+            body = "robot (to scale)" if not self.batch else f"{n} robots (to scale)"
             handles = [Line2D([], [], color=COLOUR["desired"], ls="--", lw=0.9, label="desired path"),
                        Line2D([], [], color=COLOUR["desired"], marker="x", ls="", ms=7, mew=1.5, label="desired point"),
                        Line2D([], [], color=COLOUR["run"], lw=1.6, alpha=0.7, label="robot trail"),
-                       Patch(fc=COLOUR["run"], ec="k", alpha=0.5, label="robot (to scale)")]  # fmt: skip
+                       Patch(fc=COLOUR["run"], ec="k", alpha=0.5, label=body)]  # fmt: skip
             ax.legend(handles=handles, loc="upper left", fontsize=7)
             inset = ax.inset_axes((0.64, 0.1, 0.33, 0.26))
+            if self.batch:
+                with np.errstate(all="ignore"):
+                    low, p5, p95, high = np.nanpercentile(d, [0, 5, 95, 100], axis=0)
+                inset.fill_between(self.t, low, high, color=COLOUR["distance"], alpha=0.15, lw=0)
+                inset.fill_between(self.t, p5, p95, color=COLOUR["distance"], alpha=0.35, lw=0)
+                title = r"$|e|$ (m): median, 5-95 %, range"
+            else:
+                title = r"$|e|$ (m)"
             inset.plot(self.t, self.distance, color=COLOUR["distance"], lw=0.9)
             _style.log_axis(inset)
             inset.set_xlim(self.t[0], self.t[-1])
             inset.tick_params(labelsize=7, pad=1)
-            inset.set_title(r"$|e|$ (m)", fontsize=7, pad=2)
+            inset.set_title(title, fontsize=7, pad=2)
             inset.patch.set_alpha(0.85)
             self.now, = inset.plot([], [], "o", color=COLOUR["distance"], ms=4, animated=True)
             self.cursor = inset.axvline(0.0, color="0.3", lw=0.6, animated=True)
@@ -195,32 +340,43 @@ class Frames:
         self.font = ImageFont.truetype(font_manager.findfont("DejaVu Sans Mono"), max(11, size[1] // 40))
         self.stamp_at = (int(0.95 * size[0]), int(0.05 * size[1]))  # top right, in pixels from the top left
 
+    def _at(self, t: float, values: np.ndarray) -> np.ndarray:
+        """``values`` (N, T) at run time ``t`` by linear interpolation, shape (N,)."""
+        ts = self.t
+        k = int(np.clip(np.searchsorted(ts, t, side="right"), 1, len(ts) - 1))
+        w = (t - ts[k - 1]) / (ts[k] - ts[k - 1])
+        return values[:, k - 1] + min(max(w, 0.0), 1.0) * (values[:, k] - values[:, k - 1])
+
     def frame(self, t: float):  # noqa: ANN201
         """The frame at run time ``t`` as a Pillow RGB image of :attr:`size`."""
         from PIL import Image, ImageDraw
 
-        col, ts = self.col, self.t
-        x, y = float(np.interp(t, ts, col["x"])), float(np.interp(t, ts, col["y"]))
-        theta = float(np.interp(t, ts, self.theta))
+        r, ts = self.robots, self.t
+        x, y, theta = self._at(t, r.x), self._at(t, r.y), self._at(t, self.theta)
+        alive = np.isfinite(x) & np.isfinite(y)
         k = int(np.searchsorted(ts, t, side="right"))
+        j = int(np.searchsorted(ts, t - self.trail_window, side="left"))
+        trail_x = np.concatenate([r.x[alive, j:k], x[alive, None]], axis=1)
+        trail_y = np.concatenate([r.y[alive, j:k], y[alive, None]], axis=1)
         self.canvas.restore_region(self.background)
-        self.trail.set_data(np.append(col["x"][:k], x), np.append(col["y"][:k], y))
-        self.point.set_data([np.interp(t, ts, col["x_d"])], [np.interp(t, ts, col["y_d"])])
-        chassis, right, left, arrow = _body(x, y, theta, self.b, self.r)
-        self.chassis.set_xy(chassis)
-        self.wheels[0].set_xy(right)
-        self.wheels[1].set_xy(left)
-        self.arrow.set_xy(arrow)
+        self.trails.set_segments(list(np.stack([trail_x, trail_y], axis=-1)))
+        self.points.set_data(self._at(t, r.x_d)[alive], self._at(t, r.y_d)[alive])
+        chassis, right, left, arrow = _bodies(x[alive], y[alive], theta[alive], r.half_track[alive],
+                                              r.wheel_radius[alive])  # fmt: skip
+        self.chassis.set_verts(list(chassis))
+        self.wheels.set_verts(list(right) + list(left))
+        self.arrows.set_verts(list(arrow))
         d = float(np.exp(np.interp(t, ts, np.log(self.distance))))
         self.now.set_data([t], [d])
         self.cursor.set_xdata([t, t])
-        for artist in (self.trail, *self.wheels, self.chassis, self.arrow, self.point):
+        for artist in (self.trails, self.wheels, self.chassis, self.arrows, self.points):
             self.ax.draw_artist(artist)
         self.inset.draw_artist(self.cursor)
         self.inset.draw_artist(self.now)
         img = Image.frombuffer("RGBA", self.size, self.canvas.buffer_rgba(), "raw", "RGBA", 0, 1).convert("RGB")
-        ImageDraw.Draw(img).text(self.stamp_at, f"t = {t:6.2f} s   |e| = {d:.1e} m", fill=(0, 0, 0), font=self.font,
-                                 anchor="ra")  # fmt: skip
+        text = f"t = {t:6.2f} s   |e| = {d:.1e} m" if not self.batch else \
+            f"t = {t:6.2f} s   {int(alive.sum())} robots, median |e| = {d:.1e} m"
+        ImageDraw.Draw(img).text(self.stamp_at, text, fill=(0, 0, 0), font=self.font, anchor="ra")
         return img
 
 
@@ -241,6 +397,9 @@ def write_animation(
 ) -> int:
     """Draw the run in ``run_dir`` into the file ``path`` (GIF or MP4 as ``options.fmt``); the frames written.
 
+    ``run_dir`` is a run's folder (``varipole run``) or a sweep's (``varipole sweep --save-trajectories N``:
+    every kept run is drawn, see :func:`read_robots`).
+
     ``path`` is written whole or not at all by the caller's folder
     machinery (:func:`varipole.export.atomic_folder`): pass a path inside
     its temporary folder. ``progress(done, total)`` is called after each frame.
@@ -252,12 +411,12 @@ def write_animation(
     MissingDependency
         MP4 without ``imageio-ffmpeg``.
     """
-    summary, col = read_run(run_dir)
-    if col["t"].size < 2:
+    robots = read_robots(run_dir)
+    if robots.t.size < 2:
         raise ScenarioError("DIR", f"{os.fspath(run_dir)!r}: the run has fewer than two samples; nothing moves.")
     writer = _mp4_writer(path, options) if options.fmt == "mp4" else None
-    frames = Frames(summary, col, options.size)
-    times = frame_times(float(col["t"][-1] - col["t"][0]), options.fps, options.speed) + col["t"][0]
+    frames = Frames(robots, options.size)
+    times = frame_times(float(robots.t[-1] - robots.t[0]), options.fps, options.speed) + robots.t[0]
     report = progress or (lambda done, total: None)
     if writer is not None:
         writer.send(None)
