@@ -537,6 +537,40 @@ def test_gif_of_a_short_run(oracle, tmp_path):
     assert frame.std() > 5  # not blank
 
 
+@needs_mujoco
+def test_gif_frames_carry_a_time_stamp_and_a_legend(oracle, tmp_path):
+    import os
+
+    from PIL import Image
+
+    from varipole.mujoco_plant import simulate_mujoco
+    from varipole.mujoco_plant._frames import DESIRED_RGBA, TRAIL_RGBA
+
+    path = tmp_path / "run.gif"
+    try:
+        simulate_mujoco(from_dict(mujoco_dict(oracle, "dynamic", duration=1.0)), video=path, fps=10, size=(240, 320))
+    except SimulationError as exc:
+        if "OpenGL" in str(exc) and not os.environ.get("CI"):
+            pytest.skip(f"no OpenGL here: {exc}")
+        raise
+    with Image.open(path) as gif:
+        first = np.asarray(gif.convert("RGB")).astype(int)
+        gif.seek(gif.n_frames - 1)
+        last = np.asarray(gif.convert("RGB")).astype(int)
+
+    def share(region, rgb, tol=40):
+        return float((np.abs(region - np.array(rgb)).max(axis=-1) < tol).mean())
+
+    stamp = (slice(0, 30), slice(0, 110))  # top left
+    for f in (first, last):
+        assert share(f[stamp], (255, 255, 255)) > 0.3 and share(f[stamp], (0, 0, 0), 60) > 0.005, "no time stamp"
+    assert np.abs(first[stamp] - last[stamp]).sum() > 500, "the time stamp does not change"
+    legend = first[-50:, :160]  # bottom left; the first frame has no trail in the scene yet
+    for rgba in (DESIRED_RGBA, TRAIL_RGBA):
+        rgb = tuple(round(255 * c) for c in rgba[:3])
+        assert share(legend, rgb) > 0.003, f"no legend line of colour {rgb}"
+
+
 # --- command line ------------------------------------------------------------------------------------
 
 

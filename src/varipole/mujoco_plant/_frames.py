@@ -1,4 +1,4 @@
-"""Offscreen frames of a MuJoCo run, written as a GIF."""
+"""Offscreen frames of a MuJoCo run, written as a GIF: the body on its trail and the desired path, a time stamp, a legend."""
 
 from __future__ import annotations
 
@@ -15,8 +15,21 @@ from ._body import _mujoco
 Array = NDArray[np.float64]
 
 
+#: The colours of the lines drawn into the scene (RGBA, 0-1), named as the legend names them.
+DESIRED_RGBA, TRAIL_RGBA = (0.1, 0.1, 0.1, 1.0), (0.85, 0.2, 0.1, 1.0)
+
+
+def _rgb(rgba: tuple[float, ...]) -> tuple[int, int, int]:
+    return int(round(255 * rgba[0])), int(round(255 * rgba[1])), int(round(255 * rgba[2]))
+
+
 class Frames:
-    """Offscreen frames of a run, from above and behind, with the desired path drawn; written as a GIF."""
+    """Offscreen frames of a run, from above and behind, with the desired path drawn; written as a GIF.
+
+    Each frame carries the simulated time (top left) and a legend of the
+    lines (bottom left: the desired path, the robot's trail), drawn by Pillow
+    on the rendered image.
+    """
 
     def __init__(self, path: Path, fps: float, size: tuple[int, int], *, dt: float, desired: Array,
                  half_track: float) -> None:  # fmt: skip
@@ -60,7 +73,7 @@ class Frames:
         self.trail.append(robot.state()[:2].copy())
         self.renderer.update_scene(robot.mj_data, self.camera)
         scene = self.renderer.scene
-        for points, rgba in ((self.desired, (0.1, 0.1, 0.1, 1.0)), (self.trail, (0.85, 0.2, 0.1, 1.0))):
+        for points, rgba in ((self.desired, DESIRED_RGBA), (self.trail, TRAIL_RGBA)):
             for a, b in zip(points[:-1], points[1:]):
                 if scene.ngeom >= scene.maxgeom:
                     break
@@ -72,7 +85,33 @@ class Frames:
                 scene.ngeom += 1
         from PIL import Image
 
-        self.images.append(Image.fromarray(self.renderer.render()).convert("P", palette=Image.Palette.ADAPTIVE))
+        img = self._annotate(Image.fromarray(self.renderer.render()), robot.time)
+        self.images.append(img.convert("P", palette=Image.Palette.ADAPTIVE))
+
+    def _annotate(self, img: Any, t: float) -> Any:
+        """``img`` (a Pillow RGB image) with the time stamp ``t`` (s) and the legend drawn on it."""
+        from PIL import ImageDraw, ImageFont
+
+        height, _ = self.size
+        font = ImageFont.load_default(size=max(9, height // 24))
+        draw = ImageDraw.Draw(img)
+        pad = max(2, height // 80)
+        stamp = f"t = {t:5.2f} s"
+        box = draw.textbbox((2 * pad, 2 * pad), stamp, font=font)
+        draw.rectangle((box[0] - pad, box[1] - pad, box[2] + pad, box[3] + pad), fill=(255, 255, 255))
+        draw.text((2 * pad, 2 * pad), stamp, fill=(0, 0, 0), font=font)
+        entries = (("desired path", DESIRED_RGBA), ("robot trail", TRAIL_RGBA))
+        line_h = font.getbbox("Ag")[3] + pad
+        sample = 3 * line_h // 2  # the length of each line's sample
+        width = max(draw.textlength(name, font=font) for name, _ in entries) + sample + 3 * pad
+        top = height - 2 * pad - len(entries) * line_h - pad
+        draw.rectangle((pad, top, pad + width, height - 2 * pad), fill=(255, 255, 255), outline=(90, 90, 90))
+        for k, (name, rgba) in enumerate(entries):
+            y = top + pad + k * line_h
+            mid = y + line_h // 2
+            draw.line((2 * pad, mid, 2 * pad + sample, mid), fill=_rgb(rgba), width=max(2, height // 120))
+            draw.text((3 * pad + sample, y), name, fill=(0, 0, 0), font=font)
+        return img
 
     def write(self) -> None:
         """Write the GIF (creating its folder)."""
