@@ -276,7 +276,8 @@ class Frames:
 
             fig = Figure(figsize=(size[0] / dpi, size[1] / dpi), dpi=dpi)
             canvas = FigureCanvasAgg(fig)
-            ax = fig.add_axes((0.1, 0.1, 0.86, 0.86))
+            left, bottom = max(0.1, 66 / size[0]), max(0.1, 46 / size[1])  # room for the tick and axis labels
+            ax = fig.add_axes((left, bottom, 0.96 - left, 0.96 - bottom))
             pad = 1.6 * float(np.max(robots.half_track))
             xs = np.concatenate([robots.x.ravel(), robots.x_d.ravel()])
             ys = np.concatenate([robots.y.ravel(), robots.y_d.ravel()])
@@ -375,8 +376,9 @@ class Frames:
         self.inset.draw_artist(self.now)
         img = Image.frombuffer("RGBA", self.size, self.canvas.buffer_rgba(), "raw", "RGBA", 0, 1).convert("RGB")
         text = f"t = {t:6.2f} s   |e| = {d:.1e} m" if not self.batch else \
-            f"t = {t:6.2f} s   {int(alive.sum())} robots, median |e| = {d:.1e} m"
-        ImageDraw.Draw(img).text(self.stamp_at, text, fill=(0, 0, 0), font=self.font, anchor="ra")
+            f"t = {t:6.2f} s\n{int(alive.sum())} robots, median |e| = {d:.1e} m"
+        ImageDraw.Draw(img).multiline_text(self.stamp_at, text, fill=(0, 0, 0), font=self.font, anchor="ra",
+                                           align="right")  # fmt: skip
         return img
 
 
