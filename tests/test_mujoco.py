@@ -516,22 +516,27 @@ def test_bad_video_options(kwargs, field, oracle, tmp_path):
         simulate_mujoco(from_dict(mujoco_dict(oracle, "dynamic", duration=1.0)), **kwargs)
 
 
-@needs_mujoco
-def test_gif_of_a_short_run(oracle, tmp_path):
+def short_gif(oracle, tmp_path, size):
+    """The GIF of a 1 s dynamic run at 10 fps, ``size`` = (height, width); skipped without OpenGL (not on CI)."""
     import os
-
-    from PIL import Image
 
     from varipole.mujoco_plant import simulate_mujoco
 
     path = tmp_path / "run.gif"
     try:
-        simulate_mujoco(from_dict(mujoco_dict(oracle, "dynamic", duration=1.0)), video=path, fps=10, size=(120, 160))
+        simulate_mujoco(from_dict(mujoco_dict(oracle, "dynamic", duration=1.0)), video=path, fps=10, size=size)
     except SimulationError as exc:
         if "OpenGL" in str(exc) and not os.environ.get("CI"):
             pytest.skip(f"no OpenGL here: {exc}")
         raise
-    with Image.open(path) as gif:
+    return path
+
+
+@needs_mujoco
+def test_gif_of_a_short_run(oracle, tmp_path):
+    from PIL import Image
+
+    with Image.open(short_gif(oracle, tmp_path, (120, 160))) as gif:
         assert gif.n_frames == 11 and gif.size == (160, 120)
         frame = np.asarray(gif.convert("RGB"))
     assert frame.std() > 5  # not blank
@@ -539,21 +544,11 @@ def test_gif_of_a_short_run(oracle, tmp_path):
 
 @needs_mujoco
 def test_gif_frames_carry_a_time_stamp_and_a_legend(oracle, tmp_path):
-    import os
-
     from PIL import Image
 
-    from varipole.mujoco_plant import simulate_mujoco
     from varipole.mujoco_plant._frames import DESIRED_RGBA, TRAIL_RGBA
 
-    path = tmp_path / "run.gif"
-    try:
-        simulate_mujoco(from_dict(mujoco_dict(oracle, "dynamic", duration=1.0)), video=path, fps=10, size=(240, 320))
-    except SimulationError as exc:
-        if "OpenGL" in str(exc) and not os.environ.get("CI"):
-            pytest.skip(f"no OpenGL here: {exc}")
-        raise
-    with Image.open(path) as gif:
+    with Image.open(short_gif(oracle, tmp_path, (240, 320))) as gif:
         first = np.asarray(gif.convert("RGB")).astype(int)
         gif.seek(gif.n_frames - 1)
         last = np.asarray(gif.convert("RGB")).astype(int)
