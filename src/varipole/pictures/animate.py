@@ -296,13 +296,14 @@ class Frames:
                                          alpha=0.7 if not self.batch else min(0.7, 3 * alpha), animated=True)  # fmt: skip
             self.points, = ax.plot([], [], "x", color=COLOUR["desired"], ms=8 if not self.batch else 4,
                                    mew=1.6 if not self.batch else 0.8, ls="", animated=True)  # fmt: skip
-            self.chassis = PolyCollection([], facecolors=COLOUR["run"], edgecolors="k", lw=0.6 if not self.batch else 0.3,
-                                          alpha=alpha, animated=True)  # fmt: skip
-            self.wheels = PolyCollection([], facecolors="#222222", edgecolors="k", lw=0.4 if not self.batch else 0.2,
-                                         animated=True)  # fmt: skip
-            self.arrows = PolyCollection([], facecolors="white", edgecolors="k", lw=0.5 if not self.batch else 0.2,
-                                         animated=True)  # fmt: skip
-            for artist in (self.trails, self.chassis, self.wheels, self.arrows):
+            # every robot's wheels, chassis and heading arrow in one collection, in that order (one draw a frame)
+            from matplotlib.colors import to_rgba
+
+            self.looks = (to_rgba("#222222"), to_rgba(COLOUR["run"], alpha), to_rgba("white"))
+            self.widths = (0.4, 0.6, 0.5) if not self.batch else (0.2, 0.3, 0.2)
+            self.bodies = PolyCollection([], edgecolors="k", animated=True)
+            self._styled = -1  # the robot count the collection's colours are set for
+            for artist in (self.trails, self.bodies):
                 ax.add_collection(artist, autolim=False)
             from matplotlib.lines import Line2D
             from matplotlib.patches import Patch
@@ -364,13 +365,17 @@ class Frames:
         self.points.set_data(self._at(t, r.x_d)[alive], self._at(t, r.y_d)[alive])
         chassis, right, left, arrow = _bodies(x[alive], y[alive], theta[alive], r.half_track[alive],
                                               r.wheel_radius[alive])  # fmt: skip
-        self.chassis.set_verts(list(chassis))
-        self.wheels.set_verts(list(right) + list(left))
-        self.arrows.set_verts(list(arrow))
+        self.bodies.set_verts([*right, *left, *chassis, *arrow])
+        n = len(chassis)
+        if n != self._styled:
+            counts = (2 * n, n, n)
+            self.bodies.set_facecolor(np.repeat(self.looks, counts, axis=0))
+            self.bodies.set_linewidth(np.repeat(self.widths, counts))
+            self._styled = n
         d = float(np.exp(np.interp(t, ts, np.log(self.distance))))
         self.now.set_data([t], [d])
         self.cursor.set_xdata([t, t])
-        for artist in (self.trails, self.wheels, self.chassis, self.arrows, self.points):
+        for artist in (self.trails, self.bodies, self.points):
             self.ax.draw_artist(artist)
         self.inset.draw_artist(self.cursor)
         self.inset.draw_artist(self.now)
