@@ -369,8 +369,8 @@ class Frames:
         n = len(chassis)
         if n != self._styled:
             counts = (2 * n, n, n)
-            self.bodies.set_facecolor(np.repeat(self.looks, counts, axis=0))
-            self.bodies.set_linewidth(np.repeat(self.widths, counts))
+            self.bodies.set_facecolor([c for c, k in zip(self.looks, counts) for _ in range(k)])
+            self.bodies.set_linewidth([w for w, k in zip(self.widths, counts) for _ in range(k)])
             self._styled = n
         d = float(np.exp(np.interp(t, ts, np.log(self.distance))))
         self.now.set_data([t], [d])
