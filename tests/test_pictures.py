@@ -138,6 +138,36 @@ def test_animate_draws_every_robot_of_a_sweep(sweep_dir):
     assert sum(int(p[2] - p[0] > 20) for p in gaps) <= 1, "the robots run into one blob"  # the middle gap: the path
 
 
+def test_a_crowd_draws_every_robot():
+    # more robots than animate.CROWD, standing on a 12 x 12 grid 1 m apart, each 0.1 m half-track
+    n = 144
+    assert n > animate.CROWD
+    gx, gy = np.meshgrid(np.arange(12.0), np.arange(12.0))
+    x = np.repeat(gx.reshape(-1, 1), 3, axis=1)
+    y = np.repeat(gy.reshape(-1, 1), 3, axis=1)
+    robots = animate.Robots(t=np.array([0.0, 1.0, 2.0]), x=x, y=y, theta=np.zeros((n, 3)), x_d=x + 0.3, y_d=y,
+                            half_track=np.full(n, 0.1), wheel_radius=np.full(n, 0.03), what="sweep")
+    frames = animate.Frames(robots, (640, 640))
+    img = np.asarray(frames.frame(1.0)).astype(int)
+    inset = frames.inset_box
+
+    def pixel(px, py):
+        return img[int(round(640 - py)), int(round(px))]
+
+    seen = 0
+    for (px, py) in frames.ax.transData.transform(np.stack([x[:, 0], y[:, 0]], axis=1)):
+        if inset[0] - 3 <= px <= inset[2] + 3 and inset[1] - 3 <= 640 - py <= inset[3] + 3:
+            continue  # under the inset, which stays on top
+        p = pixel(px, py)
+        seen += 1
+        assert p[2] - p[0] > 40, (px, py, p)  # the body's colour at its centre
+    assert seen > 100
+    # halfway between two neighbours (0.5 m apart from each, bodies 0.11 m long): the background
+    px, py = frames.ax.transData.transform((0.5, 0.5))
+    p = pixel(px, py)
+    assert abs(p[2] - p[0]) < 20, p
+
+
 def test_animate_refuses_a_sweep_without_trajectories(sweep_dir, tmp_path, capsys):
     bare = tmp_path / "bare"
     shutil.copytree(sweep_dir, bare)

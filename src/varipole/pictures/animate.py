@@ -30,6 +30,9 @@ from .._run_folder import read_run
 __all__ = ["AnimationOptions", "Frames", "Robots", "read_robots", "frame_times", "parse_size", "write_animation",
            "FORMATS"]
 
+#: Above this many robots each is drawn as one outline (chassis and heading, no wheels), unstroked (for speed).
+CROWD = 100
+
 #: The file formats and their default names.
 FORMATS = {"gif": "animation.gif", "mp4": "animation.mp4"}
 
@@ -110,6 +113,28 @@ def _bodies(
     left = place([-rr, rr, rr, -rr], [bb - w, bb - w, bb + w, bb + w])
     arrow = place([0.2 * bb, 1.25 * bb, 0.2 * bb], [-0.35 * bb, 0.0 * bb, 0.35 * bb])
     return chassis, right, left, arrow
+
+
+def _crowd_bodies(x: np.ndarray, y: np.ndarray, theta: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """One outline per robot of a crowd, ``(N, 5, 2)``: the chassis of :func:`_bodies` with a nose for the heading.
+
+    Filling 4 polygons per robot (wheels, chassis, arrow) costs about 0.1 s a frame for 1000 robots; this
+    one polygon a quarter of that.
+    """
+    c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
+    u = np.array([-0.9, 0.9, 1.25, 0.9, -0.9])[None, :] * b[:, None]
+    v = np.array([-0.8, -0.8, 0.0, 0.8, 0.8])[None, :] * b[:, None]
+    return np.stack([x[:, None] + c * u - s * v, y[:, None] + s * u + c * v], axis=-1)
+
+
+def _quads(chassis: np.ndarray, right: np.ndarray, left: np.ndarray, arrow: np.ndarray) -> np.ndarray:
+    """The outlines of :func:`_bodies` as one ``(4 N, 4, 2)`` array: wheels, chassis, arrows (its tip twice).
+
+    One array of equal polygons is what matplotlib's ``PolyCollection.set_verts`` takes without building a
+    path per polygon in Python (about 0.1 s a frame for 1000 robots otherwise).
+    """
+    arrow4 = np.concatenate([arrow[:, :2], arrow[:, 1:]], axis=1)  # base, tip, tip, base
+    return np.concatenate([right, left, chassis, arrow4], axis=0)
 
 
 def _body(x: float, y: float, theta: float, b: float, r: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -301,7 +326,10 @@ class Frames:
 
             self.looks = (to_rgba("#222222"), to_rgba(COLOUR["run"], alpha), to_rgba("white"))
             self.widths = (0.4, 0.6, 0.5) if not self.batch else (0.2, 0.3, 0.2)
-            self.bodies = PolyCollection([], edgecolors="k", animated=True)
+            # a crowd: one outline a robot (_crowd_bodies), without edges or antialiasing, for speed
+            self.crowd = n > CROWD
+            self.bodies = PolyCollection([], edgecolors="k", animated=True) if not self.crowd else \
+                PolyCollection([], facecolors=[self.looks[1]], edgecolors="none", antialiaseds=False, animated=True)
             self._styled = -1  # the robot count the collection's colours are set for
             for artist in (self.trails, self.bodies):
                 ax.add_collection(artist, autolim=False)
@@ -334,6 +362,13 @@ class Frames:
             canvas.draw()
             self.background = canvas.copy_from_bbox(fig.bbox)
         self.fig, self.canvas, self.ax, self.inset = fig, canvas, ax, inset
+        bbox = inset.get_tightbbox(canvas.get_renderer()) or inset.get_window_extent()  # with its labels, from below
+        self.inset_box = (bbox.x0, size[1] - bbox.y1, bbox.x1, size[1] - bbox.y0)  # left, top, right, bottom
+        from matplotlib.colors import to_rgb
+
+        run = tuple(int(round(255 * c)) for c in to_rgb(COLOUR["run"]))
+        self.crowd_colours = run, tuple(int(0.6 * c) for c in run)  # fill, a darker outline
+        self.crowd_alpha = int(round(255 * max(0.35, alpha)))
         self.size = size
         from matplotlib import font_manager
         from PIL import ImageFont
@@ -349,6 +384,37 @@ class Frames:
         w = (t - ts[k - 1]) / (ts[k] - ts[k - 1])
         return values[:, k - 1] + min(max(w, 0.0), 1.0) * (values[:, k] - values[:, k - 1])
 
+    def _draw_crowd(self, img, x, y, theta, b, xd, yd) -> None:  # noqa: ANN001
+        """Each robot of a crowd as one outline (:func:`_crowd_bodies`) and its desired point, drawn by Pillow.
+
+        matplotlib's Agg fills 1000 overlapping robots in about 0.1 s (blending every pixel of each); Pillow
+        draws them opaque into one layer, laid over the frame at the bodies' alpha, in a few milliseconds.
+        """
+        from PIL import Image, ImageDraw
+
+        h = self.size[1]
+        to_px = self.ax.transData.transform
+        outline = to_px(_crowd_bodies(x, y, theta, b).reshape(-1, 2)).reshape(len(x), 5, 2)
+        outline[..., 1] = h - outline[..., 1]  # Pillow counts rows from the top
+        inset = tuple(int(round(v)) for v in self.inset_box)
+        kept = img.crop(inset)  # robots pass under the inset
+        layer = Image.new("RGB", self.size)
+        mask = Image.new("L", self.size, 0)
+        draw, cover = ImageDraw.Draw(layer), ImageDraw.Draw(mask)
+        fill, edge = self.crowd_colours
+        for poly in outline.tolist():
+            points = [tuple(p) for p in poly]
+            draw.polygon(points, fill=fill, outline=edge)
+            cover.polygon(points, fill=self.crowd_alpha, outline=255)
+        img.paste(layer, (0, 0), mask)
+        marks = to_px(np.stack([xd, yd], axis=-1))
+        pen, arm = ImageDraw.Draw(img), max(2, h // 160)
+        for px, py in marks.tolist():
+            py = h - py
+            pen.line((px - arm, py - arm, px + arm, py + arm), fill=(0, 0, 0))
+            pen.line((px - arm, py + arm, px + arm, py - arm), fill=(0, 0, 0))
+        img.paste(kept, inset[:2])
+
     def frame(self, t: float):  # noqa: ANN201
         """The frame at run time ``t`` as a Pillow RGB image of :attr:`size`."""
         from PIL import Image, ImageDraw
@@ -363,11 +429,13 @@ class Frames:
         self.canvas.restore_region(self.background)
         self.trails.set_segments(list(np.stack([trail_x, trail_y], axis=-1)))
         self.points.set_data(self._at(t, r.x_d)[alive], self._at(t, r.y_d)[alive])
-        chassis, right, left, arrow = _bodies(x[alive], y[alive], theta[alive], r.half_track[alive],
-                                              r.wheel_radius[alive])  # fmt: skip
-        self.bodies.set_verts([*right, *left, *chassis, *arrow])
-        n = len(chassis)
-        if n != self._styled:
+        if not self.crowd:
+            chassis, right, left, arrow = _bodies(x[alive], y[alive], theta[alive], r.half_track[alive],
+                                                  r.wheel_radius[alive])  # fmt: skip
+            # matplotlib's stubs omit the (N, k, 2) array its set_verts takes on a fast path (one array, no loop)
+            self.bodies.set_verts(_quads(chassis, right, left, arrow))  # type: ignore[arg-type]
+        n = int(alive.sum())
+        if n != self._styled and not self.crowd:
             counts = (2 * n, n, n)
             self.bodies.set_facecolor([c for c, k in zip(self.looks, counts) for _ in range(k)])
             self.bodies.set_linewidth([w for w, k in zip(self.widths, counts) for _ in range(k)])
@@ -375,11 +443,14 @@ class Frames:
         d = float(np.exp(np.interp(t, ts, np.log(self.distance))))
         self.now.set_data([t], [d])
         self.cursor.set_xdata([t, t])
-        for artist in (self.trails, self.bodies, self.points):
+        for artist in (self.trails,) if self.crowd else (self.trails, self.bodies, self.points):
             self.ax.draw_artist(artist)
         self.inset.draw_artist(self.cursor)
         self.inset.draw_artist(self.now)
         img = Image.frombuffer("RGBA", self.size, self.canvas.buffer_rgba(), "raw", "RGBA", 0, 1).convert("RGB")
+        if self.crowd:
+            self._draw_crowd(img, x[alive], y[alive], theta[alive], r.half_track[alive],
+                             self._at(t, r.x_d)[alive], self._at(t, r.y_d)[alive])  # fmt: skip
         text = f"t = {t:6.2f} s   |e| = {d:.1e} m" if not self.batch else \
             f"t = {t:6.2f} s\n{int(alive.sum())} robots, median |e| = {d:.1e} m"
         ImageDraw.Draw(img).multiline_text(self.stamp_at, text, fill=(0, 0, 0), font=self.font, anchor="ra",
