@@ -16,7 +16,8 @@ def _run_dir(value: str) -> Path:
     """The DIR argument: a folder holding a finished run's files (else bad input, one line)."""
     run_dir = Path(value)
     if not (run_dir / "summary.json").is_file():
-        raise _BadInput(f"`DIR`: must be a folder `varipole run` wrote (with summary.json); got {value!r}.")
+        raise _BadInput(f"`DIR`: must be a folder `varipole run` (or `sweep`) wrote, with summary.json; "
+                        f"got {value!r}.")  # fmt: skip
     return run_dir
 
 
@@ -83,10 +84,11 @@ def _folder_command(sub, name: str, summary: str, description: str, dir_help: st
 def add_picture_parsers(sub) -> None:  # noqa: ANN001
     """Add the animate and report sub-commands to ``sub`` (argparse sub-parsers)."""
     a = _folder_command(
-        sub, "animate", "animate a finished run (GIF or MP4)",
+        sub, "animate", "animate a finished run or a sweep's robots (GIF or MP4)",
         "Draw the run folder DIR (from `varipole run`) as an animation: the robot to scale with its wheels and "
-        "heading, its trail, the desired path and point, a time stamp and an |e| inset.",
-        "a folder `varipole run` wrote", "animation",
+        "heading, its trail, the desired path and point, a time stamp and an |e| inset. A sweep folder (from "
+        "`varipole sweep --save-trajectories N`) draws every robot it kept, the inset the envelope of their |e|.",
+        "a folder `varipole run` or `varipole sweep --save-trajectories N` wrote", "animation",
     )  # fmt: skip
     a.add_argument("--format", choices=("gif", "mp4"), default="gif",
                    help="gif (Pillow, default) or mp4 (H.264 through imageio-ffmpeg: pip install 'varipole[video]')")  # fmt: skip
