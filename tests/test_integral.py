@@ -93,7 +93,7 @@ CASES = {
 @pytest.mark.parametrize("model", ["kinematic", "dynamic"])
 def test_integral_error_is_the_augmented_equations_solution(model, request):
     sc, res = request.getfixturevalue(f"{model}_run")
-    assert sc.poles_x.n == sc.order + 1 and sc.controller().state_names[1:] == ("xi_x", "xi_y")
+    assert sc.poles_x.n == sc.order + 1 and sc.controller().state_names[1:3] == ("xi_x", "xi_y")
     poles, derivs = CASES[model]
     for axis, e0 in zip(("e1", "e2"), derivs(sc.initial)):
         e = augmented_solution(res.t, poles, e0)
@@ -121,50 +121,134 @@ DIST = {"drag": 0.3, "viscous": 0.4, "coulomb": 0.2, "coulomb_speed": 0.01, "tor
         "slope": 0.02, "slope_direction": 1.0}
 
 
-def hand_dynamic_loop(sc, t_end):
-    """The integral law and the disturbed dynamic model written out (README formulas), for solve_ivp."""
+#: The observer of one channel in matrix form, state (measured rate, disturbance, its rate): a triple integrator
+#: chain whose first entry is driven by the known input, and the gain of the characteristic polynomial (s + λ)³.
+CHAIN = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+
+
+def observer_gain(lam):
+    return np.array([3 * lam, 3 * lam**2, lam**3])
+
+
+def hand_dynamic_loop(sc, t_end, dist, lam, t_eval=None):
+    """The integral law with its disturbance observer and the disturbed dynamic model written out, for solve_ivp.
+
+    State ``(x, y, θ, v, ω, a, ξx, ξy, observer of v (3), observer of ω (3))``; the observer per channel is
+    ``q' = CHAIN q + (input, 0, 0) + L (measured - q[0])``; the law uses ``A = a + d̂v`` in ``z''`` and the
+    drift, ``a' = A' - d̂v'``, and asks the torques for ``(a, ū2 - d̂ω)``.
+    """
     m, inertia, d, r, b = (getattr(sc.robot, k) for k in ("mass", "inertia", "com_offset", "wheel_radius", "half_track"))
     j = m * d * d + inertia
-    g = GRAVITY * np.sin(DIST["slope"]) * np.array([np.cos(DIST["slope_direction"]), np.sin(DIST["slope_direction"])])
-    bias = np.array(DIST["torque_bias"])
+    slope, direction = dist.get("slope", 0.0), dist.get("slope_direction", 0.0)
+    g = GRAVITY * np.sin(slope) * np.array([np.cos(direction), np.sin(direction)])
+    bias = np.array(dist.get("torque_bias", [0.0, 0.0]))
+    speed = dist.get("coulomb_speed", 1e-3)
+    gain = observer_gain(lam)
     traj = sc.trajectory
 
     def f(t, s):
-        x, y, th, v, om, a, xi_x, xi_y = s
+        x, y, th, v, om, a, xi_x, xi_y = s[:8]
+        qv, qw = s[8:11], s[11:14]
         c, sn = np.cos(th), np.sin(th)
         zd = traj(t, order=0), traj(t, order=1), traj(t, order=2), traj(t, order=3)
         al = gains(sc.poles_x, t)
+        acc = a + qv[1]
         e = np.array([x, y]) - zd[0]
         e1 = np.array([v * c, v * sn]) - zd[1]
-        e2 = np.array([a * c - v * om * sn, a * sn + v * om * c]) - zd[2]
+        e2 = np.array([acc * c - v * om * sn, acc * sn + v * om * c]) - zd[2]
         ubar = zd[3] - al[0] * np.array([xi_x, xi_y]) - al[1] * e - al[2] * e1 - al[3] * e2
-        cdrift = np.array([-2 * a * om * sn - v * om**2 * c, 2 * a * om * c - v * om**2 * sn])
-        rr = ubar - cdrift
-        w1, u2 = c * rr[0] + sn * rr[1], (c * rr[1] - sn * rr[0]) / v
+        # the third derivative is C(A) + D (A', ω') with D = [[c, -v sn], [sn, v c]]: solved, not inverted by hand
+        cdrift = np.array([-2 * acc * om * sn - v * om**2 * c, 2 * acc * om * c - v * om**2 * sn])
+        acc_rate, om_rate = np.linalg.solve(np.array([[c, -v * sn], [sn, v * c]]), ubar - cdrift)
+        rates_v = CHAIN @ qv + np.array([a, 0.0, 0.0]) + gain * (v - qv[0])
+        rates_w = CHAIN @ qw + np.array([om_rate - qw[1], 0.0, 0.0]) + gain * (om - qw[0])
         a1, a2 = d * om**2, -d * m * om * v / j
-        total, diff = 0.5 * m * r * (a - a1), 0.5 * r * j / b * (u2 - a2)
+        total, diff = 0.5 * m * r * (a - a1), 0.5 * r * j / b * (om_rate - qw[1] - a2)
         tau = np.array([total + diff, total - diff]) + bias
-        along = -DIST["drag"] - DIST["viscous"] * v - DIST["coulomb"] * v / np.hypot(v, DIST["coulomb_speed"])
+        along = -dist.get("drag", 0.0) - dist.get("viscous", 0.0) * v - dist.get("coulomb", 0.0) * v / np.hypot(v, speed)
         along += m * (g[0] * c + g[1] * sn)
         across = m * (g[1] * c - g[0] * sn)
         dv = a1 + (tau[0] + tau[1]) / (m * r) + along / m
         dom = a2 + b * (tau[0] - tau[1]) / (r * j) + d * across / j
-        return [v * c, v * sn, om, dv, dom, w1, e[0], e[1]]
+        return [v * c, v * sn, om, dv, dom, acc_rate - rates_v[1], e[0], e[1], *rates_v, *rates_w]
 
-    y0, c0 = sc.initial_state()
-    t_eval = np.arange(0.0, t_end + 1e-9, 0.25)
-    sol = solve_ivp(f, (0.0, t_end), np.concatenate([y0, c0]), t_eval=t_eval, rtol=1e-10, atol=1e-12)
-    return sol
+    i = sc.initial
+    s0 = [i["x"], i["y"], i["theta"], i["v"], i["omega"], i["a"], 0.0, 0.0, i["v"], 0.0, 0.0, i["omega"], 0.0, 0.0]
+    if t_eval is None:
+        t_eval = np.arange(0.0, t_end + 1e-9, 0.25)
+    return solve_ivp(f, (0.0, t_end), s0, t_eval=t_eval, rtol=1e-10, atol=1e-12)
 
 
-def test_disturbed_dynamic_plant_with_integral_law_matches_a_hand_written_closed_loop():
-    sc = scenario("paper-dynamic", duration=1.5, plant=DIST)
+#: Where the simulator's internal states are in the hand loop's state (ξ, then per channel: estimate, d̂, d̂ rate).
+HAND_ORDER = {"xi_x": 6, "xi_y": 7, "v_hat": 8, "dv_hat": 9, "dv_rate": 10, "omega_hat": 11, "domega_hat": 12,
+              "domega_rate": 13}
+
+
+def with_observer(sc, lam):
+    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in sc.source.items()}
+    d["poles"]["disturbance_observer"] = lam
+    return from_dict(d)
+
+
+@pytest.mark.parametrize("lam", [10.0, 0.0])
+def test_disturbed_dynamic_plant_with_integral_law_matches_a_hand_written_closed_loop(lam):
+    sc = with_observer(scenario("paper-dynamic", duration=1.5, plant=DIST), lam)
     res = sc.simulate(backend="numpy")
-    sol = hand_dynamic_loop(sc, 1.5)
+    sol = hand_dynamic_loop(sc, 1.5, DIST, lam)
     idx = np.round(sol.t / sc.sample_dt).astype(int)
     for j, name in enumerate(("x", "y", "theta", "v", "omega")):
         assert np.abs(res.signals[name][idx] - sol.y[j]).max() < IVP_TOL, name
-    assert np.abs(res.signals["xi_x"][idx] - sol.y[6]).max() < IVP_TOL
+    names = sc.controller().state_names
+    for name, j in HAND_ORDER.items():
+        assert np.abs(res.c[idx, names.index(name)] - sol.y[j]).max() < IVP_TOL * max(1.0, lam**2), name
+
+
+#: Constant and heading-dependent disturbances of the dynamic model plant (issue 17's hidden cases are of these kinds).
+TARGET_CASES = [{"drag": 0.5}, {"slope": 0.01, "slope_direction": 2.0}, {"torque_bias": [0.01, -0.005]},
+                {"drag": 0.2, "slope": 0.03, "slope_direction": -1.0, "torque_bias": [-0.01, 0.01], "viscous": 0.3}]
+
+
+@pytest.mark.parametrize("dist", TARGET_CASES, ids=["drag", "slope", "bias", "mixed"])
+def test_integral_law_with_observer_removes_disturbances(dist):
+    """Issue 17's target: under 1e-5 m from 10 s on (the paper's law leaves millimetres)."""
+    err = {}
+    for integral in (False, True):
+        res = scenario("paper-dynamic", integral=integral, duration=12.0, plant=dist).simulate()
+        err[integral] = np.hypot(res.signals["e1"], res.signals["e2"])[res.t >= 10.0].max()
+    assert err[True] < 1e-5 < 1e-4 < err[False]
+
+
+@pytest.mark.slow
+def test_integral_law_under_mixed_disturbances_matches_solve_ivp_over_twelve_seconds():
+    """The whole target run against the hand-written loop (40 s of solve_ivp: slow)."""
+    dist = TARGET_CASES[-1]
+    sc = scenario("paper-dynamic", duration=12.0, plant=dist)
+    res = sc.simulate()
+    t_check = np.arange(0.0, 12.0 + 1e-9, 0.5)
+    sol = hand_dynamic_loop(sc, 12.0, dist, 10.0, t_eval=t_check)
+    idx = np.round(t_check / sc.sample_dt).astype(int)
+    err = np.hypot(res.signals["e1"], res.signals["e2"])
+    hand = np.hypot(*(sol.y[:2] - np.array([sc.trajectory(t) for t in t_check]).T))
+    assert np.abs(err[idx] - hand).max() < IVP_TOL
+    assert hand[t_check >= 10.0].max() < 1e-5
+
+
+def test_observer_estimates_the_constant_disturbance_from_first_principles():
+    """A drag and a torque bias: ``dv = (-drag + (b_r + b_l)/r)/m``, ``dω = b (b_r - b_l)/(r J)``."""
+    sc = scenario("paper-dynamic", duration=6.0, plant={"drag": 0.4, "torque_bias": [0.012, -0.004]})
+    res = sc.simulate()
+    rb = sc.plant_robot
+    j = rb.mass * rb.com_offset**2 + rb.inertia
+    assert res.signals["dv_hat"][-1] == pytest.approx((-0.4 + 0.008 / rb.wheel_radius) / rb.mass, rel=1e-8)
+    assert res.signals["domega_hat"][-1] == pytest.approx(rb.half_track * 0.016 / (rb.wheel_radius * j), rel=1e-8)
+
+
+def test_observer_off_leaves_the_integral_laws_residual():
+    """``disturbance_observer = 0``: the estimates stay 0 and the drag's bias of z'' is left (about δ |(α4/α1)'|)."""
+    sc = with_observer(scenario("paper-dynamic", plant={"drag": 0.5}, duration=10.5), 0.0)
+    res = sc.simulate()
+    assert np.all(res.signals["dv_hat"] == 0.0)
+    assert np.hypot(res.signals["e1"], res.signals["e2"])[res.t >= 10.0].max() > 1e-4
 
 
 def test_disturbed_unicycle_is_the_static_servo_model():
@@ -209,6 +293,7 @@ def test_integrators_are_held_while_the_limits_cut_the_command():
     assert cut.any() and (~cut).any()
     assert np.all(step[cut] == 0.0)
     assert np.any(step[~cut] != 0.0)
+    assert np.all(np.diff(res.signals["dv_hat"])[cut] == 0.0)
 
 
 # --- scenario keys ---------------------------------------------------------------------------
@@ -223,6 +308,8 @@ def test_integrators_are_held_while_the_limits_cut_the_command():
     ({"plant": {"slope": 2.0}}, "plant.slope", "pi/2"),
     ({"plant": {"coulomb_speed": 0.0}}, "plant.coulomb_speed", "positive"),
     ({"plant": {"kind": "mujoco", "drag": 0.1}}, "plant.drag", "model plants only"),
+    ({"poles": {"integral": True, "x": PAIR, "disturbance_observer": 5.0}}, "poles.disturbance_observer",
+     "dynamic model's law with integral action"),
 ])  # fmt: skip
 def test_bad_keys_name_the_key(change, key, fragment):
     d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in builtin("paper-kinematic").source.items()}

@@ -230,22 +230,36 @@ def kinematic_integral_law(p, r, y, c, cs):
 
 
 def dynamic_integral_law(p, r, y, c, cs):
-    """Law (21) with integral action, + (15) + torque recovery.
+    """Law (21) with integral action and a disturbance observer, + (15) + torque recovery.
 
     ``r = (xd, yd, xd', yd', xd'', yd'', xd''', yd''', a1x..a4x, a1y..a4y)``;
-    ``c = (a, ξx, ξy)`` with ``ξ' = e``; ``p`` the believed robot and ``v_min``.
-    ``ūx = xd''' - a1x ξx - a2x e1 - a3x e11 - a4x e12``. Returns
-    ``u = (tau_r, tau_l)``, ``c' = (w1, e1, e2)``, ``aux = (u2bar,)``.
+    ``c = (a, ξx, ξy, v̂, ω̂, d̂v, d̂ω, ŝv, ŝω)``: ``ξ' = e``, and the observer
+    of the measured ``(v, ω)`` under slowly varying input disturbances
+    ``v' = a + dv``, ``ω' = ū2 + dω`` (``ŝ`` estimates ``d'``;
+    :mod:`varipole.integral`); ``p`` the believed robot, ``v_min`` and
+    ``λ``, the observer's triple pole (0: no observer, the estimates stay
+    0). With ``A = a + d̂v``, the acceleration the robot is
+    believed to have, ``ūx = xd''' - a1x ξx - a2x e1 - a3x e11 - a4x e12``
+    with ``e12 = A cos θ - v ω sin θ - xd''``; (15) at ``A`` gives
+    ``(A', ū2)``; ``a' = A' - d̂v'`` and the torques realise ``(a, ū2 - d̂ω)``.
+    Returns ``u = (tau_r, tau_l)``, ``c' = (a', e1, e2, v̂', ω̂', d̂v', d̂ω', ŝv', ŝω')``,
+    ``aux = (ū2,)``.
     """
     v, omega, a = y[3], y[4], c[0]
     ct, st = cs
+    lam = p[6]
+    acc = a + c[5]
     e1, e2 = y[0] - r[0], y[1] - r[1]
     uxbar = (
-        r[6] - r[8] * c[1] - r[9] * e1 - r[10] * (v * ct - r[2]) - r[11] * (a * ct - v * omega * st - r[4])
+        r[6] - r[8] * c[1] - r[9] * e1 - r[10] * (v * ct - r[2]) - r[11] * (acc * ct - v * omega * st - r[4])
     )
     uybar = (
-        r[7] - r[12] * c[2] - r[13] * e2 - r[14] * (v * st - r[3]) - r[15] * (a * st + v * omega * ct - r[5])
+        r[7] - r[12] * c[2] - r[13] * e2 - r[14] * (v * st - r[3]) - r[15] * (acc * st + v * omega * ct - r[5])
     )
-    w1, u2bar = dynamic_decoupling(cs, v, omega, a, uxbar, uybar, guarded_speed(v, p[5]))
-    tau_r, tau_l = torques(p, v, omega, a, u2bar)
-    return (tau_r, tau_l), (w1, e1, e2), (u2bar,)
+    w1, u2bar = dynamic_decoupling(cs, v, omega, acc, uxbar, uybar, guarded_speed(v, p[5]))
+    tau_r, tau_l = torques(p, v, omega, a, u2bar - c[6])
+    ev, ew = v - c[3], omega - c[4]
+    ddv, ddw = c[7] + 3.0 * lam * lam * ev, c[8] + 3.0 * lam * lam * ew
+    cube = lam * lam * lam
+    rates = (w1 - ddv, e1, e2, acc + 3.0 * lam * ev, u2bar + 3.0 * lam * ew, ddv, ddw, cube * ev, cube * ew)
+    return (tau_r, tau_l), rates, (u2bar,)

@@ -21,8 +21,34 @@ and the error is ``e = ξ' = Σ_k c_k ρ_k exp(∫ρ_k)``. A constant disturbanc
 absorbed by ``ξ → δ/α_1`` while ``e = ξ' → 0`` (when ``α_1`` grows, the
 integral left to hold is smaller still).
 
-Anti-windup: while the actuator limits cut the command, the integrators are
-held (``ξ' = 0`` over that control period), see :meth:`held_rate`.
+The dynamic law also estimates the disturbance. A constant unmodelled force
+biases not only the error but the law's own reconstruction of ``z''``: its
+``a`` is the acceleration the torques give *on the model*, the robot's is
+``a + dv``, so ``z''`` is off by ``dv (cos θ, sin θ)``, and ``α4(t)``
+multiplies that bias: the position integral alone leaves about
+``dv |(α4/α1)'|`` (4.4e-4 m at 10 s under a 0.5 N drag on the paper's
+dynamic run). Since ``(v, ω)`` are measured on this model, a disturbance
+observer per channel, for ``v' = a + dv`` and ``ω' = ū2 + dω`` with
+``dv``, ``dω`` constant, estimates them::
+
+    v̂' = a + d̂v + 2λ (v - v̂),      d̂v' = λ² (v - v̂),
+    ω̂' = ū2 + d̂ω + 2λ (ω - ω̂),     d̂ω' = λ² (ω - ω̂),
+
+whose errors ``ε = d - d̂`` obey ``ε'' + 2λ ε' + λ² ε = 0`` (a double pole
+at ``-λ``, ``[poles] disturbance_observer``, default
+:data:`OBSERVER_BANDWIDTH`). The law uses ``A = a + d̂v`` in ``z''`` and in
+the drift of (15), and asks the torques for ``(a, ū2 - d̂ω)``. Once
+``d̂ = d`` the robot's acceleration is ``A`` and its ``ω' = ū2``, so
+``z''' = ū`` exactly and the error obeys the augmented equation above, the
+integral taking up what the observer does not see. On the undisturbed
+model ``d̂`` stays 0 (``v̂(t0) = v(t0)``, ``ω̂(t0) = ω(t0)``,
+:func:`integral_state`), so the error is the analytic solution; ``λ = 0``
+is the integral law without the observer. A disturbance that changes with
+the heading (a slope) is followed with a lag ``ε ≈ 2 d'/λ``.
+
+Anti-windup: while the actuator limits cut the command, the integrators and
+the disturbance estimates are held (``ξ' = 0``, ``d̂' = 0`` over that
+control period), see :meth:`held_rate`.
 
 A scenario opts in with ``[poles] integral = true`` and ``n + 1``
 eigenvalues per axis, or ``n`` and the documented default for the extra
@@ -39,16 +65,24 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import _kernels as _k
 from ._errors import ScenarioError
+from ._numbers import MAX_MAGNITUDE, real
 from .controllers import DynamicFlatnessController, KinematicFlatnessController
+from .hardware import V_MIN
 from .models import RobotParams
+from .poles import PoleSchedule
+from .trajectories import Trajectory
 
 __all__ = ["IntegralKinematicController", "IntegralDynamicController", "default_integral_pole",
-           "integral_controller", "INTEGRAL_STATE"]
+           "integral_controller", "integral_state", "INTEGRAL_STATE", "OBSERVER_STATE", "OBSERVER_BANDWIDTH"]
 
 Array = NDArray[np.float64]
 
 #: Names of the integral states, after the law's own (``v`` or ``a``).
 INTEGRAL_STATE = ("xi_x", "xi_y")
+#: Names of the dynamic law's disturbance-observer states, after the integral states.
+OBSERVER_STATE = ("v_hat", "omega_hat", "dv_hat", "domega_hat", "dv_rate", "domega_rate")
+#: Default double pole ``λ`` of the dynamic law's disturbance observer, rad/s.
+OBSERVER_BANDWIDTH = 10.0
 
 
 def default_integral_pole(texts: Sequence[str]) -> str:
@@ -69,9 +103,9 @@ class _Integral:
     integral = True
 
     def initial_state(self, y0: ArrayLike, t0: float = 0.0) -> Array:
-        """The paper's law's prolonged state, then ``ξ = (0, 0)``, shape ``(..., 3)``."""
+        """The paper's law's prolonged state, then ``ξ = (0, 0)`` and the observer's (:func:`integral_state`)."""
         c = super().initial_state(y0, t0)  # type: ignore[misc]
-        return np.concatenate([c, np.zeros(c.shape[:-1] + (2,))], axis=-1)
+        return integral_state(self.model, y0, c)  # type: ignore[attr-defined]
 
     def sync(self, y: Array, c: Array, u_applied: Array) -> Array:
         """The prolonged state follows what was applied; the integrators are kept."""
@@ -80,14 +114,17 @@ class _Integral:
         return np.concatenate([np.broadcast_to(head, c.shape[:-1] + (1,)), c[..., 1:]], axis=-1)
 
     def held_rate(self, c: Array, c_dot: Array, saturated: NDArray[np.bool_]) -> Array:
-        """``ξ' = 0`` where the command was cut (anti-windup); the prolonged state's rate is kept."""
+        """``ξ' = 0`` and ``d̂' = 0`` where the command was cut (anti-windup); the other rates are kept."""
         c_dot = np.array(c_dot, dtype=float)
-        c_dot[..., 1:] = np.where(np.asarray(saturated)[..., None], 0.0, c_dot[..., 1:])
+        held = [1, 2, 5, 6, 7, 8] if c_dot.shape[-1] == 9 else [1, 2]
+        c_dot[..., held] = np.where(np.asarray(saturated)[..., None], 0.0, c_dot[..., held])
         return c_dot
 
     def _named(self, y: tuple, c: tuple, u: tuple, c_dot: tuple, aux: tuple) -> dict[str, Array]:
         out = super()._named(y, c, u, c_dot, aux)  # type: ignore[misc]
         out.update(xi_x=c[1], xi_y=c[2])
+        if len(c) == 9:
+            out.update(dv_hat=c[5], domega_hat=c[6])
         return out
 
 
@@ -104,21 +141,67 @@ class IntegralKinematicController(_Integral, KinematicFlatnessController):
 
 
 class IntegralDynamicController(_Integral, DynamicFlatnessController):
-    """The dynamic law (21) + (15) with integral action: four PD-eigenvalues per axis.
+    """The dynamic law (21) + (15) with integral action and a disturbance observer: four PD-eigenvalues per axis.
 
-    Internal state ``c = (a, ξx, ξy)``, ``c' = (w1, e1, e2)``; on the exact
-    model ``ξ'''' + α4 ξ''' + α3 ξ'' + α2 ξ' + α1 ξ = 0`` per axis.
-    Parameters as :class:`~varipole.controllers.DynamicFlatnessController`.
+    Internal state ``c = (a, ξx, ξy, v̂, ω̂, d̂v, d̂ω)``, ``c' = (w1, e1, e2,
+    v̂', ω̂', d̂v', d̂ω')`` (the module docstring); on the exact model, and
+    under constant input disturbances once ``d̂ = d``,
+    ``ξ'''' + α4 ξ''' + α3 ξ'' + α2 ξ' + α1 ξ = 0`` per axis.
+
+    Parameters
+    ----------
+    trajectory, poles_x, poles_y, params, v_min
+        As :class:`~varipole.controllers.DynamicFlatnessController`.
+    observer : float
+        ``λ``, rad/s, ``>= 0``: the disturbance observer's double pole
+        (0: no observer, the law of integral action alone); default
+        :data:`OBSERVER_BANDWIDTH`.
     """
 
-    state_names = ("a",) + INTEGRAL_STATE
+    state_names = ("a",) + INTEGRAL_STATE + OBSERVER_STATE
     kernel = staticmethod(_k.dynamic_integral_law)
 
+    def __init__(self, trajectory: Trajectory, poles_x: PoleSchedule, poles_y: PoleSchedule | None = None, *,
+                 params: RobotParams = RobotParams(), v_min: float = V_MIN,
+                 observer: float = OBSERVER_BANDWIDTH) -> None:  # fmt: skip
+        super().__init__(trajectory, poles_x, poles_y, params=params, v_min=v_min)
+        self.observer = real(observer, "poles.disturbance_observer", nonnegative=True, high=MAX_MAGNITUDE)
 
-def integral_controller(model: str, trajectory, poles_x, poles_y, *, robot: RobotParams, v_min: float):
-    """The law with integral action of ``model`` (``"kinematic"`` or ``"dynamic"``)."""
+    @property
+    def kernel_params(self) -> Array:
+        return np.append(super().kernel_params, self.observer)
+
+
+def integral_state(model: str, y0: ArrayLike, head: ArrayLike) -> Array:
+    """The initial state of the law with integral action, from the paper's law's own (``v`` or ``a``).
+
+    ``ξ = 0``; on the dynamic model the observer starts on the measurement,
+    ``v̂ = v(t0)``, ``ω̂ = ω(t0)``, ``d̂ = 0``, so that it estimates 0 on the
+    exact model.
+
+    Parameters
+    ----------
+    model : {"kinematic", "dynamic"}
+    y0 : array_like, shape (..., n_plant_state)
+    head : array_like, shape (..., 1) or longer (only the first entry is read)
+
+    Returns
+    -------
+    ndarray, shape (..., 3) (kinematic) or (..., 9) (dynamic)
+    """
+    y0, head = np.asarray(y0, dtype=float), np.asarray(head, dtype=float)
+    shape = np.broadcast_shapes(y0.shape[:-1], head.shape[:-1])
+    parts = [np.broadcast_to(head[..., :1], shape + (1,)), np.zeros(shape + (2,))]
+    if model == "dynamic":
+        parts += [np.broadcast_to(y0[..., 3:5], shape + (2,)), np.zeros(shape + (4,))]
+    return np.concatenate(parts, axis=-1)
+
+
+def integral_controller(model: str, trajectory, poles_x, poles_y, *, robot: RobotParams, v_min: float,
+                        observer: float = OBSERVER_BANDWIDTH):  # fmt: skip
+    """The law with integral action of ``model`` (``"kinematic"``, or ``"dynamic"`` with its observer's ``λ``)."""
     if model == "kinematic":
         return IntegralKinematicController(trajectory, poles_x, poles_y, v_min=v_min)
     if model == "dynamic":
-        return IntegralDynamicController(trajectory, poles_x, poles_y, params=robot, v_min=v_min)
+        return IntegralDynamicController(trajectory, poles_x, poles_y, params=robot, v_min=v_min, observer=observer)
     raise ScenarioError("model", f"integral action needs the kinematic or dynamic model; got {model!r}.")

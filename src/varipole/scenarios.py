@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 from . import _toml
 from ._errors import ScenarioError
 from ._grid import TimeGrid, control_grid
-from ._numbers import MAX_MAGNITUDE, describe, quoted
+from ._numbers import MAX_MAGNITUDE, describe, quoted, real
 from ._toml import MAX_FILE_SIZE, MAX_NESTING, REQUIRED  # noqa: F401  (MAX_*: documented here)
 from .controllers import Controller
 from .disturbances import KEYS as DISTURBANCE_KEYS
@@ -124,6 +124,11 @@ class Scenario:
     estimator : EstimatorSettings or None
         A flat-output Kalman filter between the sensors and the law
         (``[estimator]``, :mod:`varipole.estimator`).
+    disturbance_observer : float or None
+        ``[poles] disturbance_observer``, rad/s: the double pole ``λ`` of the
+        dynamic law's disturbance observer under integral action
+        (:mod:`varipole.integral`; 0 turns it off); ``None``:
+        :data:`varipole.integral.OBSERVER_BANDWIDTH`.
     source : mapping
         The table the scenario was read from, for the record.
     """
@@ -149,6 +154,7 @@ class Scenario:
     integral: bool = False
     disturbance: Disturbance = Disturbance()
     estimator: EstimatorSettings | None = None
+    disturbance_observer: float | None = None
     source: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __repr__(self) -> str:
@@ -189,8 +195,9 @@ class Scenario:
         if self.integral:
             from .integral import integral_controller
 
+            observer = {} if self.disturbance_observer is None else {"observer": self.disturbance_observer}
             ctrl = integral_controller(self.model, self.trajectory, self.poles_x, self.poles_y, robot=self.robot,
-                                       v_min=v_min)  # fmt: skip
+                                       v_min=v_min, **observer)  # fmt: skip
         else:
             ctrl = _REGISTRY[self.model].controller(self.trajectory, self.poles_x, self.poles_y, robot=self.robot,
                                                    v_min=v_min)  # fmt: skip
@@ -212,9 +219,13 @@ class Scenario:
         return replace(self, plant_kind="model")
 
     def initial_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(y0, c0)``: the plant's and the controller's initial state (integrators at 0)."""
+        """``(y0, c0)``: the plant's and the controller's initial state (integrators at 0, observer on ``y0``)."""
         y0, c0 = _REGISTRY[self.model].initial_state(self.initial)
-        return y0, np.concatenate([c0, np.zeros(2)]) if self.integral else c0
+        if not self.integral:
+            return y0, c0
+        from .integral import integral_state
+
+        return y0, integral_state(self.model, y0, c0)
 
     def simulate(self, **options: Any):
         """Run the scenario on its plant.
@@ -371,10 +382,18 @@ def from_dict(data: Mapping[str, Any], *, base: Path | None = None) -> Scenario:
     # every key is read and checked first; only then are trajectory and poles evaluated on the check grid
     trajectory_t = _toml.table(data, "trajectory")
     poles_t = _toml.table(data, "poles")
-    _toml.check_keys(poles_t, ("x", "y", "adaptive", "integral", "max_bandwidth"), "poles")
+    _toml.check_keys(poles_t, ("x", "y", "adaptive", "integral", "max_bandwidth", "disturbance_observer"), "poles")
     integral = poles_t.get("integral", False)
     if not isinstance(integral, bool):
         raise ScenarioError("poles.integral", f"must be true or false; got {describe(integral)}.")
+    observer = None
+    if "disturbance_observer" in poles_t:
+        if not (integral and model == "dynamic"):
+            raise ScenarioError("poles.disturbance_observer", "belongs to the dynamic model's law with integral action "
+                                "(it needs `integral = true` and the measured speed); "
+                                f"got it for the {model} model{'' if integral else ' without integral action'}.")  # fmt: skip
+        observer = real(poles_t["disturbance_observer"], "poles.disturbance_observer", nonnegative=True,
+                        high=MAX_MAGNITUDE)  # fmt: skip
     if "x" not in poles_t:
         raise ScenarioError("poles.x", f"is missing (a list of {order} PD-eigenvalues is required).")
     px_texts = _poles(poles_t, "x", order, model, integral)
@@ -504,6 +523,7 @@ def from_dict(data: Mapping[str, Any], *, base: Path | None = None) -> Scenario:
         integral=integral,
         disturbance=disturbance,
         estimator=estimator,
+        disturbance_observer=observer,
         source=MappingProxyType(dict(data)),
     )
 

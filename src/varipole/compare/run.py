@@ -215,8 +215,10 @@ def _run_one(
         ctrl = _controller(base, suite, task.controller, limits)
         y0, c_flat = sc.initial_state()
         c0 = c_flat if ctrl.n_state else ctrl.initial_state(y0)
-        if ctrl.n_state > len(c_flat):  # a variant with integrators (VARIANTS): they start at 0
-            c0 = np.concatenate([c_flat, np.zeros(ctrl.n_state - len(c_flat))])
+        if ctrl.n_state > len(c_flat):  # a variant with integrators (VARIANTS): they start at 0, its observer on y0
+            from ..integral import integral_state
+
+            c0 = integral_state(sc.model, y0, c_flat)
         control, sample_dt = sc.control, sc.sample_dt
         if task.controller == "nmpc":
             control = replace(control, rate=MPC_RATE)

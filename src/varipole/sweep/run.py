@@ -129,6 +129,10 @@ def initial_states(scenario, rows: Mapping[str, np.ndarray], index: np.ndarray) 
             put("theta", heading + col["heading"])
         if "speed" in col:
             put("v", speed + col["speed"])
+    if scenario.integral:  # the disturbance observer starts on each run's own (v, ω)
+        from ..integral import integral_state
+
+        c0 = integral_state(scenario.model, y0, c0)
     return y0, c0
 
 
