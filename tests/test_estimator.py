@@ -11,6 +11,7 @@ the same run without the filter.
 
 from __future__ import annotations
 
+import re
 from math import factorial
 
 import numpy as np
@@ -52,9 +53,11 @@ def simulated_chain(rng, m, q, x0, P0):
     return np.array(truth), np.array(meas)
 
 
-def nees(m, q_filter, seed=5):
+def nees(m, q_filter, seed=5, model=None):
     rng = np.random.default_rng(seed)
-    kf = FlatKalman("kinematic" if m == 3 else "dynamic", EstimatorSettings(process_noise=q_filter), sigma=SIGMA)
+    model = model or ("kinematic" if m == 3 else "dynamic")
+    kf = FlatKalman(model, EstimatorSettings(process_noise=q_filter, order=m), sigma=SIGMA)
+    assert kf.m == m
     kf.reset(PERIOD)
     x0 = np.array([0.0, 0.1, 0.0, 0.0][:m])
     P0 = np.diag([SIGMA**2] + [0.05**2] * (m - 1))
@@ -63,7 +66,7 @@ def nees(m, q_filter, seed=5):
     kf.P = np.linalg.solve(kf.F, np.linalg.solve(kf.F, (P0 - kf.Q).T).T)  # F P F' + Q = P0 at the first update
     out = []
     for k in range(SAMPLES):
-        y = np.zeros((RUNS, 5 if m == 4 else 3))
+        y = np.zeros((RUNS, 5 if model == "dynamic" else 3))
         y[:, :2] = meas[k]
         kf.update(y, np.zeros((RUNS, 1)))
         err = truth[k] - kf.x
@@ -71,9 +74,9 @@ def nees(m, q_filter, seed=5):
     return np.array(out)
 
 
-@pytest.mark.parametrize("m", [3, 4])
-def test_filter_is_consistent_on_data_of_its_own_model(m):
-    value = nees(m, Q)
+@pytest.mark.parametrize("model, m", [("kinematic", 3), ("dynamic", 3), ("dynamic", 4)])
+def test_filter_is_consistent_on_data_of_its_own_model(model, m):
+    value = nees(m, Q, model=model)
     dof = m * RUNS * 2
     low, high = stats.chi2.ppf([0.005, 0.995], dof) / (RUNS * 2)
     inside = np.mean((value > low) & (value < high))
@@ -135,6 +138,45 @@ def test_estimator_cuts_the_dynamic_laws_effort_under_noise_without_losing_accur
     assert est[0] < 0.1 * raw[0]
     assert est[1] < raw[1]
     assert est[2].info["seed"] == 3
+
+
+def test_order_three_estimate_in_the_dynamic_loop_is_within_its_own_covariance():
+    """In the closed loop under the suite's noise, the (z, z') errors against the true state (the plant's own
+    x, y and v (cos θ, sin θ)) are of the size the filter's covariance says: its model of the held torques holds."""
+    from varipole.simulation import simulate
+
+    out = {}
+    for order in (3, 4):
+        sc = noisy("paper-dynamic", estimator={"order": order})
+        sc = from_dict({**sc.source, "sample_dt": 0.02})  # a record row per control sample
+        ctrl = ctrl_of(sc)
+        y0, c0 = sc.initial_state()
+        res = simulate(sc.plant(), ctrl, y0, c0, duration=sc.duration, dt=sc.dt, sample_dt=sc.sample_dt,
+                       hardware=sc.hardware)  # fmt: skip
+        est = ctrl.estimator.estimates()
+        y = res.y[: len(est)]
+        truth = np.stack([y[:, :2], y[:, 3:4] * np.stack([np.cos(y[:, 2]), np.sin(y[:, 2])], axis=-1)], axis=-1)
+        err = (truth - est[..., :2])[len(est) // 2 :]
+        P = ctrl.estimator.P[:2, :2]
+        out[order] = np.einsum("kai,ij,kaj->ka", err, np.linalg.inv(P), err).mean(), np.sqrt(np.mean(err[..., 0] ** 2))
+        assert ctrl.estimator.m == order
+    assert 0.5 < out[3][0] < 2.0  # 2 degrees of freedom
+    assert out[3][1] < NOISE["x"] / 4 and out[3][1] < out[4][1]
+
+
+def ctrl_of(sc):
+    ctrl = sc.controller()
+    assert ctrl.estimator is not None
+    return ctrl
+
+
+@pytest.mark.parametrize("model, order, fragment", [("paper-kinematic", 4, "must be 3 for the kinematic"),
+                                                     ("paper-dynamic", 5, "must be 3 (z, z', z'') or 4"),
+                                                     ("paper-dynamic", True, "must be 3 (z, z', z'') or 4")])  # fmt: skip
+def test_estimator_order_is_checked(model, order, fragment):
+    with pytest.raises(ScenarioError, match=re.escape(fragment)) as info:
+        noisy(model, estimator={"order": order}).controller()
+    assert info.value.field == "estimator.order"
 
 
 def test_estimator_needs_a_sampled_loop_and_a_noise_level():

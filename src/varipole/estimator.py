@@ -2,8 +2,8 @@
 
 The flat output ``z = (x, y)`` is the measured position, and in flat
 coordinates each axis is a chain of integrators: the filter's state per axis
-is ``(z, z', …, z^(m-1))`` with ``m = 3`` for the kinematic model
-(``z, z', z''``) and ``m = 4`` for the dynamic one (up to ``z'''``), the last
+is ``(z, z', …, z^(m-1))``, ``m = order`` (default 3, ``z, z', z''``, on
+both models; the dynamic model also takes 4, up to ``z'''``), the last
 derivative driven by white noise of spectral density ``process_noise``
 (``q``, m² s^(1-2m); default :data:`PROCESS_NOISE`). It measures the position,
 ``z + noise`` of standard deviation ``measurement_noise`` (``σ``, m; default
@@ -47,8 +47,13 @@ Array = NDArray[np.float64]
 
 #: Values of ``[estimator] kind``.
 KINDS = ("flat-kalman",)
-#: Default process noise ``q`` per model, m² s^(1-2m): the white noise of ``z'''`` (kinematic), ``z''''`` (dynamic).
-PROCESS_NOISE = {"kinematic": 0.1, "dynamic": 0.1}
+#: Default process noise ``q`` per (model, order), m² s^(1-2m): the density of the white noise driving the
+#: top derivative (``z'''`` at order 3, ``z''''`` at order 4). The dynamic model's order 3 is told less: its
+#: top derivative ``z''`` is measured each sample through the applied torques, which hold it over the period
+#: (:meth:`FlatKalman.command`); tuned on the comparison suite's ``noise`` condition (``bench_integral.py``).
+PROCESS_NOISE = {("kinematic", 3): 0.1, ("dynamic", 3): 0.01, ("dynamic", 4): 0.1}
+#: The filter's orders per model, the default first.
+ORDERS = {"kinematic": (3,), "dynamic": (3, 4)}
 #: Default ``input_noise``: standard deviation of the commanded flat input as a measurement of ``z^(n)``
 #: (m/s^2 kinematic, m/s^3 dynamic).
 INPUT_NOISE = 1e-3
@@ -73,8 +78,12 @@ class EstimatorSettings:
         ``σ_v`` of the measured speed, m/s (dynamic model; ``None``: ``[sensors] v``,
         and without it the speed is not used).
     input_noise : float or None
-        Standard deviation of the commanded flat input taken as a measurement
-        of ``z^(n)`` (m/s² kinematic, m/s³ dynamic); ``None``: :data:`INPUT_NOISE`.
+        Standard deviation of the applied command taken as a measurement of
+        the top derivative ``z^(m-1)`` (m/s² at order 3, m/s³ at order 4);
+        ``None``: :data:`INPUT_NOISE`.
+    order : int or None
+        ``m``, the derivatives per axis in the filter's state: 3 (the
+        default, :data:`ORDERS`) or, dynamic model, 4.
     """
 
     kind: str = "flat-kalman"
@@ -82,6 +91,7 @@ class EstimatorSettings:
     measurement_noise: float | None = None
     speed_noise: float | None = None
     input_noise: float | None = None
+    order: int | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -90,6 +100,11 @@ class EstimatorSettings:
             value = getattr(self, name)
             if value is not None:
                 object.__setattr__(self, name, real(value, f"estimator.{name}", positive=True, high=MAX_MAGNITUDE))
+        if self.order is not None and (isinstance(self.order, bool) or self.order not in (3, 4)):
+            raise ScenarioError("estimator.order", "must be 3 (z, z', z'') or 4 (up to z''', dynamic model); "
+                                f"got {describe(self.order)}.")  # fmt: skip
+        if self.order is not None:
+            object.__setattr__(self, "order", int(self.order))
 
 
 def discretised(m: int, q: float, period: float) -> tuple[Array, Array]:
@@ -125,8 +140,11 @@ class FlatKalman:
     def __init__(self, model: str, settings: EstimatorSettings, *, sigma: float, speed_sigma: float | None = None,
                  initial_std: tuple[float, ...] = INITIAL_STD) -> None:  # fmt: skip
         self.model, self.settings = model, settings
-        self.m = 3 if model == "kinematic" else 4
-        self.q = settings.process_noise if settings.process_noise is not None else PROCESS_NOISE[model]
+        self.m = ORDERS[model][0] if settings.order is None else settings.order
+        if self.m not in ORDERS[model]:
+            raise ScenarioError("estimator.order", f"must be {' or '.join(map(str, ORDERS[model]))} for the {model} "
+                                f"model; got {self.m}.")  # fmt: skip
+        self.q = settings.process_noise if settings.process_noise is not None else PROCESS_NOISE[(model, self.m)]
         self.sigma = real(sigma, "estimator.measurement_noise", positive=True)
         self.speed_sigma = None if not speed_sigma else real(speed_sigma, "estimator.speed_noise", positive=True)
         self.input_sigma = settings.input_noise if settings.input_noise is not None else INPUT_NOISE
@@ -178,12 +196,16 @@ class FlatKalman:
         return x + (z - x[..., j])[..., None] * gain, P - np.outer(gain, P[j, :])
 
     def command(self, state: Array, c: Array, u: Array, c_dot: Array, controller: Any) -> None:
-        """Take the command just applied as a measurement of the top derivative ``z^(n)`` at this sample.
+        """Take the command just applied as a measurement of the top derivative ``z^(m-1)`` at this sample.
 
-        The flat input the law commanded (kinematic ``z'' = u1 h + v ω h⊥``,
-        dynamic ``z''' = C + D (w1, ū2)``, METHOD sections 1-2, with ``ū2`` from
-        the applied torques through the believed robot), of standard deviation
-        ``input_noise``: exact on the model up to the hold within the period.
+        What the command means for the flat output (METHOD sections 1-2), of
+        standard deviation ``input_noise``: kinematic ``z'' = u1 h + v ω h⊥``;
+        dynamic at order 3 ``z'' = a h + v ω h⊥``, ``a`` the acceleration the
+        applied torques give (the law's prolonged state, synced to them),
+        which they hold over the period (``z''`` then turns only with the
+        heading); dynamic at order 4 ``z''' = C + D (w1, ū2)``, ``ū2`` from the
+        applied torques through the believed robot (held torques do not
+        realise ``w1`` within the period: the worse model, measured).
         ``state`` is what the law read (:meth:`update`'s return value).
         """
         if self.x is None:
@@ -193,6 +215,9 @@ class FlatKalman:
         if self.model == "kinematic":
             v, omega, u1 = c[..., 0], u[..., 1], c_dot[..., 0]
             top = np.stack([u1 * cth - v * omega * sth, u1 * sth + v * omega * cth], axis=-1)
+        elif self.m == 3:
+            v, omega, a = state[..., 3], state[..., 4], c[..., 0]
+            top = np.stack([a * cth - v * omega * sth, a * sth + v * omega * cth], axis=-1)
         else:
             v, omega, a, w1 = state[..., 3], state[..., 4], c[..., 0], c_dot[..., 0]
             u2 = controller.params.accelerations(v, omega, u)[..., 1]
@@ -221,7 +246,7 @@ def estimator_from_table(table: Mapping[str, Any] | None) -> EstimatorSettings |
         return None
     if not isinstance(table, Mapping):
         raise ScenarioError("estimator", f"must be a table; got {describe(table)}.")
-    keys = ("kind", "process_noise", "measurement_noise", "speed_noise", "input_noise")
+    keys = ("kind", "process_noise", "measurement_noise", "speed_noise", "input_noise", "order")
     unknown = sorted(set(table) - set(keys))
     if unknown:
         raise ScenarioError(f"estimator.{unknown[0]}", f"is not a key of [estimator] ({', '.join(keys)}).")

@@ -59,7 +59,7 @@ ON_REQUEST = ("nmpc", "time-scaling")
 #: the same with ``[poles] max_bandwidth =`` :data:`VARIANT_BANDWIDTH`.
 VARIANTS = ("integral", "flat-kalman", "flat-kalman-bounded")
 #: ``max_bandwidth`` of the ``flat-kalman-bounded`` variant, rad/s.
-VARIANT_BANDWIDTH = 8.0
+VARIANT_BANDWIDTH = 6.0
 #: Initial error of the nominal conditions, as in the paper: 0.1 m behind and 0.1 m
 #: left of the desired start, heading 0.5 rad clockwise of it, a third of its speed.
 NOMINAL_START = {"along": -0.1, "across": 0.1, "heading": -0.5, "speed": 1.0 / 3.0}
