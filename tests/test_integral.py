@@ -251,6 +251,40 @@ def test_observer_off_leaves_the_integral_laws_residual():
     assert np.hypot(res.signals["e1"], res.signals["e2"])[res.t >= 10.0].max() > 1e-4
 
 
+def test_disturbed_unicycle_with_integral_law_matches_a_hand_written_closed_loop():
+    """The kinematic law with integral action on the servo-driven unicycle (README formulas), by solve_ivp."""
+    sc = scenario("paper-kinematic", duration=3.0, plant=DIST)
+    res = sc.simulate(backend="numpy")
+    rb, k = sc.plant_robot, 2.0  # the default servo gain
+    g = GRAVITY * np.sin(DIST["slope"]) * np.array([np.cos(DIST["slope_direction"]), np.sin(DIST["slope_direction"])])
+    traj = sc.trajectory
+
+    def f(t, s):
+        x, y, th, v, xi_x, xi_y = s
+        c, sn = np.cos(th), np.sin(th)
+        al = gains(sc.poles_x, t)
+        zd = traj(t, order=0), traj(t, order=1), traj(t, order=2)
+        e, e1 = np.array([x, y]) - zd[0], np.array([v * c, v * sn]) - zd[1]
+        u = zd[2] - al[0] * np.array([xi_x, xi_y]) - al[1] * e - al[2] * e1
+        u1, om = u @ np.array([c, sn]), (u[1] * c - u[0] * sn) / v
+        along = -DIST["drag"] - DIST["viscous"] * v - DIST["coulomb"] * v / np.hypot(v, DIST["coulomb_speed"])
+        along += rb.mass * (g @ np.array([c, sn]))
+        across = rb.mass * (g @ np.array([-sn, c]))
+        bias = DIST["torque_bias"]
+        speed = v + rb.wheel_radius**2 * (along + (bias[0] + bias[1]) / rb.wheel_radius) / (2 * k)
+        turn = om + rb.wheel_radius**2 * (rb.com_offset * across + rb.half_track * (bias[0] - bias[1]) / rb.wheel_radius) / (
+            2 * k * rb.half_track**2)
+        return [speed * c, speed * sn, turn, u1, e[0], e[1]]
+
+    i = sc.initial
+    t_eval = np.arange(0.0, 3.0 + 1e-9, 0.25)
+    sol = solve_ivp(f, (0.0, 3.0), [i["x"], i["y"], i["theta"], i["v"], 0.0, 0.0], t_eval=t_eval, rtol=1e-10,
+                    atol=1e-12)  # fmt: skip
+    idx = np.round(sol.t / sc.sample_dt).astype(int)
+    for j, name in enumerate(("x", "y", "theta", "v", "xi_x", "xi_y")):
+        assert np.abs(res.signals[name][idx] - sol.y[j]).max() < IVP_TOL, name
+
+
 def test_disturbed_unicycle_is_the_static_servo_model():
     sc = scenario("paper-kinematic", plant={**DIST, "servo_gain": 1.5}, duration=1.0)
     plant, rb = sc.plant(), sc.plant_robot
