@@ -208,14 +208,15 @@ TARGET_CASES = [{"drag": 0.5}, {"slope": 0.01, "slope_direction": 2.0}, {"torque
                 {"drag": 0.2, "slope": 0.03, "slope_direction": -1.0, "torque_bias": [-0.01, 0.01], "viscous": 0.3}]
 
 
+@pytest.mark.parametrize("name", ["paper-dynamic", "paper-kinematic"])
 @pytest.mark.parametrize("dist", TARGET_CASES, ids=["drag", "slope", "bias", "mixed"])
-def test_integral_law_with_observer_removes_disturbances(dist):
-    """Issue 17's target: under 1e-5 m from 10 s on (the paper's law leaves millimetres)."""
+def test_integral_law_with_observer_removes_disturbances(name, dist):
+    """Issue 17's target: under 1e-5 m from 10 s on (the paper's law leaves tens of micrometres to millimetres)."""
     err = {}
     for integral in (False, True):
-        res = scenario("paper-dynamic", integral=integral, duration=12.0, plant=dist).simulate()
+        res = scenario(name, integral=integral, duration=12.0, plant=dist).simulate()
         err[integral] = np.hypot(res.signals["e1"], res.signals["e2"])[res.t >= 10.0].max()
-    assert err[True] < 1e-5 < 1e-4 < err[False]
+    assert err[True] < 1e-5 < err[False]
 
 
 @pytest.mark.slow
@@ -243,6 +244,16 @@ def test_observer_estimates_the_constant_disturbance_from_first_principles():
     assert res.signals["domega_hat"][-1] == pytest.approx(rb.half_track * 0.016 / (rb.wheel_radius * j), rel=1e-8)
 
 
+def test_kinematic_observer_estimates_the_servos_speed_errors_from_first_principles():
+    """Drag and torque bias through the static servos: ``dv = r² (-drag + (b_r + b_l)/r)/(2K)``,
+    ``dω = r (b_r - b_l)/(2 K b)``."""
+    sc = scenario("paper-kinematic", duration=6.0, plant={"drag": 0.4, "torque_bias": [0.012, -0.004]})
+    res = sc.simulate()
+    r, b, k = sc.plant_robot.wheel_radius, sc.plant_robot.half_track, 2.0
+    assert res.signals["dv_hat"][-1] == pytest.approx(r**2 * (-0.4 + 0.008 / r) / (2 * k), rel=1e-8)
+    assert res.signals["domega_hat"][-1] == pytest.approx(r * 0.016 / (2 * k * b), rel=1e-8)
+
+
 def test_observer_off_leaves_the_integral_laws_residual():
     """``disturbance_observer = 0``: the estimates stay 0 and the drag's bias of z'' is left (about δ |(α4/α1)'|)."""
     sc = with_observer(scenario("paper-dynamic", plant={"drag": 0.5}, duration=10.5), 0.0)
@@ -251,38 +262,66 @@ def test_observer_off_leaves_the_integral_laws_residual():
     assert np.hypot(res.signals["e1"], res.signals["e2"])[res.t >= 10.0].max() > 1e-4
 
 
-def test_disturbed_unicycle_with_integral_law_matches_a_hand_written_closed_loop():
-    """The kinematic law with integral action on the servo-driven unicycle (README formulas), by solve_ivp."""
-    sc = scenario("paper-kinematic", duration=3.0, plant=DIST)
-    res = sc.simulate(backend="numpy")
-    rb, k = sc.plant_robot, 2.0  # the default servo gain
-    g = GRAVITY * np.sin(DIST["slope"]) * np.array([np.cos(DIST["slope_direction"]), np.sin(DIST["slope_direction"])])
+def hand_kinematic_loop(sc, t_end, dist, lam, t_eval=None):
+    """The kinematic integral law with its observer on the servo-driven unicycle written out (README formulas).
+
+    State ``(x, y, θ, v, ξx, ξy, x̂, ŷ, d̂v, ŝv, θ̂, d̂ω, ŝω)``; the position observer is driven by the believed
+    velocity ``V h`` and corrected by ``3λ (p - p̂)``, its disturbance pair by the innovation along the heading;
+    the heading's observer is :data:`CHAIN`'s with input ``ω_cmd``.
+    """
+    rb, k = sc.plant_robot, dist.get("servo_gain", 2.0)
+    slope, direction = dist.get("slope", 0.0), dist.get("slope_direction", 0.0)
+    g = GRAVITY * np.sin(slope) * np.array([np.cos(direction), np.sin(direction)])
+    bias = dist.get("torque_bias", [0.0, 0.0])
+    gain = observer_gain(lam)
     traj = sc.trajectory
 
     def f(t, s):
-        x, y, th, v, xi_x, xi_y = s
-        c, sn = np.cos(th), np.sin(th)
+        x, y, th, v, xi_x, xi_y = s[:6]
+        p_hat, qv, qth = s[6:8], s[8:10], s[10:13]
+        h, hp = np.array([np.cos(th), np.sin(th)]), np.array([-np.sin(th), np.cos(th)])
         al = gains(sc.poles_x, t)
         zd = traj(t, order=0), traj(t, order=1), traj(t, order=2)
-        e, e1 = np.array([x, y]) - zd[0], np.array([v * c, v * sn]) - zd[1]
+        speed = v + qv[0]
+        e, e1 = np.array([x, y]) - zd[0], speed * h - zd[1]
         u = zd[2] - al[0] * np.array([xi_x, xi_y]) - al[1] * e - al[2] * e1
-        u1, om = u @ np.array([c, sn]), (u[1] * c - u[0] * sn) / v
-        along = -DIST["drag"] - DIST["viscous"] * v - DIST["coulomb"] * v / np.hypot(v, DIST["coulomb_speed"])
-        along += rb.mass * (g @ np.array([c, sn]))
-        across = rb.mass * (g @ np.array([-sn, c]))
-        bias = DIST["torque_bias"]
-        speed = v + rb.wheel_radius**2 * (along + (bias[0] + bias[1]) / rb.wheel_radius) / (2 * k)
-        turn = om + rb.wheel_radius**2 * (rb.com_offset * across + rb.half_track * (bias[0] - bias[1]) / rb.wheel_radius) / (
-            2 * k * rb.half_track**2)
-        return [speed * c, speed * sn, turn, u1, e[0], e[1]]
+        speed_rate, om = u @ h, u @ hp / speed  # z'' = V' h + V ω h⊥
+        innov = np.array([x, y]) - p_hat
+        rates_v = np.array([qv[1], 0.0]) + gain[1:] * (innov @ h)
+        rates_th = CHAIN @ qth + np.array([om - qth[1], 0.0, 0.0]) + gain * (th - qth[0])
+        cmd = v, om - qth[1]
+        along = -dist.get("drag", 0.0) - dist.get("viscous", 0.0) * cmd[0]
+        along -= dist.get("coulomb", 0.0) * cmd[0] / np.hypot(cmd[0], dist.get("coulomb_speed", 1e-3))
+        along += rb.mass * (g @ h)
+        across = rb.mass * (g @ hp)
+        r, b = rb.wheel_radius, rb.half_track
+        true_speed = cmd[0] + r**2 * (along + (bias[0] + bias[1]) / r) / (2 * k)
+        turn = cmd[1] + r**2 * (rb.com_offset * across + b * (bias[0] - bias[1]) / r) / (2 * k * b**2)
+        return [*(true_speed * h), turn, speed_rate - rates_v[0], e[0], e[1], *(speed * h + gain[0] * innov),
+                *rates_v, *rates_th]  # fmt: skip
 
     i = sc.initial
-    t_eval = np.arange(0.0, 3.0 + 1e-9, 0.25)
-    sol = solve_ivp(f, (0.0, 3.0), [i["x"], i["y"], i["theta"], i["v"], 0.0, 0.0], t_eval=t_eval, rtol=1e-10,
-                    atol=1e-12)  # fmt: skip
+    s0 = [i["x"], i["y"], i["theta"], i["v"], 0.0, 0.0, i["x"], i["y"], 0.0, 0.0, i["theta"], 0.0, 0.0]
+    if t_eval is None:
+        t_eval = np.arange(0.0, t_end + 1e-9, 0.25)
+    return solve_ivp(f, (0.0, t_end), s0, t_eval=t_eval, rtol=1e-10, atol=1e-12)
+
+
+KINEMATIC_HAND_ORDER = {"v": 3, "xi_x": 4, "xi_y": 5, "x_hat": 6, "y_hat": 7, "dv_hat": 8, "dv_rate": 9,
+                        "theta_hat": 10, "domega_hat": 11, "domega_rate": 12}
+
+
+@pytest.mark.parametrize("lam", [10.0, 0.0])
+def test_disturbed_unicycle_with_integral_law_matches_a_hand_written_closed_loop(lam):
+    sc = with_observer(scenario("paper-kinematic", duration=3.0, plant=DIST), lam)
+    res = sc.simulate(backend="numpy")
+    sol = hand_kinematic_loop(sc, 3.0, DIST, lam)
     idx = np.round(sol.t / sc.sample_dt).astype(int)
-    for j, name in enumerate(("x", "y", "theta", "v", "xi_x", "xi_y")):
+    for j, name in enumerate(("x", "y", "theta")):
         assert np.abs(res.signals[name][idx] - sol.y[j]).max() < IVP_TOL, name
+    names = sc.controller().state_names
+    for name, j in KINEMATIC_HAND_ORDER.items():
+        assert np.abs(res.c[idx, names.index(name)] - sol.y[j]).max() < IVP_TOL * max(1.0, lam**3), name
 
 
 def test_disturbed_unicycle_is_the_static_servo_model():
@@ -342,8 +381,8 @@ def test_integrators_are_held_while_the_limits_cut_the_command():
     ({"plant": {"slope": 2.0}}, "plant.slope", "pi/2"),
     ({"plant": {"coulomb_speed": 0.0}}, "plant.coulomb_speed", "positive"),
     ({"plant": {"kind": "mujoco", "drag": 0.1}}, "plant.drag", "model plants only"),
-    ({"poles": {"integral": True, "x": PAIR, "disturbance_observer": 5.0}}, "poles.disturbance_observer",
-     "dynamic model's law with integral action"),
+    ({"poles": {"x": PAIR[:2], "disturbance_observer": 5.0}}, "poles.disturbance_observer", "`integral = true`"),
+    ({"poles": {"integral": True, "x": PAIR, "disturbance_observer": -1.0}}, "poles.disturbance_observer", ">= 0"),
 ])  # fmt: skip
 def test_bad_keys_name_the_key(change, key, fragment):
     d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in builtin("paper-kinematic").source.items()}

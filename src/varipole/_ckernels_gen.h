@@ -271,39 +271,78 @@ static void plant_varipole__kernels__disturbed_unicycle_rhs(const double *p, con
 }
 
 static void law_varipole__kernels__kinematic_integral_law(const double *p, const double *r, const double *y, const double *c, const double cs0, const double cs1, double *u, double *cd) {
-    const double t1 = y[0] - r[0];
-    const double t2 = y[1] - r[1];
-    const double t3 = r[6] * c[1];
-    const double t4 = r[4] - t3;
-    const double t5 = r[7] * t1;
-    const double t6 = t4 - t5;
-    const double t7 = c[0] * cs0;
-    const double t8 = t7 - r[2];
-    const double t9 = r[8] * t8;
-    const double t10 = t6 - t9;
-    const double t11 = r[9] * c[2];
-    const double t12 = r[5] - t11;
-    const double t13 = r[10] * t2;
-    const double t14 = t12 - t13;
-    const double t15 = c[0] * cs1;
-    const double t16 = t15 - r[3];
-    const double t17 = r[11] * t16;
-    const double t18 = t14 - t17;
-    const double t19 = fabs(c[0]);
-    const double t20 = np_maximum(t19, p[0]);
-    const double t21 = copysign(t20, c[0]);
-    const double t22 = t10 * cs0;
-    const double t23 = t18 * cs1;
-    const double t24 = t22 + t23;
-    const double t25 = t18 * cs0;
-    const double t26 = t10 * cs1;
-    const double t27 = t25 - t26;
-    const double t28 = t27 / t21;
+    const double t1 = c[0] + c[6];
+    const double t2 = y[0] - r[0];
+    const double t3 = y[1] - r[1];
+    const double t4 = r[6] * c[1];
+    const double t5 = r[4] - t4;
+    const double t6 = r[7] * t2;
+    const double t7 = t5 - t6;
+    const double t8 = t1 * cs0;
+    const double t9 = t8 - r[2];
+    const double t10 = r[8] * t9;
+    const double t11 = t7 - t10;
+    const double t12 = r[9] * c[2];
+    const double t13 = r[5] - t12;
+    const double t14 = r[10] * t3;
+    const double t15 = t13 - t14;
+    const double t16 = t1 * cs1;
+    const double t17 = t16 - r[3];
+    const double t18 = r[11] * t17;
+    const double t19 = t15 - t18;
+    const double t20 = fabs(t1);
+    const double t21 = np_maximum(t20, p[0]);
+    const double t22 = copysign(t21, t1);
+    const double t23 = t11 * cs0;
+    const double t24 = t19 * cs1;
+    const double t25 = t23 + t24;
+    const double t26 = t19 * cs0;
+    const double t27 = t11 * cs1;
+    const double t28 = t26 - t27;
+    const double t29 = t28 / t22;
+    const double t30 = y[0] - c[3];
+    const double t31 = y[1] - c[4];
+    const double t32 = y[2] - c[5];
+    const double t33 = t30 * cs0;
+    const double t34 = t31 * cs1;
+    const double t35 = t33 + t34;
+    const double t36 = 3.0 * p[1];
+    const double t37 = t36 * p[1];
+    const double t38 = t37 * t35;
+    const double t39 = c[8] + t38;
+    const double t40 = 3.0 * p[1];
+    const double t41 = t40 * p[1];
+    const double t42 = t41 * t32;
+    const double t43 = c[9] + t42;
+    const double t44 = p[1] * p[1];
+    const double t45 = t44 * p[1];
+    const double t46 = t25 - t39;
+    const double t47 = t1 * cs0;
+    const double t48 = 3.0 * p[1];
+    const double t49 = t48 * t30;
+    const double t50 = t47 + t49;
+    const double t51 = t1 * cs1;
+    const double t52 = 3.0 * p[1];
+    const double t53 = t52 * t31;
+    const double t54 = t51 + t53;
+    const double t55 = 3.0 * p[1];
+    const double t56 = t55 * t32;
+    const double t57 = t29 + t56;
+    const double t58 = t45 * t35;
+    const double t59 = t45 * t32;
+    const double t60 = t29 - c[7];
     u[0] = c[0];
-    u[1] = t28;
-    cd[0] = t24;
-    cd[1] = t1;
-    cd[2] = t2;
+    u[1] = t60;
+    cd[0] = t46;
+    cd[1] = t2;
+    cd[2] = t3;
+    cd[3] = t50;
+    cd[4] = t54;
+    cd[5] = t57;
+    cd[6] = t39;
+    cd[7] = t43;
+    cd[8] = t58;
+    cd[9] = t59;
 }
 
 static void law_varipole__kernels__dynamic_integral_law(const double *p, const double *r, const double *y, const double *c, const double cs0, const double cs1, double *u, double *cd) {
@@ -639,7 +678,7 @@ static void law_varipole_baselines__kernels__ltv_lqr_dynamic_law(const double *p
 static const law_entry LAWS[] = {
     {"varipole._kernels.kinematic_flatness_law", law_varipole__kernels__kinematic_flatness_law, 1, 10, 2, 1, 2, 1},
     {"varipole._kernels.dynamic_flatness_law", law_varipole__kernels__dynamic_flatness_law, 6, 14, 5, 1, 2, 1},
-    {"varipole._kernels.kinematic_integral_law", law_varipole__kernels__kinematic_integral_law, 1, 12, 2, 3, 2, 3},
+    {"varipole._kernels.kinematic_integral_law", law_varipole__kernels__kinematic_integral_law, 2, 12, 3, 10, 2, 10},
     {"varipole._kernels.dynamic_integral_law", law_varipole__kernels__dynamic_integral_law, 7, 16, 5, 9, 2, 9},
     {"varipole.baselines._kernels.kanayama_law", law_varipole_baselines__kernels__kanayama_law, 3, 5, 3, 0, 2, 0},
     {"varipole.baselines._kernels.fierro_lewis_law", law_varipole_baselines__kernels__fierro_lewis_law, 9, 7, 5, 0, 2, 0},
@@ -1082,4 +1121,4 @@ static inline void synthesise_aaaaaa(arr tr, arr ti, arr ar, arr ai, arr xr, arr
 #define SYNTHESIS_SINGULAR 1
 #define SYNTHESIS_COMPLEX 2
 
-#define KERNELS_DIGEST "18203d7beda1817275ed1b292937d1423bbfd13d2c4bd962ce9d284c5132aed0"
+#define KERNELS_DIGEST "7f6bbda2f6c1a53bda658d13d982ff6ed1997c386df47b91e5fbcbbf56966c3d"

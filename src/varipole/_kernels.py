@@ -213,20 +213,37 @@ def disturbed_unicycle_rhs(p, y, u, cs):
 
 
 def kinematic_integral_law(p, r, y, c, cs):
-    """Law (19) with integral action, + (7).
+    """Law (19) with integral action and a disturbance observer, + (7).
 
     ``r = (xd, yd, xd', yd', xd'', yd'', a1x, a2x, a3x, a1y, a2y, a3y)``;
-    ``c = (v, ξx, ξy)`` with ``ξ' = e``; ``p = (v_min,)``.
-    ``ux = xd'' - a1x ξx - a2x e1 - a3x e11``. Returns ``u = (v, omega)``,
-    ``c' = (u1, e1, e2)``, no aux.
+    ``c = (v, ξx, ξy, x̂, ŷ, θ̂, d̂v, d̂ω, ŝv, ŝω)``: ``ξ' = e``, and the
+    observer of the measured pose under slowly varying input disturbances
+    ``z' = (v + dv) h``, ``θ' = ω + dω`` (``ŝ`` estimates ``d'``;
+    :mod:`varipole.integral`); ``p = (v_min, λ)``, ``λ`` the observer's
+    triple pole (0: no observer, the estimates stay 0). With ``V = v + d̂v``,
+    the speed the robot is believed to have,
+    ``ux = xd'' - a1x ξx - a2x e1 - a3x (V cos θ - xd')``; (7) at ``V`` gives
+    ``(V', ω)``; ``v' = V' - d̂v'`` and the command is ``(v, ω - d̂ω)``.
+    Returns ``u = (v, omega)``, ``c' = (v', e1, e2, x̂', ŷ', θ̂', d̂v', d̂ω', ŝv', ŝω')``,
+    no aux.
     """
     v = c[0]
     ct, st = cs
+    lam = p[1]
+    speed = v + c[6]
     e1, e2 = y[0] - r[0], y[1] - r[1]
-    ux = r[4] - r[6] * c[1] - r[7] * e1 - r[8] * (v * ct - r[2])
-    uy = r[5] - r[9] * c[2] - r[10] * e2 - r[11] * (v * st - r[3])
-    u1, u2 = kinematic_decoupling(cs, guarded_speed(v, p[0]), ux, uy)
-    return (v, u2), (u1, e1, e2), ()
+    ux = r[4] - r[6] * c[1] - r[7] * e1 - r[8] * (speed * ct - r[2])
+    uy = r[5] - r[9] * c[2] - r[10] * e2 - r[11] * (speed * st - r[3])
+    u1, u2 = kinematic_decoupling(cs, guarded_speed(speed, p[0]), ux, uy)
+    ex, ey, eth = y[0] - c[3], y[1] - c[4], y[2] - c[5]
+    along = ex * ct + ey * st
+    ddv, ddw = c[8] + 3.0 * lam * lam * along, c[9] + 3.0 * lam * lam * eth
+    cube = lam * lam * lam
+    rates = (
+        u1 - ddv, e1, e2, speed * ct + 3.0 * lam * ex, speed * st + 3.0 * lam * ey, u2 + 3.0 * lam * eth,
+        ddv, ddw, cube * along, cube * eth,
+    )  # fmt: skip
+    return (v, u2 - c[7]), rates, ()
 
 
 def dynamic_integral_law(p, r, y, c, cs):

@@ -126,7 +126,7 @@ class Scenario:
         (``[estimator]``, :mod:`varipole.estimator`).
     disturbance_observer : float or None
         ``[poles] disturbance_observer``, rad/s: the double pole ``λ`` of the
-        dynamic law's disturbance observer under integral action
+        disturbance observer of the law with integral action
         (:mod:`varipole.integral`; 0 turns it off); ``None``:
         :data:`varipole.integral.OBSERVER_BANDWIDTH`.
     source : mapping
@@ -388,10 +388,9 @@ def from_dict(data: Mapping[str, Any], *, base: Path | None = None) -> Scenario:
         raise ScenarioError("poles.integral", f"must be true or false; got {describe(integral)}.")
     observer = None
     if "disturbance_observer" in poles_t:
-        if not (integral and model == "dynamic"):
-            raise ScenarioError("poles.disturbance_observer", "belongs to the dynamic model's law with integral action "
-                                "(it needs `integral = true` and the measured speed); "
-                                f"got it for the {model} model{'' if integral else ' without integral action'}.")  # fmt: skip
+        if not integral:
+            raise ScenarioError("poles.disturbance_observer", "belongs to the law with integral action: it needs "
+                                "`integral = true`.")  # fmt: skip
         observer = real(poles_t["disturbance_observer"], "poles.disturbance_observer", nonnegative=True,
                         high=MAX_MAGNITUDE)  # fmt: skip
     if "x" not in poles_t:
