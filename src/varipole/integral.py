@@ -165,14 +165,9 @@ class IntegralKinematicController(_Integral, KinematicFlatnessController):
     constant speed disturbances once ``d̂ = d``,
     ``ξ''' + α3 ξ'' + α2 ξ' + α1 ξ = 0`` per axis.
 
-    Parameters
-    ----------
-    trajectory, poles_x, poles_y, v_min
-        As :class:`~varipole.controllers.KinematicFlatnessController`.
-    observer : float
-        ``λ``, rad/s, ``>= 0``: the disturbance observer's triple pole (0: no
-        observer, the law of integral action alone); default
-        :data:`OBSERVER_BANDWIDTH`.
+    Parameters as :class:`~varipole.controllers.KinematicFlatnessController`, and
+    ``observer`` (keyword, rad/s, ``>= 0``): ``λ``, the disturbance
+    observer's triple pole (0: none); default :data:`OBSERVER_BANDWIDTH`.
     """
 
     state_names = ("v",) + INTEGRAL_STATE + KINEMATIC_OBSERVER_STATE
@@ -188,14 +183,9 @@ class IntegralDynamicController(_Integral, DynamicFlatnessController):
     constant input disturbances once ``d̂ = d``,
     ``ξ'''' + α4 ξ''' + α3 ξ'' + α2 ξ' + α1 ξ = 0`` per axis.
 
-    Parameters
-    ----------
-    trajectory, poles_x, poles_y, params, v_min
-        As :class:`~varipole.controllers.DynamicFlatnessController`.
-    observer : float
-        ``λ``, rad/s, ``>= 0``: the disturbance observer's triple pole (0: no
-        observer, the law of integral action alone); default
-        :data:`OBSERVER_BANDWIDTH`.
+    Parameters as :class:`~varipole.controllers.DynamicFlatnessController`, and
+    ``observer`` (keyword, rad/s, ``>= 0``): ``λ``, the disturbance
+    observer's triple pole (0: none); default :data:`OBSERVER_BANDWIDTH`.
     """
 
     state_names = ("a",) + INTEGRAL_STATE + OBSERVER_STATE
