@@ -179,6 +179,34 @@ def test_estimator_order_is_checked(model, order, fragment):
     assert info.value.field == "estimator.order"
 
 
+@pytest.mark.parametrize("speed", [0.1, -0.1, 1e-4])
+def test_estimated_heading_is_the_flatness_map_of_z_dot_blended_in_by_speed(speed):
+    """``θ = atan2(ẑ')`` (the direction ``±ẑ'`` nearer the measured heading), weight ``s²/(s² + v_h²)``."""
+    from varipole.estimator import HEADING_SPEED
+
+    kf = FlatKalman("dynamic", EstimatorSettings(), sigma=SIGMA)
+    theta_meas, offset = 2.5, 0.03
+    x = np.zeros((2, 3))
+    x[:, 0] = (0.4, -0.2)
+    x[:, 1] = speed * np.array([np.cos(theta_meas + offset), np.sin(theta_meas + offset)])
+    meas = np.array([0.41, -0.19, theta_meas, 0.07, 0.3])
+    out = kf.plant_state(x, meas)
+    w = speed**2 / (speed**2 + HEADING_SPEED**2)
+    assert out[2] == pytest.approx(theta_meas + w * offset, abs=1e-12)
+    assert out[3] == pytest.approx(speed * np.cos(offset * (1 - w)), abs=1e-12)
+    assert list(out[[0, 1, 4]]) == [0.4, -0.2, 0.3]
+    measured = FlatKalman("dynamic", EstimatorSettings(heading="measured"), sigma=SIGMA).plant_state(x, meas)
+    assert measured[2] == theta_meas and measured[3] == pytest.approx(speed * np.cos(offset), abs=1e-15)
+
+
+@pytest.mark.parametrize("model, heading, fragment", [("paper-kinematic", "estimated", "dynamic model only"),
+                                                       ("paper-dynamic", "flat", "must be one of")])  # fmt: skip
+def test_estimator_heading_is_checked(model, heading, fragment):
+    with pytest.raises(ScenarioError, match=fragment) as info:
+        noisy(model, estimator={"heading": heading}).controller()
+    assert info.value.field == "estimator.heading"
+
+
 def test_estimator_needs_a_sampled_loop_and_a_noise_level():
     d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in builtin("paper-kinematic").source.items()}
     d["estimator"] = {"kind": "flat-kalman"}

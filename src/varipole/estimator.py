@@ -54,6 +54,10 @@ KINDS = ("flat-kalman",)
 PROCESS_NOISE = {("kinematic", 3): 0.1, ("dynamic", 3): 0.01, ("dynamic", 4): 0.1}
 #: The filter's orders per model, the default first.
 ORDERS = {"kinematic": (3,), "dynamic": (3, 4)}
+#: Values of ``[estimator] heading`` (dynamic model): the default first.
+HEADINGS = ("estimated", "measured")
+#: Speed below which the estimated heading gives way to the measured one, m/s (:meth:`FlatKalman.plant_state`).
+HEADING_SPEED = 0.02
 #: Default ``input_noise``: standard deviation of the commanded flat input as a measurement of ``z^(n)``
 #: (m/s^2 kinematic, m/s^3 dynamic).
 INPUT_NOISE = 1e-3
@@ -84,6 +88,10 @@ class EstimatorSettings:
     order : int or None
         ``m``, the derivatives per axis in the filter's state: 3 (the
         default, :data:`ORDERS`) or, dynamic model, 4.
+    heading : {"estimated", "measured"} or None
+        Dynamic model: the heading the law reads, from the estimate's ``ẑ'``
+        (default; :meth:`FlatKalman.plant_state`) or as measured. The
+        kinematic law reads the measured heading.
     """
 
     kind: str = "flat-kalman"
@@ -92,8 +100,12 @@ class EstimatorSettings:
     speed_noise: float | None = None
     input_noise: float | None = None
     order: int | None = None
+    heading: str | None = None
 
     def __post_init__(self) -> None:
+        if self.heading is not None and self.heading not in HEADINGS:
+            raise ScenarioError("estimator.heading", f"must be one of {', '.join(map(repr, HEADINGS))}; "
+                                f"got {describe(self.heading)}.")  # fmt: skip
         if self.kind not in KINDS:
             raise ScenarioError("estimator.kind", f"must be one of {', '.join(map(repr, KINDS))}; got {quoted(str(self.kind))}.")
         for name in ("process_noise", "measurement_noise", "speed_noise", "input_noise"):
@@ -145,6 +157,10 @@ class FlatKalman:
             raise ScenarioError("estimator.order", f"must be {' or '.join(map(str, ORDERS[model]))} for the {model} "
                                 f"model; got {self.m}.")  # fmt: skip
         self.q = settings.process_noise if settings.process_noise is not None else PROCESS_NOISE[(model, self.m)]
+        if model == "kinematic" and settings.heading is not None:
+            raise ScenarioError("estimator.heading", "applies to the dynamic model only (the kinematic law reads the "
+                                "measured heading).")  # fmt: skip
+        self.heading = settings.heading or HEADINGS[0]
         self.sigma = real(sigma, "estimator.measurement_noise", positive=True)
         self.speed_sigma = None if not speed_sigma else real(speed_sigma, "estimator.speed_noise", positive=True)
         self.input_sigma = settings.input_noise if settings.input_noise is not None else INPUT_NOISE
@@ -227,12 +243,30 @@ class FlatKalman:
         self.history[-1] = self.x
 
     def plant_state(self, x: Array, meas: Array) -> Array:
-        """The measurement with the position replaced by ``ẑ`` and (dynamic model) the speed by ``ẑ'`` along the heading."""
+        """The plant state the estimate means, shape of ``meas``: what the law reads.
+
+        The measurement with the position replaced by ``ẑ``; on the dynamic
+        model also the heading and the speed from ``ẑ'`` (``heading =
+        "estimated"``, the flatness map ``θ = atan2(ẑ')``, of the two
+        directions ``±ẑ'`` the one nearer the measured heading, so that a robot
+        driving backwards keeps its heading) blended into the measured heading
+        by the weight ``|ẑ'|²/(|ẑ'|² + v_h²)`` (``v_h`` =
+        :data:`HEADING_SPEED`: near standstill the measured heading wins), and
+        the speed ``ẑ' · (cos θ, sin θ)`` along the heading used;
+        ``heading = "measured"`` keeps the measured heading.
+        """
         out = np.array(meas, dtype=float, copy=True)
         out[..., 0], out[..., 1] = x[..., 0, 0], x[..., 1, 0]
         if self.model == "dynamic":
-            th = meas[..., 2]
-            out[..., 3] = x[..., 0, 1] * np.cos(th) + x[..., 1, 1] * np.sin(th)
+            th, dx, dy = meas[..., 2], x[..., 0, 1], x[..., 1, 1]
+            if self.heading == "estimated":
+                d = np.arctan2(dy, dx) - th
+                d = np.arctan2(np.sin(d), np.cos(d))
+                d = np.where(np.abs(d) > np.pi / 2, d - np.copysign(np.pi, d), d)  # the direction ±ẑ' nearer θ
+                s2 = dx * dx + dy * dy
+                th = th + d * s2 / (s2 + HEADING_SPEED**2)
+                out[..., 2] = th
+            out[..., 3] = dx * np.cos(th) + dy * np.sin(th)
         return out
 
     def estimates(self) -> Array:
@@ -246,7 +280,7 @@ def estimator_from_table(table: Mapping[str, Any] | None) -> EstimatorSettings |
         return None
     if not isinstance(table, Mapping):
         raise ScenarioError("estimator", f"must be a table; got {describe(table)}.")
-    keys = ("kind", "process_noise", "measurement_noise", "speed_noise", "input_noise", "order")
+    keys = ("kind", "process_noise", "measurement_noise", "speed_noise", "input_noise", "order", "heading")
     unknown = sorted(set(table) - set(keys))
     if unknown:
         raise ScenarioError(f"estimator.{unknown[0]}", f"is not a key of [estimator] ({', '.join(keys)}).")
