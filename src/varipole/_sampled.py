@@ -279,7 +279,17 @@ class DigitalController:
         self.adaptation = getattr(controller, "adaptation", None)
         if self.adaptation is not None:
             self.adaptation.reset(batch, t0)
-        self._law = self._fast_law() if self.adaptation is None else None
+        self.midpoint = control.hold == "midpoint"
+        if self.midpoint:
+            if model is None:
+                raise ScenarioError("control.hold", "'midpoint' predicts with the controller's model: it needs a plant "
+                                    "of the kinematic or dynamic model.")  # fmt: skip
+            from .registry import MODELS
+
+            self.predictor = MODELS[model].plant(hardware.robot)  # the robot the controller believes in
+        fast = self.adaptation is None
+        self._law = self._fast_law(self.t_ctrl) if fast else None
+        self._law_mid = self._fast_law(self.t_ctrl + period / 2) if fast and self.midpoint else None
         self.estimator = getattr(controller, "estimator", None)  # a flat-output filter (varipole.estimator)
         if self.estimator is not None:
             self.estimator.reset(period)
@@ -297,10 +307,10 @@ class DigitalController:
         self.refs: list[Array] = []
         self._last_time = float(t0)  # of sample_at
 
-    def _fast_law(self):
-        """``law(k, y, c)`` on precomputed reference rows; component kernel on floats for one robot."""
+    def _fast_law(self, times: Array):
+        """``law(k, y, c)`` on reference rows precomputed at ``times``; component kernel on floats for one robot."""
         ctrl = self.controller
-        ref = ctrl.reference(self.t_ctrl)
+        ref = ctrl.reference(times)
         if ctrl.kernel is None or self.batch:
             return lambda k, y, c: ctrl.law(ref[k], y, c)
         kernel, params, rows = ctrl.kernel, ctrl.kernel_params, ref.tolist()
@@ -329,9 +339,15 @@ class DigitalController:
             ref = ctrl.reference(t)
             self.refs.append(np.broadcast_to(ref, self.batch + ref.shape[-1:]))
             u, self.c_dot = ctrl.law(ref, meas, c)
+        y_cmd, c_cmd = meas, c  # the state the held command is computed for
+        if self.midpoint:
+            y_cmd, c_cmd, u = self._at_midpoint(k, t, meas, c, u)
         if self.limits.active:
-            u, ratio = apply_limits(self.limits, self.model, self.geometry, meas, u, self.u_prev, self.period)
-            c = self.c = ctrl.sync(meas, c, u)
+            u, ratio = apply_limits(self.limits, self.model, self.geometry, y_cmd, u, self.u_prev, self.period)
+            synced = ctrl.sync(y_cmd, c_cmd, u)
+            # midpoint: the state at the sample moves by what the limits took at the middle of the period
+            c = self.c = c + (synced - c_cmd) if self.midpoint else synced
+            c_cmd = synced
             self.c_dot = ctrl.held_rate(c, self.c_dot, ratio > 1.0 + 1e-12)  # integrators held (anti-windup)
         else:
             ratio = np.zeros(self.batch)
@@ -339,13 +355,33 @@ class DigitalController:
             self.scale[k] = self.adaptation.state[..., 0]
             self.adaptation.observe(ratio, self.period)
         if self.estimator is not None:  # the applied command: a measurement of the flat input
-            self.estimator.command(meas, c, u, self.c_dot, ctrl)
+            self.estimator.command(y_cmd, c_cmd, u, self.c_dot, ctrl)
         self.meas[k], self.c_ctrl[k], self.u[k], self.ratio[k] = meas, c, u, ratio
         if not self.isolate and not np.all(np.isfinite(u)):
             cause = nonfinite_cause(ctrl, meas, c_law, self.state_names, ~np.isfinite(u).all(axis=-1))
             raise SimulationError(f"the command became non-finite at t = {t:.6g} s: {cause}")
         self.u_prev = u
         return u
+
+    def _at_midpoint(self, k: int, t: float, meas: Array, c: Array, u: Array) -> tuple[Array, Array, Array]:
+        """``control.hold = "midpoint"``: ``(y, c, u)`` at the middle of the period, the law evaluated there.
+
+        The plant state is predicted by the controller's model under the
+        sample's command ``u`` (one RK4 step of half a period), the internal
+        state advanced at its rate; the law at ``t + T/2`` then gives the
+        command held over the period, and its rate is the one ``c``
+        integrates over it (the midpoint rule). Sets :attr:`c_dot`.
+        """
+        half = self.period / 2
+        plant = ModelStepper(self.predictor, meas, self.batch)
+        plant.hold(u)
+        plant.step(half)
+        y_mid, c_mid = plant.state(), c + self.c_dot * half
+        if self._law_mid is not None:
+            u, self.c_dot = self._law_mid(k, y_mid, c_mid)
+        else:  # stateful reference: a pure function of time until the sample is observed
+            u, self.c_dot = self.controller.law(self.controller.reference(t + half), y_mid, c_mid)
+        return y_mid, c_mid, u
 
     def _estimated(self, meas: Array, c: Array) -> Array:
         """What the law reads: the measurement, or the plant state a flat-output filter estimates from it."""
@@ -365,7 +401,7 @@ class DigitalController:
         previous sample (the caller's rule).
         """
         self.advance(t - self._last_time)
-        self._law = None  # the reference at this sample's own time (the stateful path)
+        self._law = self._law_mid = None  # the reference at this sample's own time (the stateful path)
         self.t_ctrl[0] = t
         self.refs.clear()
         u = self.sample(0, y_true)

@@ -27,13 +27,23 @@ from ._errors import ScenarioError
 from ._numbers import MAX_MAGNITUDE, real, whole
 from .models import RobotParams
 
-__all__ = ["ControlSettings", "SensorNoise", "Limits", "Hardware", "LOW_SPEED_POLICIES", "apply_limits"]
+__all__ = ["ControlSettings", "SensorNoise", "Limits", "Hardware", "LOW_SPEED_POLICIES", "HOLDS", "apply_limits"]
 
 #: ``error``: stop the run when ``|v| < v_min``; ``guard``: use
 #: ``sign(v) max(|v|, v_min)`` in the divisions of laws (7) and (15), which
 #: keeps the commands bounded through stops and reversals; ``none``: the
 #: paper's law as is.
 LOW_SPEED_POLICIES = ("guard", "error", "none")
+
+#: What a digital controller holds over each period. ``sample``: the law at the
+#: sample (emulation of the continuous law: the held command lags the
+#: continuous one by half a period on average, an error first order in the
+#: period). ``midpoint``: the law at the middle of the period, at the state the
+#: controller's model predicts under the sample's command and with the internal
+#: state and the reference advanced to then: the held command is the
+#: continuous law's mean over the period to second order (the tracking error
+#: the hold adds is second order in the period).
+HOLDS = ("sample", "midpoint")
 
 #: Default threshold (m/s) of the low-speed guard, shared by scenario files
 #: (``[control] v_min``) and the controllers of the Python API: the law is
@@ -65,6 +75,9 @@ class ControlSettings:
     time_scaling : bool
         Slow the reference's clock when a command exceeds a limit
         (:mod:`varipole.paths._scaling`); needs limits.
+    hold : {"sample", "midpoint"}
+        What is held over each period (see :data:`HOLDS`); ``midpoint``
+        needs ``rate`` and a plant of the kinematic or dynamic model.
     """
 
     rate: float | None = None
@@ -72,6 +85,7 @@ class ControlSettings:
     low_speed: str = "guard"
     v_min: float = V_MIN
     time_scaling: bool = False
+    hold: str = "sample"
 
     def __post_init__(self) -> None:
         if self.rate is not None:
@@ -89,6 +103,10 @@ class ControlSettings:
         object.__setattr__(self, "v_min", _positive("control", "v_min", self.v_min, optional=False))
         if not isinstance(self.time_scaling, bool):
             raise ScenarioError("control.time_scaling", f"must be true or false; got {self.time_scaling!r}.")
+        if self.hold not in HOLDS:
+            raise ScenarioError("control.hold", f"must be one of {', '.join(map(repr, HOLDS))}; got {self.hold!r}.")
+        if self.hold != "sample" and self.rate is None:
+            raise ScenarioError("control.hold", f"{self.hold!r} needs `control.rate` (it predicts over the period).")
 
     @property
     def period(self) -> float | None:

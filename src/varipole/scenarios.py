@@ -434,7 +434,8 @@ def from_dict(data: Mapping[str, Any], *, base: Path | None = None) -> Scenario:
         raise ScenarioError(f"plant.{key}", "applies to the model plants only (the MuJoCo body has its own physics).")
 
     control = _settings(data, "control", ControlSettings, {"rate": "number", "delay": "int", "low_speed": "str",
-                                                           "v_min": "number", "time_scaling": "bool"})  # fmt: skip
+                                                           "v_min": "number", "time_scaling": "bool",
+                                                           "hold": "str"})  # fmt: skip
     sensors = _settings(data, "sensors", SensorNoise, {k: "number" for k in ("x", "y", "theta", "v", "omega")}
                         | {"seed": "int"})  # fmt: skip
     if model == "kinematic" and (sensors.v or sensors.omega):
