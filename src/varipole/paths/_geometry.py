@@ -172,12 +172,58 @@ def path_from_points(
     if direction not in (1, -1):
         raise ScenarioError("direction", f"must be 1 (forwards) or -1 (backwards); got {direction!r}.")
     cuts = [0, *cusp_indices(pts, reach=CUSP_REACH * smoothing if smoothing else 0.0), pts.shape[0] - 1]
-    segments = []
-    for n, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
-        seg = pts[a : b + 1]
-        u = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(seg, axis=0).T))])
-        segments.append(PathSegment(_bspline_curve(_fit(u, seg, smoothing)), float(u[-1]), direction * (-1) ** n))
+    pieces = [pts[a : b + 1] for a, b in zip(cuts[:-1], cuts[1:])]
+    params = [np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(seg, axis=0).T))]) for seg in pieces]
+    fits = [_fit(u, seg, smoothing) for u, seg in zip(params, pieces)]
+    if len(fits) > 1:
+        fits = _joined_at_cusps(fits, params, pieces, smoothing)
+    segments = [PathSegment(_bspline_curve(f), float(u[-1]), direction * (-1) ** n)
+                for n, (f, u) in enumerate(zip(fits, params))]  # fmt: skip
     return GeometricPath(tuple(segments))
+
+
+def _joined_at_cusps(fits: list[Any], params: list[NDArray], pieces: list[NDArray], smoothing: float | None) -> list[Any]:
+    """The segments' fits with one point and one tangent line at every cusp, so the heading is continuous there.
+
+    A differential-drive robot that stops and reverses keeps its heading, and the flatness laws cannot turn it
+    at rest: the segments meeting at a cusp must share the tangent line there, or the reference's heading jumps
+    (and the law, dividing by a vanishing speed, cuts its commands to turn the robot at the stop). The shared
+    line bisects the incoming direction and the reversed outgoing one of the first fits. An interpolating fit is
+    made again with that tangent (unit: the parameter is the chord length) and no curvature at the cusp (at an
+    end that is not a cusp, the natural conditions: third and fourth derivatives zero); a smoothing fit gets its
+    two end coefficients moved onto the shared point (the mean of the two fits' ends) and line.
+    """
+    from scipy.interpolate import BSpline, make_interp_spline
+
+    def unit(d: NDArray) -> NDArray:
+        return d / np.hypot(*d)
+
+    tangents, joints = [], []
+    for i in range(len(fits) - 1):
+        t_in, t_out = unit(fits[i](params[i][-1], nu=1)), unit(fits[i + 1](0.0, nu=1))
+        tangents.append(unit(t_in - t_out))
+        joints.append(pieces[i][-1] if not smoothing else (fits[i](params[i][-1]) + fits[i + 1](0.0)) / 2)
+    out = []
+    for i, (fit, u, seg) in enumerate(zip(fits, params, pieces)):
+        start = -tangents[i - 1] if i > 0 else None  # leaving a cusp: along the reversed line
+        end = tangents[i] if i < len(tangents) else None
+        if not smoothing:
+            zero = np.zeros(2)
+            left = [(1, start), (2, zero)] if start is not None else [(3, zero), (4, zero)]
+            right = [(1, end), (2, zero)] if end is not None else [(3, zero), (4, zero)]
+            out.append(make_interp_spline(u, seg, k=DEGREE, bc_type=(left, right)))
+            continue
+        c = np.array(fit.c, dtype=float)
+        if start is not None:
+            reach = np.hypot(*(c[1] - c[0]))
+            c[0] = joints[i - 1]
+            c[1] = c[0] + reach * start
+        if end is not None:
+            reach = np.hypot(*(c[-1] - c[-2]))
+            c[-1] = joints[i]
+            c[-2] = c[-1] - reach * end
+        out.append(BSpline(fit.t, c, fit.k))
+    return out
 
 
 _S_NAME = re.compile(r"(?<![A-Za-z0-9_.])s(?![A-Za-z0-9_])")
