@@ -181,6 +181,33 @@ def test_cusp_splits_the_path_and_the_robot_stops_there():
     assert np.abs(timed(np.array([cusp]), 1)).max() < 1e-12
 
 
+@pytest.mark.parametrize("noise", [0.0, 0.003])
+def test_segments_meeting_at_a_cusp_share_point_and_tangent_line(noise):
+    c = np.linspace(0.0, 1.0, 40)
+    pts = np.vstack([np.column_stack([2 * c, 0.5 * np.sin(np.pi * c)]),  # the reversed tangents 8 degrees apart
+                     np.column_stack([2 - 1.2 * c[1:], 0.4 * np.sin(np.pi * c[1:])])])  # fmt: skip
+    pts = pts + np.random.default_rng(3).normal(0.0, noise, pts.shape)
+    path = path_from_points(pts, smoothing=noise or None)
+    first, second = path.segments
+    assert (first.direction, second.direction) == (1, -1)
+    end, start = first.curve(np.array([first.length]), 0)[0], second.curve(np.array([0.0]), 0)[0]
+    np.testing.assert_allclose(end, start, rtol=0, atol=1e-12)
+    t_in, t_out = first.curve(np.array([first.length]), 1)[0], second.curve(np.array([0.0]), 1)[0]
+    cross = t_in[0] * t_out[1] - t_in[1] * t_out[0]
+    assert abs(cross) / (np.hypot(*t_in) * np.hypot(*t_out)) < 1e-12  # one line
+    assert np.dot(t_in, t_out) < 0  # along which the motion reverses
+    if not noise:  # still through every point
+        for seg, part in ((first, pts[:40]), (second, pts[39:])):
+            u = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(part, axis=0).T))])
+            np.testing.assert_allclose(seg.curve(u, 0), part, rtol=0, atol=1e-12)
+    # the timed reference's heading (the velocity's direction times the driving direction) is continuous
+    timed = time_path(path, Limits(wheel_speed=10.0, linear_acceleration=1.0), ROBOT)
+    cusp = timed.pieces[1].start
+    before, after = timed(np.array([cusp - 1e-3]), 1)[0], -timed(np.array([cusp + 1e-3]), 1)[0]
+    turn = np.arctan2(before[0] * after[1] - before[1] * after[0], np.dot(before, after))
+    assert abs(turn) < 1e-3
+
+
 def test_expression_path_in_s():
     path = path_from_expressions("2*cos(s)", "sin(s)", (0.0, np.pi))
     seg = path.segments[0]

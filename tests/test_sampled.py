@@ -3,7 +3,8 @@
 Oracles: a hand-written digital loop (``ControlLoop`` and the exact unicycle
 motion under a held command, METHOD §1 integrated) for the zero-order hold
 and the measurement delay; the continuous closed loop as the limit of fast
-sampling, with the convergence order fitted (1 for a zero-order hold);
+sampling, with the convergence order fitted (1 for a zero-order hold of the
+law at the sample, 2 for the law at the period's midpoint);
 bitwise reproducibility from the seed; the noise level as the yardstick of
 the tracking error; and the synced internal state written out by hand from
 METHOD §1-2 (``v`` := applied ``v``; ``a`` := ``ū1 = d ω² + (τr + τl)/(m r)``
@@ -33,6 +34,8 @@ HAND_LOOP_TOL = 1e-9
 ZOH_1KHZ_TOL = 2e-4
 #: Fitted order of the sampled-vs-continuous error in the control period.
 ORDER_RANGE = (0.8, 1.3)
+#: The same under ``control.hold = "midpoint"`` (second order: the hold's half-period lag is predicted away).
+MIDPOINT_ORDER_RANGE = (1.7, 2.4)
 RATES = (50, 100, 200, 500)  # Hz: periods of whole milliseconds
 CONVERGENCE_DURATION = 2.0  # s: the transient, where the hold matters most
 #: Tracking error after the transient, in units of the position noise σ.
@@ -117,6 +120,39 @@ def test_sampled_error_converges_first_order_in_the_period(convergence, model):
     assert np.all(np.diff(err) < 0), err
     order = np.polyfit(np.log(1.0 / np.array(RATES, float)), np.log(err), 1)[0]
     assert ORDER_RANGE[0] <= order <= ORDER_RANGE[1], (order, err)
+
+
+@pytest.fixture(scope="module")
+def midpoint_convergence(oracle):
+    """Max pose difference (m) from the continuous loop under ``control.hold = "midpoint"``, per model and rate."""
+    out = {}
+    for model in ("kinematic", "dynamic"):
+        cont = _scenario(oracle, model, duration=CONVERGENCE_DURATION).simulate()
+        for rate in RATES:
+            control = {"rate": float(rate), "hold": "midpoint"}
+            r = _scenario(oracle, model, duration=CONVERGENCE_DURATION, control=control).simulate()
+            out[model, rate] = np.abs(r.y[:, :2] - cont.y[:, :2]).max()
+    return out
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_midpoint_hold_converges_second_order_in_the_period(midpoint_convergence, convergence, model):
+    err = np.array([midpoint_convergence[model, r] for r in RATES])
+    assert np.all(np.diff(err) < 0), err
+    order = np.polyfit(np.log(1.0 / np.array(RATES, float)), np.log(err), 1)[0]
+    assert MIDPOINT_ORDER_RANGE[0] <= order <= MIDPOINT_ORDER_RANGE[1], (order, err)
+    assert err[0] < convergence[model, RATES[0]] / 10  # at 50 Hz already far closer than the sample's hold
+
+
+@pytest.mark.parametrize(("control", "message"), [
+    ({"rate": 50.0, "hold": "end"}, "must be one of 'sample', 'midpoint'; got 'end'"),
+    ({"hold": "midpoint"}, "needs `control.rate`"),
+    ({"rate": 50.0, "hold": 1}, "must be a string"),
+])  # fmt: skip
+def test_hold_setting_is_checked(oracle, control, message):
+    with pytest.raises(ScenarioError, match="control.hold") as err:
+        _scenario(oracle, "kinematic", duration=1.0, control=control)
+    assert message in str(err.value)
 
 
 @pytest.fixture(scope="module")

@@ -33,6 +33,9 @@ from .models import Plant
 
 Array = NDArray[np.float64]
 
+#: Passes of ``control.hold = "midpoint"``'s prediction (predictor, corrector): a third changes little.
+MIDPOINT_PASSES = 2
+
 
 class Stepper(ABC):
     """A plant as the sampled-data loop drives it: hold a command, take fixed steps, report the state.
@@ -366,21 +369,25 @@ class DigitalController:
     def _at_midpoint(self, k: int, t: float, meas: Array, c: Array, u: Array) -> tuple[Array, Array, Array]:
         """``control.hold = "midpoint"``: ``(y, c, u)`` at the middle of the period, the law evaluated there.
 
-        The plant state is predicted by the controller's model under the
-        sample's command ``u`` (one RK4 step of half a period), the internal
-        state advanced at its rate; the law at ``t + T/2`` then gives the
-        command held over the period, and its rate is the one ``c``
-        integrates over it (the midpoint rule). Sets :attr:`c_dot`.
+        A predictor-corrector step: the controller's model predicts the plant
+        state half a period ahead under the command (one RK4 step), the
+        internal state is advanced by the mean of its rates at the sample and
+        at the midpoint, and the law at ``t + T/2`` gives the command; the
+        second pass predicts under that command itself. The command held
+        over the period is then the law at the middle of the motion it
+        makes, and its rate is the one ``c`` integrates over the period (the
+        midpoint rule). Sets :attr:`c_dot`.
         """
-        half = self.period / 2
-        plant = ModelStepper(self.predictor, meas, self.batch)
-        plant.hold(u)
-        plant.step(half)
-        y_mid, c_mid = plant.state(), c + self.c_dot * half
-        if self._law_mid is not None:
-            u, self.c_dot = self._law_mid(k, y_mid, c_mid)
-        else:  # stateful reference: a pure function of time until the sample is observed
-            u, self.c_dot = self.controller.law(self.controller.reference(t + half), y_mid, c_mid)
+        half, rate = self.period / 2, self.c_dot
+        for _ in range(MIDPOINT_PASSES):
+            plant = ModelStepper(self.predictor, meas, self.batch)
+            plant.hold(u)
+            plant.step(half)
+            y_mid, c_mid = plant.state(), c + (rate + self.c_dot) / 2 * half
+            if self._law_mid is not None:
+                u, self.c_dot = self._law_mid(k, y_mid, c_mid)
+            else:  # stateful reference: a pure function of time until the sample is observed
+                u, self.c_dot = self.controller.law(self.controller.reference(t + half), y_mid, c_mid)
         return y_mid, c_mid, u
 
     def _estimated(self, meas: Array, c: Array) -> Array:
