@@ -48,10 +48,14 @@ def at(result, times):
 # --- the law, without the wire ---------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["paper-kinematic", "paper-dynamic-limits", "paper-dynamic-limits-adaptive"])
-def test_live_law_gives_simulates_commands(name):
+@pytest.mark.parametrize(("name", "hold"), [
+    ("paper-kinematic", "sample"), ("paper-dynamic-limits", "sample"), ("paper-dynamic-limits-adaptive", "sample"),
+    ("paper-kinematic", "midpoint"), ("paper-dynamic-limits", "midpoint"), ("paper-dynamic-limits-adaptive", "midpoint"),
+])  # fmt: skip
+def test_live_law_gives_simulates_commands(name, hold):
     """Fed the states of the in-process run at its control instants, the node's law gives its commands."""
     sc = replace(scenarios.builtin(name), duration=4.0)
+    sc = replace(sc, control=replace(sc.control, rate=50.0, hold=hold))
     ref = in_process(sc)
     law = LiveLaw(replace(sc, control=replace(sc.control, rate=50.0)))
     k = at(ref, np.arange(0, 200) * 0.02)

@@ -162,10 +162,11 @@ class LiveLaw:
             pass
         controller = scenario.controller()
         period = scenario.control.period
+        step = period / 2 if scenario.control.hold == "midpoint" else period  # the law also runs mid-period
         count = 0  # a stateful reference (limit-aware poles) depends on the run
         if controller.adaptation is None:  # the time-only part does not: ahead, on the grid
-            count = min(MAX_GRID_ROWS, int(math.ceil(scenario.duration / period)) + 1)
-        controller = _OneRobot(controller, t0, period, count)
+            count = min(MAX_GRID_ROWS, int(math.ceil(scenario.duration / step)) + 1)
+        controller = _OneRobot(controller, t0, step, count)
         _, c0 = scenario.initial_state()
         self.digital = DigitalController(
             controller, c0, batch=(), state_names=scenario.plant().state_names, n_ctrl=1, t0=t0, period=period,
