@@ -13,7 +13,14 @@ Run from the repository root (not part of the test suite; needs toppra and numba
 3. The timed figure-eight tracked by the dynamic law (paper's poles, exact
    model, 50 Hz, the route's limits): commands cut after the first 2 s,
    largest error after settling (duration / 2) and over the cruise.
-4. Time scaling under saturation: every path and model of the comparison
+4. The tracking target on limit-aware timed routes (paper's poles, exact
+   model, 50 Hz, the ``all`` limits; torque for the dynamic model only):
+   every route (a figure-eight, a noisy loop, an S with a cusp, a noisy S
+   with a cusp) and model, under both ``[control] hold`` settings: commands
+   cut after the first 2 s (target 0) and the largest error after settling
+   (``metrics.settle_time``, half the run; target < 1e-4 m), each printed
+   beside its target, with the largest error after 2 s.
+5. Time scaling under saturation: every path and model of the comparison
    suite under its ``limits`` condition, the variable-poles law without and
    with ``[control] time_scaling`` (targets: the dynamic figure-eight ends
    within 1 cm with an RMS error over the last half below 1 mm; every run
@@ -60,7 +67,12 @@ def routes() -> dict[str, tuple[np.ndarray, float | None]]:
     c = np.linspace(0.0, 1.0, 15)
     s_fwd = np.column_stack([2 * c, 0.5 * np.sin(np.pi * c)])
     s_back = np.column_stack([2 - 1.2 * c[1:], 0.4 * np.sin(np.pi * c[1:])])  # reverses at (2, 0)
-    return {"figure-eight": (eight, None), "noisy-loop": (loop, 0.003), "s-cusp": (np.vstack([s_fwd, s_back]), None)}
+    d = np.linspace(0.0, 1.0, 60)
+    noisy_s = np.vstack([np.column_stack([2 * d, 0.5 * np.sin(np.pi * d)]),
+                         np.column_stack([2 - 1.5 * d[1:], -0.6 * np.sin(np.pi * d[1:])])])  # fmt: skip
+    noisy_s = noisy_s + rng.normal(0.0, 0.003, noisy_s.shape)
+    return {"figure-eight": (eight, None), "noisy-loop": (loop, 0.003), "s-cusp": (np.vstack([s_fwd, s_back]), None),
+            "noisy-s-cusp": (noisy_s, 0.003)}  # fmt: skip
 
 
 def median_s(fn, repeats: int) -> float:
@@ -109,7 +121,56 @@ def main() -> None:
     e2 = np.hypot(*r2.position_error.T)
     print(f"  with smooth_time = 0.5 s: duration {relaxed.trajectory.end_time:.3f} s, max error after "
           f"{sc.settle_time:g} s {e2[r2.t >= sc.settle_time].max():.2e} m")
+    tracking()
     time_scaling()
+
+
+PAPER_POLES = ["-(1 + 0.25*t) + (1 + 0.25*t)*I", "-(1 + 0.25*t) - (1 + 0.25*t)*I", "-2 - 0.25*t"]
+#: Targets of the tracking rows: no command cut after CUT_AFTER s, error after settling below ERROR_TARGET m.
+CUT_AFTER, ERROR_TARGET = 2.0, 1e-4
+
+
+def route_scenario(folder: Path, name: str, model: str, hold: str):
+    """A scenario file's table for route ``name`` (written to ``folder`` as CSV), timed within the ``all`` limits."""
+    import warnings
+
+    points, smoothing = routes()[name]
+    route = folder / f"{name}.csv"
+    route.write_text("x,y\n" + "".join(f"{float(x)!r},{float(y)!r}\n" for x, y in points))
+    limits = {k: v for k, v in vars(LIMITS["all"]).items() if v is not None and (model == "dynamic" or k != "wheel_torque")}
+    table = {
+        "name": name, "model": model, "duration": 1.0,
+        "trajectory": {"type": "path", "file": route.name, "margin": MARGIN} | ({"smoothing": smoothing} if smoothing else {}),
+        "poles": {"x": PAPER_POLES[: 2 if model == "kinematic" else 3]},
+        "initial": {"x": float(points[0, 0]), "y": float(points[0, 1]), "theta": 0.0, "v": 0.0},
+        "control": {"rate": 50.0, "hold": hold}, "limits": limits,
+    }  # fmt: skip
+    with warnings.catch_warnings():  # the first build learns the duration (a 1 s run ends before the route)
+        warnings.simplefilter("ignore")
+        timed = scenarios.from_dict(table, base=folder).trajectory
+    start = timed.pieces[0].segment  # the robot starts on the route, at rest, along its fitted tangent
+    x, y = start.curve(np.array([0.0]), 0)[0]
+    dx, dy = start.curve(np.array([0.0]), 1)[0] * start.direction
+    table["initial"] = {"x": float(x), "y": float(y), "theta": float(np.arctan2(dy, dx)), "v": 0.0}
+    return scenarios.from_dict(table | {"duration": float(np.ceil(timed.end_time + 2.0))}, base=folder)
+
+
+def tracking() -> None:
+    import tempfile
+
+    print(f"{'route':<13} {'model':<9} {'hold':<8} {'T s':>6} {'cut after 2 s':>13} {'target':>6} "
+          f"{'error after settling m':>22} {'target':>7} {'after 2 s m':>11}")  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in ("figure-eight", "noisy-loop", "s-cusp", "noisy-s-cusp"):
+            for model in ("kinematic", "dynamic"):
+                for hold in ("sample", "midpoint"):
+                    sc = route_scenario(Path(tmp), name, model, hold)
+                    r = sc.simulate()
+                    err, t = np.hypot(*r.position_error.T), r.t
+                    cut = float(np.mean(r.signals["limit_ratio"][t >= CUT_AFTER] > 1.0 + 1e-12))
+                    late = err[t >= sc.settle_time].max()
+                    print(f"{name:<13} {model:<9} {hold:<8} {sc.trajectory.end_time:>6.2f} {cut:>13.4f} {'0':>6} "
+                          f"{late:>22.2e} {ERROR_TARGET:>7.0e} {err[t >= CUT_AFTER].max():>11.2e}")  # fmt: skip
 
 
 def time_scaling() -> None:
