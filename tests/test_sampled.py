@@ -205,8 +205,9 @@ def test_rate_incommensurate_with_dt_is_rejected_when_the_scenario_is_built(orac
         from_dict(d)
 
 
-def test_batch_sampled_run_equals_single_runs(oracle):
-    sc = _scenario(oracle, "dynamic", duration=1.0, control={"rate": 50.0},
+@pytest.mark.parametrize("hold", ["sample", "midpoint"])
+def test_batch_sampled_run_equals_single_runs(oracle, hold):
+    sc = _scenario(oracle, "dynamic", duration=1.0, control={"rate": 50.0, "hold": hold},
                    limits={"wheel_torque": 0.2, "linear_acceleration": 0.5})  # fmt: skip
     y0, c0 = sc.initial_state()
     y0s = y0 + np.array([[0.0] * 5, [0.02, -0.01, 0.1, 0.01, 0.0], [-0.03, 0.02, -0.2, 0.0, 0.1]])

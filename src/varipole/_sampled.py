@@ -130,7 +130,6 @@ class ModelStepper(Stepper):
 
     def __init__(self, plant: Plant, y0: Array, batch: tuple[int, ...]) -> None:
         self.batch, self.state_names, self.record_names = batch, plant.state_names, plant.state_names
-        y = np.broadcast_to(y0, batch + y0.shape[-1:]).astype(float)
         self.scalar = not batch and plant.kernel is not None
         if self.scalar:
             rhs, p = plant.kernel, plant.kernel_params
@@ -138,15 +137,21 @@ class ModelStepper(Stepper):
             def f(u: tuple, y: tuple) -> tuple:
                 return rhs(p, y, u, heading(y))
 
-            self.y: tuple | Array = tuple(y.tolist())
         else:
 
             def f(u: Array, y: tuple[Array]) -> tuple[Array]:  # the stacked state as one component
                 return (plant.rhs(y[0], u),)
 
-            self.y = y
         self.f = f
         self.u: tuple | Array = ()
+        self.start(y0)
+
+    def start(self, y0: Array) -> None:
+        """Continue from the state ``y0`` (shape ``(n_state,)`` or ``batch + (n_state,)``)."""
+        if self.scalar:
+            self.y: tuple | Array = tuple(np.asarray(y0, dtype=float).tolist())
+        else:
+            self.y = np.broadcast_to(y0, self.batch + y0.shape[-1:]).astype(float)
 
     def state(self) -> Array:
         return np.array(self.y) if self.scalar else self.y
@@ -289,7 +294,8 @@ class DigitalController:
                                     "of the kinematic or dynamic model.")  # fmt: skip
             from .registry import MODELS
 
-            self.predictor = MODELS[model].plant(hardware.robot)  # the robot the controller believes in
+            believed = MODELS[model].plant(hardware.robot)  # the robot the controller believes in
+            self.predictor = ModelStepper(believed, np.zeros(batch + (believed.n_state,)), batch)
         fast = self.adaptation is None
         self._law = self._fast_law(self.t_ctrl) if fast else None
         self._law_mid = self._fast_law(self.t_ctrl + period / 2) if fast and self.midpoint else None
@@ -379,8 +385,9 @@ class DigitalController:
         midpoint rule). Sets :attr:`c_dot`.
         """
         half, rate = self.period / 2, self.c_dot
+        plant = self.predictor
         for _ in range(MIDPOINT_PASSES):
-            plant = ModelStepper(self.predictor, meas, self.batch)
+            plant.start(meas)
             plant.hold(u)
             plant.step(half)
             y_mid, c_mid = plant.state(), c + (rate + self.c_dot) / 2 * half
