@@ -144,9 +144,14 @@ def test_midpoint_hold_converges_second_order_in_the_period(midpoint_convergence
     assert err[0] < convergence[model, RATES[0]] / 10  # at 50 Hz already far closer than the sample's hold
 
 
+def test_midpoint_hold_without_a_rate_samples_every_step(oracle):
+    sc = _scenario(oracle, "kinematic", duration=0.5, control={"hold": "midpoint"})
+    r = sc.simulate()
+    assert r.info["sampled"] and r.info["control_period"] == pytest.approx(sc.dt, rel=1e-12)
+
+
 @pytest.mark.parametrize(("control", "message"), [
     ({"rate": 50.0, "hold": "end"}, "must be one of 'sample', 'midpoint'; got 'end'"),
-    ({"hold": "midpoint"}, "needs `control.rate`"),
     ({"rate": 50.0, "hold": 1}, "must be a string"),
 ])  # fmt: skip
 def test_hold_setting_is_checked(oracle, control, message):

@@ -77,7 +77,8 @@ class ControlSettings:
         (:mod:`varipole.paths._scaling`); needs limits.
     hold : {"sample", "midpoint"}
         What is held over each period (see :data:`HOLDS`); ``midpoint``
-        needs ``rate`` and a plant of the kinematic or dynamic model.
+        makes the loop sampled (every ``dt`` without ``rate``) and needs a
+        plant of the kinematic or dynamic model.
     """
 
     rate: float | None = None
@@ -105,8 +106,6 @@ class ControlSettings:
             raise ScenarioError("control.time_scaling", f"must be true or false; got {self.time_scaling!r}.")
         if self.hold not in HOLDS:
             raise ScenarioError("control.hold", f"must be one of {', '.join(map(repr, HOLDS))}; got {self.hold!r}.")
-        if self.hold != "sample" and self.rate is None:
-            raise ScenarioError("control.hold", f"{self.hold!r} needs `control.rate` (it predicts over the period).")
 
     @property
     def period(self) -> float | None:
@@ -222,8 +221,9 @@ class Hardware:
 
     @property
     def sampled(self) -> bool:
-        """Whether these settings need the sampled-data loop (a rate, noise or limits)."""
-        return self.control.rate is not None or self.sensors.active or self.limits.active
+        """Whether these settings need the sampled-data loop (a rate, noise, limits or a hold other than the sample's)."""
+        return (self.control.rate is not None or self.sensors.active or self.limits.active
+                or self.control.hold != "sample")  # fmt: skip
 
 
 def _wheel_scale(v, omega, anchor_v, anchor_w, r, b, w_max):
