@@ -191,7 +191,10 @@ def _joined_at_cusps(fits: list[Any], params: list[NDArray], pieces: list[NDArra
     line bisects the incoming direction and the reversed outgoing one of the first fits. An interpolating fit is
     made again with that tangent (unit: the parameter is the chord length) and no curvature at the cusp (at an
     end that is not a cusp, the natural conditions: third and fourth derivatives zero); a smoothing fit gets its
-    two end coefficients moved onto the shared point (the mean of the two fits' ends) and line.
+    three end coefficients moved onto the shared point (the mean of the two fits' ends) and line, straight
+    there too. Without curvature at the stop the turning rate the reference asks for near it vanishes, and so
+    does what the low-speed guard (which scales the turning command down by ``|v| / v_min``) leaves undone:
+    at rest the flat output does not see the turning rate, so a rate left at the stop would turn the robot.
     """
     from scipy.interpolate import BSpline, make_interp_spline
 
@@ -213,17 +216,29 @@ def _joined_at_cusps(fits: list[Any], params: list[NDArray], pieces: list[NDArra
             right = [(1, end), (2, zero)] if end is not None else [(3, zero), (4, zero)]
             out.append(make_interp_spline(u, seg, k=DEGREE, bc_type=(left, right)))
             continue
-        c = np.array(fit.c, dtype=float)
+        knots, c = fit.t, np.array(fit.c, dtype=float)
         if start is not None:
-            reach = np.hypot(*(c[1] - c[0]))
-            c[0] = joints[i - 1]
-            c[1] = c[0] + reach * start
-        if end is not None:
-            reach = np.hypot(*(c[-1] - c[-2]))
-            c[-1] = joints[i]
-            c[-2] = c[-1] - reach * end
-        out.append(BSpline(fit.t, c, fit.k))
+            c = _clamped_start(knots, c, joints[i - 1], start)
+        if end is not None:  # the same on the reversed curve s -> length - s
+            c = _clamped_start(knots[-1] - knots[::-1], c[::-1], joints[i], -end)[::-1]
+        out.append(BSpline(knots, c, fit.k))
     return out
+
+
+def _clamped_start(knots: NDArray, c: NDArray, point: NDArray, tangent: NDArray) -> NDArray:
+    """Coefficients of a clamped B-spline of degree 5 moved so that it starts at ``point`` along ``tangent``, straight.
+
+    ``z(0) = c0``; ``z'(0)`` is along ``c1 - c0``; ``z''(0) = 0`` when ``c2 - c1`` continues ``c1 - c0`` in the
+    ratio of their knot spans. ``c1`` keeps its distance from ``c0``; only the first three coefficients move,
+    so the curve changes over its first six knot spans only.
+    """
+    k = DEGREE
+    c = c.copy()
+    reach = np.hypot(*(c[1] - c[0]))
+    c[0] = point
+    c[1] = point + reach * tangent
+    c[2] = c[1] + (c[1] - c[0]) * (knots[k + 2] - knots[2]) / (knots[k + 1] - knots[1])
+    return c
 
 
 _S_NAME = re.compile(r"(?<![A-Za-z0-9_.])s(?![A-Za-z0-9_])")
