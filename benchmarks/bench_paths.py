@@ -19,7 +19,8 @@ Run from the repository root (not part of the test suite; needs toppra and numba
    with a cusp) and model, under both ``[control] hold`` settings: commands
    cut after the first 2 s (target 0) and the largest error after settling
    (``metrics.settle_time``, half the run; target < 1e-4 m), each printed
-   beside its target, with the largest error after 2 s.
+   beside its target, with the largest error after 2 s
+   (``--tracking-limits all torque kinematic tight-turn`` for the other limit sets).
 5. Time scaling under saturation: every path and model of the comparison
    suite under its ``limits`` condition, the variable-poles law without and
    with ``[control] time_scaling`` (targets: the dynamic figure-eight ends
@@ -88,6 +89,8 @@ def median_s(fn, repeats: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--tracking-limits", nargs="+", default=["all"], choices=sorted(LIMITS),
+                        help="limit sets of the tracking rows (default: all)")  # fmt: skip
     args = parser.parse_args()
     print(describe())
     robot = RobotParams()
@@ -121,7 +124,7 @@ def main() -> None:
     e2 = np.hypot(*r2.position_error.T)
     print(f"  with smooth_time = 0.5 s: duration {relaxed.trajectory.end_time:.3f} s, max error after "
           f"{sc.settle_time:g} s {e2[r2.t >= sc.settle_time].max():.2e} m")
-    tracking()
+    tracking(args.tracking_limits)
     time_scaling()
 
 
@@ -130,14 +133,15 @@ PAPER_POLES = ["-(1 + 0.25*t) + (1 + 0.25*t)*I", "-(1 + 0.25*t) - (1 + 0.25*t)*I
 CUT_AFTER, ERROR_TARGET = 2.0, 1e-4
 
 
-def route_scenario(folder: Path, name: str, model: str, hold: str):
-    """A scenario file's table for route ``name`` (written to ``folder`` as CSV), timed within the ``all`` limits."""
+def route_scenario(folder: Path, name: str, model: str, hold: str, limit_set: str = "all"):
+    """The scenario of route ``name`` (written to ``folder`` as CSV), timed within the limits ``LIMITS[limit_set]``."""
     import warnings
 
     points, smoothing = routes()[name]
     route = folder / f"{name}.csv"
     route.write_text("x,y\n" + "".join(f"{float(x)!r},{float(y)!r}\n" for x, y in points))
-    limits = {k: v for k, v in vars(LIMITS["all"]).items() if v is not None and (model == "dynamic" or k != "wheel_torque")}
+    limits = {k: v for k, v in vars(LIMITS[limit_set]).items()
+              if v is not None and (model == "dynamic" or k != "wheel_torque")}  # fmt: skip
     table = {
         "name": name, "model": model, "duration": 1.0,
         "trajectory": {"type": "path", "file": route.name, "margin": MARGIN} | ({"smoothing": smoothing} if smoothing else {}),
@@ -155,22 +159,25 @@ def route_scenario(folder: Path, name: str, model: str, hold: str):
     return scenarios.from_dict(table | {"duration": float(np.ceil(timed.end_time + 2.0))}, base=folder)
 
 
-def tracking() -> None:
+def tracking(limit_sets: list[str]) -> None:
     import tempfile
 
-    print(f"{'route':<13} {'model':<9} {'hold':<8} {'T s':>6} {'cut after 2 s':>13} {'target':>6} "
+    print(f"{'route':<13} {'limits':<10} {'model':<9} {'hold':<8} {'T s':>6} {'cut after 2 s':>13} {'target':>6} "
           f"{'error after settling m':>22} {'target':>7} {'after 2 s m':>11}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
-        for name in ("figure-eight", "noisy-loop", "s-cusp", "noisy-s-cusp"):
-            for model in ("kinematic", "dynamic"):
-                for hold in ("sample", "midpoint"):
-                    sc = route_scenario(Path(tmp), name, model, hold)
-                    r = sc.simulate()
-                    err, t = np.hypot(*r.position_error.T), r.t
-                    cut = float(np.mean(r.signals["limit_ratio"][t >= CUT_AFTER] > 1.0 + 1e-12))
-                    late = err[t >= sc.settle_time].max()
-                    print(f"{name:<13} {model:<9} {hold:<8} {sc.trajectory.end_time:>6.2f} {cut:>13.4f} {'0':>6} "
-                          f"{late:>22.2e} {ERROR_TARGET:>7.0e} {err[t >= CUT_AFTER].max():>11.2e}")  # fmt: skip
+        for key in limit_sets:
+            for name in ("figure-eight", "noisy-loop", "s-cusp", "noisy-s-cusp"):
+                for model in ("kinematic", "dynamic"):
+                    if model == "kinematic" and all(v is None for k, v in vars(LIMITS[key]).items() if k != "wheel_torque"):
+                        continue  # nothing bounds the kinematic model's speed
+                    for hold in ("sample", "midpoint"):
+                        sc = route_scenario(Path(tmp), name, model, hold, key)
+                        r = sc.simulate()
+                        err, t = np.hypot(*r.position_error.T), r.t
+                        cut = float(np.mean(r.signals["limit_ratio"][t >= CUT_AFTER] > 1.0 + 1e-12))
+                        late = err[t >= sc.settle_time].max()
+                        print(f"{name:<13} {key:<10} {model:<9} {hold:<8} {sc.trajectory.end_time:>6.2f} {cut:>13.4f} "
+                              f"{'0':>6} {late:>22.2e} {ERROR_TARGET:>7.0e} {err[t >= CUT_AFTER].max():>11.2e}")  # fmt: skip
 
 
 def time_scaling() -> None:
