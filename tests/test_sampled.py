@@ -3,7 +3,8 @@
 Oracles: a hand-written digital loop (``ControlLoop`` and the exact unicycle
 motion under a held command, METHOD §1 integrated) for the zero-order hold
 and the measurement delay; the continuous closed loop as the limit of fast
-sampling, with the convergence order fitted (1 for a zero-order hold);
+sampling, with the convergence order fitted (1 for a zero-order hold of the
+law at the sample, 2 for the law at the period's midpoint);
 bitwise reproducibility from the seed; the noise level as the yardstick of
 the tracking error; and the synced internal state written out by hand from
 METHOD §1-2 (``v`` := applied ``v``; ``a`` := ``ū1 = d ω² + (τr + τl)/(m r)``
@@ -33,6 +34,8 @@ HAND_LOOP_TOL = 1e-9
 ZOH_1KHZ_TOL = 2e-4
 #: Fitted order of the sampled-vs-continuous error in the control period.
 ORDER_RANGE = (0.8, 1.3)
+#: The same under ``control.hold = "midpoint"`` (second order: the hold's half-period lag is predicted away).
+MIDPOINT_ORDER_RANGE = (1.7, 2.4)
 RATES = (50, 100, 200, 500)  # Hz: periods of whole milliseconds
 CONVERGENCE_DURATION = 2.0  # s: the transient, where the hold matters most
 #: Tracking error after the transient, in units of the position noise σ.
@@ -120,6 +123,44 @@ def test_sampled_error_converges_first_order_in_the_period(convergence, model):
 
 
 @pytest.fixture(scope="module")
+def midpoint_convergence(oracle):
+    """Max pose difference (m) from the continuous loop under ``control.hold = "midpoint"``, per model and rate."""
+    out = {}
+    for model in ("kinematic", "dynamic"):
+        cont = _scenario(oracle, model, duration=CONVERGENCE_DURATION).simulate()
+        for rate in RATES:
+            control = {"rate": float(rate), "hold": "midpoint"}
+            r = _scenario(oracle, model, duration=CONVERGENCE_DURATION, control=control).simulate()
+            out[model, rate] = np.abs(r.y[:, :2] - cont.y[:, :2]).max()
+    return out
+
+
+@pytest.mark.parametrize("model", ["kinematic", "dynamic"])
+def test_midpoint_hold_converges_second_order_in_the_period(midpoint_convergence, convergence, model):
+    err = np.array([midpoint_convergence[model, r] for r in RATES])
+    assert np.all(np.diff(err) < 0), err
+    order = np.polyfit(np.log(1.0 / np.array(RATES, float)), np.log(err), 1)[0]
+    assert MIDPOINT_ORDER_RANGE[0] <= order <= MIDPOINT_ORDER_RANGE[1], (order, err)
+    assert err[0] < convergence[model, RATES[0]] / 10  # at 50 Hz already far closer than the sample's hold
+
+
+def test_midpoint_hold_without_a_rate_samples_every_step(oracle):
+    sc = _scenario(oracle, "kinematic", duration=0.5, control={"hold": "midpoint"})
+    r = sc.simulate()
+    assert r.info["sampled"] and r.info["control_period"] == pytest.approx(sc.dt, rel=1e-12)
+
+
+@pytest.mark.parametrize(("control", "message"), [
+    ({"rate": 50.0, "hold": "end"}, "must be one of 'sample', 'midpoint'; got 'end'"),
+    ({"rate": 50.0, "hold": 1}, "must be a string"),
+])  # fmt: skip
+def test_hold_setting_is_checked(oracle, control, message):
+    with pytest.raises(ScenarioError, match="control.hold") as err:
+        _scenario(oracle, "kinematic", duration=1.0, control=control)
+    assert message in str(err.value)
+
+
+@pytest.fixture(scope="module")
 def delay_runs(oracle):
     """RMS tracking error after the transient (t >= 4 s of 8 s) at 50 Hz, per model and delay."""
     out = {}
@@ -169,8 +210,9 @@ def test_rate_incommensurate_with_dt_is_rejected_when_the_scenario_is_built(orac
         from_dict(d)
 
 
-def test_batch_sampled_run_equals_single_runs(oracle):
-    sc = _scenario(oracle, "dynamic", duration=1.0, control={"rate": 50.0},
+@pytest.mark.parametrize("hold", ["sample", "midpoint"])
+def test_batch_sampled_run_equals_single_runs(oracle, hold):
+    sc = _scenario(oracle, "dynamic", duration=1.0, control={"rate": 50.0, "hold": hold},
                    limits={"wheel_torque": 0.2, "linear_acceleration": 0.5})  # fmt: skip
     y0, c0 = sc.initial_state()
     y0s = y0 + np.array([[0.0] * 5, [0.02, -0.01, 0.1, 0.01, 0.0], [-0.03, 0.02, -0.2, 0.0, 0.1]])
