@@ -71,16 +71,48 @@ def test_c_runs_equal_the_python_kernels_for_every_builtin_law(name):
 
 
 @needs_ext
-def test_auto_runs_single_robots_in_c_and_big_batches_on_numba(monkeypatch):
+def test_auto_runs_single_robots_and_batches_of_a_builtin_pair_in_c():
     sc = builtin("paper-kinematic")
     y0, c0 = sc.initial_state()
     assert simulate(sc.plant(), sc.controller(), y0, c0, duration=0.5, sample_dt=0.1).info["backend"] == "c"
-    pytest.importorskip("numba")
-    from varipole import _engines
+    many = np.tile(y0, (300, 1))
+    assert simulate(sc.plant(), sc.controller(), many, c0, duration=0.5, sample_dt=0.1).info["backend"] == "c"
 
-    monkeypatch.setattr(_engines, "NUMBA_FROM", 1000)  # 500 steps x 4 robots is then "big"
-    many = np.tile(y0, (4, 1))
-    assert simulate(sc.plant(), sc.controller(), many, c0, duration=0.5, sample_dt=0.1).info["backend"] == "numba"
+
+@needs_ext
+@pytest.mark.parametrize("name", ["paper-kinematic", "paper-dynamic"])
+def test_the_c_loop_gives_each_robot_the_same_bits_whatever_its_batch_and_threads(name, monkeypatch):
+    """A robot alone, in a batch of 70 (blocks of 32: the last one partial) on 1 and 3 threads: one result.
+
+    The starts spread the heading and the speed widely, and the step is long (50 ms), so that some stages
+    turn by more than the rotation formulas take (the loop then calls cos and sin).
+    """
+    sc = builtin(name)
+    plant, ctrl = sc.plant(), sc.controller()
+    y_base, c_base = sc.initial_state()
+    rng = np.random.default_rng(5)
+    y0 = y_base + rng.normal(0.0, [0.3, 0.3, 2.0] + [0.5] * (len(y_base) - 3), (70, len(y_base)))
+    c0 = np.tile(c_base, (70, 1))
+    run = dict(duration=2.0, dt=0.05, sample_dt=0.1, backend="c", on_failure="stop")
+    batches = []
+    for count in (1, 3):
+        monkeypatch.setattr(_cbackend, "THREADED_FROM", 1)  # threads even for this small job
+        _cbackend.set_threads(count)
+        try:
+            batches.append(simulate(plant, ctrl, y0, c0, **run))
+        finally:
+            _cbackend.set_threads(None)
+    for other in batches[1:]:
+        np.testing.assert_array_equal(other.y, batches[0].y)
+        np.testing.assert_array_equal(other.u, batches[0].u)
+    for i in (0, 31, 32, 69):
+        alone = simulate(plant, ctrl, y0[i], c0[i], **run)
+        np.testing.assert_array_equal(alone.y, batches[0].y[i])
+        np.testing.assert_array_equal(alone.u, batches[0].u[i])
+    numpy = simulate(plant, ctrl, y0[:8], c0[:8], **{**run, "backend": "numpy"})  # the oracle: rk4_step in numpy
+    finite = np.isfinite(numpy.y).all(axis=(-1, -2))
+    np.testing.assert_allclose(batches[0].y[:8][finite], numpy.y[finite], rtol=0, atol=C_TOL)
+    np.testing.assert_allclose(batches[0].u[:8][finite], numpy.u[finite], rtol=0, atol=C_TOL)
 
 
 @needs_ext

@@ -15,6 +15,7 @@ holds a pair; callers then fall back to numba or numpy.
 from __future__ import annotations
 
 import hashlib
+import os
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -26,7 +27,7 @@ import numpy as np
 from . import _backends
 from ._errors import ScenarioError, VaripoleWarning
 
-__all__ = ["load", "holds_law", "covers", "rk4_runner", "one_robot_law"]
+__all__ = ["load", "holds_law", "covers", "rk4_runner", "commands", "one_robot_law", "threads", "set_threads"]
 
 _MODULE: list[ModuleType | None] = []
 
@@ -90,11 +91,51 @@ def covers(plant: Any, controller: Any) -> bool:
     return ny == plant.n_state and law_y <= ny and rhs_y <= ny and rhs_u <= law_u and law_c <= law_cd
 
 
+#: Environment variable that sets the C loop's threads (default: the cores this process may run on).
+THREADS_VARIABLE = "VARIPOLE_NUM_THREADS"
+#: Robot-steps from which a loop runs on several threads (below, starting them costs more than they save).
+THREADED_FROM = 200_000
+_THREADS: list[int] = []
+
+
+def threads() -> int:
+    """Threads the C loop runs a big batch on: :func:`set_threads`'s, else ``$VARIPOLE_NUM_THREADS``, else the cores.
+
+    Raises
+    ------
+    ScenarioError
+        ``VARIPOLE_NUM_THREADS`` is not a whole number >= 1.
+    """
+    if _THREADS:
+        return _THREADS[-1]
+    text = os.environ.get(THREADS_VARIABLE, "").strip()
+    if text:
+        try:
+            count = int(text)
+        except ValueError:
+            count = 0
+        if count < 1:
+            raise ScenarioError(THREADS_VARIABLE, f"must be a whole number >= 1; got {text!r}.")
+        return count
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def set_threads(count: int | None) -> None:
+    """Run the C loop on ``count`` threads from now on in this process (None: back to :func:`threads`' default)."""
+    _THREADS.clear()
+    if count is not None:
+        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+            raise ScenarioError("threads", f"must be a whole number >= 1; got {count!r}.")
+        _THREADS.append(count)
+
+
 def rk4_runner(plant: Any, controller: Any, shape: tuple[int, ...]) -> Callable:
     """``run(ref, s0, h, n, stride, out) -> (s, bad)``: RK4 of the pair in C, releasing the GIL.
 
     ``s0`` has shape ``(..., ns)`` (``shape``); ``out`` the rows ``(n // stride, ..., ns)``;
-    ``bad`` is the first step after which a sampled state was not finite, or -1.
+    ``bad`` is the first step after which a sampled state was not finite, or -1. A batch
+    of at least :data:`THREADED_FROM` robot-steps runs on :func:`threads` threads; each
+    robot's arithmetic is the same whatever the threads and the batch around it.
     """
     ext = load()
     law, rhs = ext.LAWS[_key(controller.kernel)], ext.PLANTS[_key(plant.kernel)]
@@ -104,17 +145,47 @@ def rk4_runner(plant: Any, controller: Any, shape: tuple[int, ...]) -> Callable:
     pc = np.ascontiguousarray(controller.kernel_params, dtype=float)
     pp = np.ascontiguousarray(plant.kernel_params, dtype=float)
 
+    robots = int(np.prod(shape[:-1], dtype=int))
+
     def run(ref, s0, h, n, stride, out):
         s = np.array(s0, dtype=float, order="C")
         ref = np.ascontiguousarray(ref, dtype=float)
         rows = out if out.flags.c_contiguous else np.empty(out.shape)
-        bad = ext.rk4(law[0], rhs[0], pc, pp, ref, s, float(h), int(n), int(stride), rows, int(ref.shape[-1]))
+        count = threads() if robots * n >= THREADED_FROM else 1
+        bad = ext.rk4(law[0], rhs[0], pc, pp, ref, s, float(h), int(n), int(stride), rows, int(ref.shape[-1]), count)
         if rows is not out:
             out[...] = rows
         return s, bad
 
     run.releases_gil = True  # type: ignore[attr-defined]
     return run
+
+
+def commands(controller: Any, ref: np.ndarray, states: np.ndarray, ny: int) -> np.ndarray:
+    """The law's commands at sampled states, in C: shape ``(T, ..., n_input)``.
+
+    Parameters
+    ----------
+    controller : Controller
+        One whose law kernel the extension holds (:func:`holds_law`).
+    ref : ndarray, shape (T, width)
+        The reference rows at the samples' times.
+    states : ndarray, shape (T, ..., ns)
+        The samples of the RK4 loop: the plant's ``ny`` states, then the law's.
+    ny : int
+
+    The values are those the loop's first stage computes at a step's start
+    (the heading's cosine and sine from C's ``cos`` and ``sin``).
+    """
+    ext = load()
+    law = ext.LAWS[_key(controller.kernel)]
+    ref = np.ascontiguousarray(ref, dtype=float)
+    s = np.ascontiguousarray(states, dtype=float)
+    u = np.empty(s.shape[:-1] + (law[5],))
+    pc = np.ascontiguousarray(controller.kernel_params, dtype=float)
+    count = threads() if s.size >= THREADED_FROM else 1
+    ext.commands(law[0], pc, ref, s, u, int(ref.shape[-1]), int(ny), count)
+    return u
 
 
 def one_robot_law(law: Callable, params: np.ndarray, sizes: tuple[int, int, int]) -> Callable:

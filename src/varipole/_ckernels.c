@@ -3,8 +3,10 @@
  * The models and laws are not written here: _ckernels_gen.h is generated from
  * the Python kernels (varipole/_kernels.py and the baselines') by
  * varipole/_cgen.py. This file holds what numba's loop holds in varipole/_jit.py:
- * the classical RK4 step, in the order of varipole/_rk4.py's rk4_step, over a
- * batch of robots, and the entry points Python calls with numpy arrays (read
+ * the classical RK4 step over a batch of robots, in the order of its _rk4_batch
+ * (blocks of robots, the heading's cosine and sine rotated to the inner stages),
+ * on one thread or several (pthreads; the results do not depend on how many),
+ * and the entry points Python calls with numpy arrays (read
  * through numpy's C API: the buffer protocol costs about 0.3 us per array).
  *
  * Built with -ffp-contract=off: no fused multiply-add, so the results do not
@@ -16,6 +18,7 @@
 #include <numpy/arrayobject.h>
 #include <math.h>
 #include <stddef.h>
+#include <pthread.h>
 
 typedef void (*law_fn)(const double *, const double *, const double *, const double *, double, double,
                        double *, double *);
@@ -54,50 +57,206 @@ static inline double np_minimum(double a, double b) { return (a <= b || a != a) 
 #error MAX_STATE must hold the largest command
 #endif
 
-/* s' of the closed loop at state x with reference row r: the law, then the plant (cos and sin once). */
-static inline void closed_loop(const law_entry *law, const plant_entry *plant, const double *pc, const double *pp,
-                               const double *r, const double *x, int ny, double *dx) {
-    double u[MAX_U];
-    const double cs0 = cos(x[HEADING]), cs1 = sin(x[HEADING]);
-    law->f(pc, r, x, x + ny, cs0, cs1, u, dx + ny);
-    plant->f(pp, x, u, cs0, cs1, dx);
+/* Robots one thread integrates together: their stages run as loops over the block, so the processor overlaps
+ * independent robots instead of waiting on one robot's chain of dependent operations (as varipole/_jit.py's
+ * BLOCK). Each robot's arithmetic is its own whatever the block or the thread: the results do not depend on
+ * the batch's size, its split into blocks or the number of threads. */
+#define BLOCK 32
+/* Largest rotation within one stage taken by the angle-addition formulas (as varipole/_jit.py's SMALL_ANGLE). */
+#define SMALL_ANGLE 0.1
+
+/* (cos d, sin d) by their Taylor series, exact to round-off for |d| <= SMALL_ANGLE: varipole/_jit.py's _rotation,
+ * operation for operation (Estrin's scheme). */
+static inline void rotation(double d, double *c, double *s) {
+    const double q = d * d, q2 = q * q;
+    *s = d * ((1.0 - q * (1.0 / 6.0)) + q2 * (((1.0 / 120.0) - q * (1.0 / 5040.0)) +
+                                            q2 * ((1.0 / 362880.0) - q * (1.0 / 39916800.0))));
+    *c = (1.0 - q * 0.5) + q2 * (((1.0 / 24.0) - q * (1.0 / 720.0)) + q2 * ((1.0 / 40320.0) - q * (1.0 / 3628800.0)));
 }
 
-/* n RK4 steps of every robot of s (batch x ns, updated in place); every stride-th state into
- * out (n / stride x batch x ns). Returns the first step after which a sampled state was not
- * finite, or -1. Robots that turn non-finite are integrated on (their NaN stays theirs). */
-static Py_ssize_t rk4_loop(const law_entry *law, const plant_entry *plant, const double *pc, const double *pp,
-                           const double *ref, Py_ssize_t n_ref, double *s, Py_ssize_t batch, int ns, double h,
-                           Py_ssize_t n, Py_ssize_t stride, double *out) {
-    const int ny = plant->n_dy;
-    const double h2 = 0.5 * h, h6 = h / 6.0;
+/* One RK4 job: n steps of the robots of s (batch x ns, updated in place), every stride-th state into out
+ * (n / stride x batch x ns); its blocks of BLOCK robots are the items of a work_queue. */
+typedef struct {
+    const law_entry *law;
+    const plant_entry *plant;
+    int law_index, plant_index;
+    const double *pc, *pp, *ref;
+    Py_ssize_t n_ref, batch, n, stride;
+    int ns;
+    double h;
+    double *s, *out;
+} rk4_job;
+
+/* n RK4 steps of the robots lo .. lo + m - 1, in the order of varipole/_jit.py's _rk4_batch: the heading's
+ * cosine and sine once a step, the inner stages rotating them by their own heading increment (angle addition,
+ * within an ulp of cos and sin; a stage turning more than SMALL_ANGLE calls them). Returns the first step after
+ * which a sampled state of these robots was not finite, or -1; robots that turn non-finite are integrated on
+ * (their NaN stays theirs). Inlined with a constant law and plant (rk4_pair), their code joins the loops over
+ * the block and the compiler vectorises them (no fused multiply-add: the same bits as one robot at a time). */
+static inline __attribute__((always_inline)) Py_ssize_t rk4_block_of(const rk4_job *job, Py_ssize_t lo, int m,
+                                                                    const law_entry *law, const plant_entry *plant) {
+    const int ny = plant->n_dy, ns = plant->n_dy + law->n_cd;
+    const double h = job->h, h6 = h / 6.0;
+    static const double weights[4] = {0.0, 0.5, 0.5, 1.0};
+    double x[BLOCK * MAX_STATE], k[5][BLOCK * MAX_STATE], cs[2][BLOCK], c0[BLOCK], s0[BLOCK];
     Py_ssize_t bad = -1;
-    for (Py_ssize_t b = 0; b < batch; b++) {
-        double x[MAX_STATE], tmp[MAX_STATE], k1[MAX_STATE], k2[MAX_STATE], k3[MAX_STATE], k4[MAX_STATE];
-        for (int j = 0; j < ns; j++) x[j] = s[b * ns + j];
-        for (Py_ssize_t i = 0; i < n; i++) {
-            const double *r0 = ref + 2 * i * n_ref, *rh = r0 + n_ref, *r1 = rh + n_ref;
-            closed_loop(law, plant, pc, pp, r0, x, ny, k1);
-            for (int j = 0; j < ns; j++) tmp[j] = x[j] + h2 * k1[j];
-            closed_loop(law, plant, pc, pp, rh, tmp, ny, k2);
-            for (int j = 0; j < ns; j++) tmp[j] = x[j] + h2 * k2[j];
-            closed_loop(law, plant, pc, pp, rh, tmp, ny, k3);
-            for (int j = 0; j < ns; j++) tmp[j] = x[j] + h * k3[j];
-            closed_loop(law, plant, pc, pp, r1, tmp, ny, k4);
-            for (int j = 0; j < ns; j++) x[j] = x[j] + h6 * (k1[j] + 2.0 * (k2[j] + k3[j]) + k4[j]);
-            if ((i + 1) % stride == 0) {
-                double *row = out + (((i + 1) / stride - 1) * batch + b) * ns;
-                int finite = 1;
-                for (int j = 0; j < ns; j++) {
-                    row[j] = x[j];
-                    finite &= isfinite(x[j]) != 0;
+    for (int b = 0; b < m; b++)
+        for (int j = 0; j < ns; j++) x[b * ns + j] = job->s[(lo + b) * ns + j], k[0][b * ns + j] = 0.0;
+    for (Py_ssize_t i = 0; i < job->n; i++) {
+        for (int b = 0; b < m; b++) c0[b] = cos(x[b * ns + HEADING]), s0[b] = sin(x[b * ns + HEADING]);
+        for (int stage = 0; stage < 4; stage++) {
+            const double *r = job->ref + (2 * i + (stage + 1) / 2) * job->n_ref;
+            const double w = weights[stage] * h;
+            const double *kp = k[stage];
+            double *kn = k[stage + 1];
+            int turns = 0;
+            for (int b = 0; b < m; b++) {
+                const double d = w * kp[b * ns + HEADING];
+                double dc, ds;
+                rotation(d, &dc, &ds);
+                cs[0][b] = c0[b] * dc - s0[b] * ds;
+                cs[1][b] = s0[b] * dc + c0[b] * ds;
+                turns |= !(fabs(d) <= SMALL_ANGLE);
+            }
+            if (turns) { /* a fast turn or a long step */
+                for (int b = 0; b < m; b++) {
+                    const double d = w * kp[b * ns + HEADING];
+                    if (!(fabs(d) <= SMALL_ANGLE)) {
+                        cs[0][b] = cos(x[b * ns + HEADING] + d);
+                        cs[1][b] = sin(x[b * ns + HEADING] + d);
+                    }
                 }
-                if (!finite && (bad < 0 || i + 1 < bad)) bad = i + 1;
+            }
+            for (int b = 0; b < m; b++) {
+                double st[MAX_STATE], u[MAX_U];
+                for (int j = 0; j < ns; j++) st[j] = x[b * ns + j] + w * kp[b * ns + j];
+                law->f(job->pc, r, st, st + ny, cs[0][b], cs[1][b], u, kn + b * ns + ny);
+                plant->f(job->pp, st, u, cs[0][b], cs[1][b], kn + b * ns);
             }
         }
-        for (int j = 0; j < ns; j++) s[b * ns + j] = x[j];
+        for (int q = 0; q < m * ns; q++) x[q] += h6 * (k[1][q] + 2.0 * (k[2][q] + k[3][q]) + k[4][q]);
+        if ((i + 1) % job->stride == 0) {
+            double *rows = job->out + ((i + 1) / job->stride - 1) * job->batch * ns;
+            for (int b = 0; b < m; b++) {
+                int finite = 1;
+                for (int j = 0; j < ns; j++) {
+                    rows[(lo + b) * ns + j] = x[b * ns + j];
+                    finite &= isfinite(x[b * ns + j]) != 0;
+                }
+                if (!finite && bad < 0) bad = i + 1;
+            }
+        }
+    }
+    for (int b = 0; b < m; b++)
+        for (int j = 0; j < ns; j++) job->s[(lo + b) * ns + j] = x[b * ns + j];
+    return bad;
+}
+
+typedef Py_ssize_t (*block_fn)(const rk4_job *, Py_ssize_t, int);
+
+/* Any pair, through the tables' function pointers. */
+static Py_ssize_t rk4_block_any(const rk4_job *job, Py_ssize_t lo, int m) {
+    return rk4_block_of(job, lo, m, job->law, job->plant);
+}
+
+/* The pair (li, pi) of the tables compiled with its law and plant inlined, when both exist and fit. */
+static inline __attribute__((always_inline)) Py_ssize_t rk4_pair(const rk4_job *job, Py_ssize_t lo, int m, int li,
+                                                                int pi) {
+    if (li >= N_LAWS || pi >= N_PLANTS) return rk4_block_any(job, lo, m);
+    const law_entry *law = &LAWS[li < N_LAWS ? li : 0];
+    const plant_entry *plant = &PLANTS[pi < N_PLANTS ? pi : 0];
+    if (law->n_y > plant->n_dy || plant->n_y > plant->n_dy || plant->n_u > law->n_u || law->n_c > law->n_cd ||
+        plant->n_dy + law->n_cd > MAX_STATE || plant->n_dy <= HEADING)
+        return rk4_block_any(job, lo, m);
+    return rk4_block_of(job, lo, m, law, plant);
+}
+
+#define PAIR(li, pi) \
+    static __attribute__((flatten)) Py_ssize_t rk4_pair_##li##_##pi(const rk4_job *job, Py_ssize_t lo, int m) { \
+        return rk4_pair(job, lo, m, li, pi);                                                                 \
+    }
+#define PAIRS(li) PAIR(li, 0) PAIR(li, 1) PAIR(li, 2) PAIR(li, 3) PAIR(li, 4) PAIR(li, 5)
+PAIRS(0) PAIRS(1) PAIRS(2) PAIRS(3) PAIRS(4) PAIRS(5) PAIRS(6) PAIRS(7) PAIRS(8) PAIRS(9) PAIRS(10) PAIRS(11)
+#define ROW(li) {rk4_pair_##li##_0, rk4_pair_##li##_1, rk4_pair_##li##_2, rk4_pair_##li##_3, rk4_pair_##li##_4, \
+                 rk4_pair_##li##_5}
+/* Laws and plants beyond these run through rk4_block_any (correct, slower). */
+#define INLINED_LAWS 12
+#define INLINED_PLANTS 6
+static const block_fn PAIR_BLOCKS[INLINED_LAWS][INLINED_PLANTS] = {ROW(0), ROW(1), ROW(2), ROW(3), ROW(4), ROW(5),
+                                                                 ROW(6), ROW(7), ROW(8), ROW(9), ROW(10), ROW(11)};
+
+/* A thread's share of a job: blocks until none is left; the first bad step it saw (or -1). */
+/* Work split in items (blocks of robots, of samples) that threads take in turn; each item's result is its
+ * own, so the results do not depend on which thread ran which item. */
+typedef struct {
+    Py_ssize_t (*run)(void *ctx, Py_ssize_t item); /* an item's first bad step, or -1 */
+    void *ctx;
+    Py_ssize_t items;
+    Py_ssize_t next; /* taken with __atomic_fetch_add */
+} work_queue;
+
+/* A thread's share: items until none is left; the smallest bad step they returned (or -1). */
+static Py_ssize_t drain(work_queue *q) {
+    Py_ssize_t bad = -1;
+    for (;;) {
+        const Py_ssize_t item = __atomic_fetch_add(&q->next, 1, __ATOMIC_RELAXED);
+        if (item >= q->items) return bad;
+        const Py_ssize_t got = q->run(q->ctx, item);
+        if (got >= 0 && (bad < 0 || got < bad)) bad = got;
+    }
+}
+
+typedef struct {
+    work_queue *queue;
+    Py_ssize_t bad;
+} worker;
+
+static void *worker_main(void *arg) {
+    worker *w = (worker *)arg;
+    w->bad = drain(w->queue);
+    return NULL;
+}
+
+/* Most threads one call starts. */
+#define MAX_THREADS 64
+
+/* The queue's items on `threads` threads (this one among them); the smallest bad step, or -1. A thread that
+ * cannot start leaves its share to the others. */
+static Py_ssize_t run_threads(work_queue *q, int threads) {
+    pthread_t ids[MAX_THREADS];
+    worker extra[MAX_THREADS];
+    int started = 0;
+    if (threads > q->items) threads = (int)q->items;
+    if (threads > MAX_THREADS) threads = MAX_THREADS;
+    q->next = 0;
+    for (int t = 1; t < threads; t++) {
+        extra[started].queue = q;
+        extra[started].bad = -1;
+        if (pthread_create(&ids[started], NULL, worker_main, &extra[started]) != 0) break;
+        started++;
+    }
+    Py_ssize_t bad = drain(q);
+    for (int t = 0; t < started; t++) {
+        pthread_join(ids[t], NULL);
+        if (extra[t].bad >= 0 && (bad < 0 || extra[t].bad < bad)) bad = extra[t].bad;
     }
     return bad;
+}
+
+/* A block of robots of an RK4 job, with the job's pair inlined when it can be. */
+static Py_ssize_t rk4_item(void *ctx, Py_ssize_t item) {
+    const rk4_job *job = (const rk4_job *)ctx;
+    const block_fn block = job->law_index < INLINED_LAWS && job->plant_index < INLINED_PLANTS
+                               ? PAIR_BLOCKS[job->law_index][job->plant_index]
+                               : rk4_block_any;
+    const Py_ssize_t lo = item * BLOCK;
+    return block(job, lo, (int)(job->batch - lo < BLOCK ? job->batch - lo : BLOCK));
+}
+
+/* The job on `threads` threads; the first step after which a sampled state was not finite, or -1. */
+static Py_ssize_t rk4_loop(rk4_job *job, int threads) {
+    work_queue q = {rk4_item, job, (job->batch + BLOCK - 1) / BLOCK, 0};
+    return run_threads(&q, threads);
 }
 
 /* The data of a 1-D or n-D C-contiguous float64 array (writable if asked), its size in *count; NULL and a
@@ -131,11 +290,11 @@ static int entry_index(PyObject *obj, int count, const char *what) {
     return (int)i;
 }
 
-/* rk4(law, plant, pc, pp, ref, s, h, n, stride, out, n_ref) -> first bad step or -1 */
+/* rk4(law, plant, pc, pp, ref, s, h, n, stride, out, n_ref[, threads]) -> first bad step or -1 */
 static PyObject *py_rk4(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 11) {
-        PyErr_SetString(PyExc_TypeError, "rk4 takes 11 arguments");
+    if (nargs != 11 && nargs != 12) {
+        PyErr_SetString(PyExc_TypeError, "rk4 takes 11 or 12 arguments");
         return NULL;
     }
     int li = entry_index(args[0], N_LAWS, "law"), pi = li < 0 ? -1 : entry_index(args[1], N_PLANTS, "plant");
@@ -144,7 +303,12 @@ static PyObject *py_rk4(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     const plant_entry *plant = &PLANTS[pi];
     double h = PyFloat_AsDouble(args[6]);
     Py_ssize_t n = PyLong_AsSsize_t(args[7]), stride = PyLong_AsSsize_t(args[8]), n_ref = PyLong_AsSsize_t(args[10]);
+    long threads = nargs == 12 ? PyLong_AsLong(args[11]) : 1;
     if (PyErr_Occurred()) return NULL;
+    if (threads < 1) {
+        PyErr_SetString(PyExc_ValueError, "rk4: threads must be at least 1");
+        return NULL;
+    }
     if (n < 0 || stride < 1 || n % stride != 0 || n_ref < law->n_r) {
         PyErr_SetString(PyExc_ValueError, "rk4: needs n >= 0, stride >= 1 dividing n, n_ref >= the law's reference");
         return NULL;
@@ -170,11 +334,82 @@ static PyObject *py_rk4(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     if (n_pp < plant->n_p) return bad_size("pp", plant->n_p, n_pp);
     if (n_rf < (2 * n + 1) * n_ref) return bad_size("ref", (2 * n + 1) * n_ref, n_rf);
     if (n_out < (n / stride) * batch * ns) return bad_size("out", (n / stride) * batch * ns, n_out);
+    rk4_job job = {law, plant, li, pi, pc, pp, ref, n_ref, batch, n, stride, ns, h, s, out};
     Py_ssize_t bad;
     Py_BEGIN_ALLOW_THREADS
-    bad = rk4_loop(law, plant, pc, pp, ref, n_ref, s, batch, ns, h, n, stride, out);
+    bad = rk4_loop(&job, (int)(threads < MAX_THREADS ? threads : MAX_THREADS));
     Py_END_ALLOW_THREADS
     return PyLong_FromSsize_t(bad);
+}
+
+/* The law's commands at sampled states (py_commands): blocks of COMMAND_ROWS sample rows are the items. */
+typedef struct {
+    const law_entry *law;
+    const double *pc, *ref, *s;
+    double *u;
+    Py_ssize_t n_ref, ny, ns, rows, batch;
+} commands_job;
+
+#define COMMAND_ROWS 16
+
+static Py_ssize_t commands_item(void *ctx, Py_ssize_t item) {
+    const commands_job *job = (const commands_job *)ctx;
+    const law_entry *law = job->law;
+    double cd[MAX_STATE];
+    const Py_ssize_t first = item * COMMAND_ROWS;
+    const Py_ssize_t last = first + COMMAND_ROWS < job->rows ? first + COMMAND_ROWS : job->rows;
+    for (Py_ssize_t t = first; t < last; t++) {
+        for (Py_ssize_t b = 0; b < job->batch; b++) {
+            const double *x = job->s + (t * job->batch + b) * job->ns;
+            law->f(job->pc, job->ref + t * job->n_ref, x, x + job->ny, cos(x[HEADING]), sin(x[HEADING]),
+                   job->u + (t * job->batch + b) * law->n_u, cd);
+        }
+    }
+    return -1;
+}
+
+/* commands(law, pc, ref, s, u, n_ref, ny[, threads]) -> None: u[t, b] = the law's command at the state s[t, b]
+ * (its ny plant entries, then the law's) with the reference row ref[t], the heading's cosine and sine from cos
+ * and sin; ref (T, n_ref), s (T, B, ns) and u (T, B, n_u) C-contiguous float64. What the RK4 loop's first stage
+ * computes at a step's start. */
+static PyObject *py_commands(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 7 && nargs != 8) {
+        PyErr_SetString(PyExc_TypeError, "commands takes 7 or 8 arguments");
+        return NULL;
+    }
+    int li = entry_index(args[0], N_LAWS, "law");
+    if (li < 0) return NULL;
+    const law_entry *law = &LAWS[li];
+    Py_ssize_t n_ref = PyLong_AsSsize_t(args[5]), ny = PyLong_AsSsize_t(args[6]);
+    long threads = nargs == 8 ? PyLong_AsLong(args[7]) : 1;
+    if (PyErr_Occurred()) return NULL;
+    if (threads < 1) {
+        PyErr_SetString(PyExc_ValueError, "commands: threads must be at least 1");
+        return NULL;
+    }
+    Py_ssize_t n_pc, n_rf, n_s, n_u;
+    const double *pc = get_doubles(args[1], &n_pc, 0, "pc"), *ref = pc ? get_doubles(args[2], &n_rf, 0, "ref") : NULL;
+    const double *s = ref ? get_doubles(args[3], &n_s, 0, "s") : NULL;
+    double *u = s ? get_doubles(args[4], &n_u, 1, "u") : NULL;
+    if (u == NULL) return NULL;
+    const Py_ssize_t ns = ny + law->n_cd;
+    if (n_ref < 1 || n_ref < law->n_r || ny < law->n_y || ny <= HEADING || ns > MAX_STATE) {
+        PyErr_Format(PyExc_ValueError, "commands: %s cannot take a reference row of %zd and %zd plant states", law->name,
+                     n_ref, ny);
+        return NULL;
+    }
+    if (n_pc < law->n_p) return bad_size("pc", law->n_p, n_pc);
+    const Py_ssize_t rows = n_rf / n_ref, count = n_s / ns, batch = rows ? count / rows : 0;
+    if (rows * n_ref != n_rf || count * ns != n_s || batch * rows != count)
+        return bad_size("s", rows * (count / (rows ? rows : 1)) * ns, n_s);
+    if (n_u != count * law->n_u) return bad_size("u", count * law->n_u, n_u);
+    commands_job job = {law, pc, ref, s, u, n_ref, ny, ns, rows, batch};
+    work_queue q = {commands_item, &job, (rows + COMMAND_ROWS - 1) / COMMAND_ROWS, 0};
+    Py_BEGIN_ALLOW_THREADS
+    run_threads(&q, (int)(threads < MAX_THREADS ? threads : MAX_THREADS));
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
 }
 
 /* The law of one robot for given sizes and parameters: u + c' as one tuple of floats (heading from y). */
@@ -354,7 +589,9 @@ static PyMethodDef methods[] = {
     {"synthesis", (PyCFunction)(void (*)(void))py_synthesis, METH_FASTCALL,
      "synthesis(rho, alpha_r, alpha_i, flags): the PD-spectral gains at every point"},
     {"rk4", (PyCFunction)(void (*)(void))py_rk4, METH_FASTCALL,
-     "rk4(law, plant, pc, pp, ref, s, h, n, stride, out, n_ref) -> first non-finite step or -1"},
+     "rk4(law, plant, pc, pp, ref, s, h, n, stride, out, n_ref[, threads]) -> first non-finite step or -1"},
+    {"commands", (PyCFunction)(void (*)(void))py_commands, METH_FASTCALL,
+     "commands(law, pc, ref, s, u, n_ref, ny[, threads]): the law's commands at given states"},
     {"bind", (PyCFunction)(void (*)(void))py_bind, METH_FASTCALL, "bind(law, n_r, n_y, n_c, p) -> f(r, y, c)"},
     {NULL, NULL, 0, NULL},
 };

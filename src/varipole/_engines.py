@@ -20,7 +20,6 @@ out) -> (s, bad)``: ``n`` RK4 steps of ``h`` from the stacked state ``s0``
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 from typing import TYPE_CHECKING, Callable
 
 import numpy as np
@@ -30,7 +29,7 @@ from ._errors import MissingDependency, ScenarioError
 from ._kernels import heading
 from ._rk4 import rk4_step
 
-__all__ = ["BACKENDS", "NUMBA_FROM", "select", "kernel_runner", "array_runner", "closed_loop"]
+__all__ = ["BACKENDS", "select", "kernel_runner", "array_runner", "closed_loop"]
 
 Array = np.ndarray
 
@@ -52,11 +51,12 @@ def select(plant, controller, s0, steps, backend, isolate=False):
     """``(name, runner)``: the engine that will integrate, ``"c"``, ``"numba"`` or ``"numpy"``, and its loop.
 
     ``"auto"`` picks by the whole job's time, loading included: the C
-    extension (about 1 ms to load) for a built-in pair, unless the batch is
-    big enough (:data:`NUMBA_FROM` robot-steps) for numba's parallel loop to
-    repay its load (most of a second, and a one-time compile); numba where
-    the extension is missing; else numpy. With ``isolate`` the numpy loops
-    integrate on past a non-finite robot (the compiled loops always do).
+    extension (about 1 ms to load, where numba takes most of a second) for a
+    built-in pair, whatever the batch (its loop runs a big batch on every
+    core, :func:`varipole._cbackend.threads`, at numba's speed and to the
+    same bits); numba where the extension is missing; else numpy. With
+    ``isolate`` the numpy loops integrate on past a non-finite robot (the
+    compiled loops always do).
     """
     if backend not in BACKENDS:
         raise ScenarioError("backend", f"must be one of {sorted(BACKENDS)}; got {backend!r}.")
@@ -65,9 +65,7 @@ def select(plant, controller, s0, steps, backend, isolate=False):
         if backend != "auto":
             raise ScenarioError("backend", f"{backend!r} needs a plant and controller with kernels (the built-ins).")
     elif backend in ("auto", "c") and _cbackend.covers(plant, controller):
-        work = steps * int(np.prod(s0.shape[:-1], dtype=int))
-        if backend == "c" or work < NUMBA_FROM or importlib.util.find_spec("numba") is None:
-            return "c", _cbackend.rk4_runner(plant, controller, s0.shape)
+        return "c", _cbackend.rk4_runner(plant, controller, s0.shape)
     elif backend == "c":
         why = "was not built (no C compiler at install)" if _cbackend.load() is None else "does not hold this pair"
         raise ScenarioError("backend", f"'c': the C extension varipole._ckernels {why}; use 'numba' or 'numpy'.")
@@ -86,9 +84,6 @@ def select(plant, controller, s0, steps, backend, isolate=False):
 
 #: Values of :func:`simulate`'s ``backend``.
 BACKENDS = ("auto", "c", "numba", "numpy")
-
-#: Robot-steps from which ``backend="auto"`` prefers numba's parallel loop to the C extension's serial one.
-NUMBA_FROM = 20_000_000
 
 
 def kernel_runner(plant, controller, scalar, isolate=False):

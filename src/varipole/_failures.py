@@ -72,6 +72,11 @@ def stop_failed(controller, state_names, t, y, c, t_ctrl=None, u_ctrl=None) -> d
         NaN where the robot ran to the end) and ``failures`` (a tuple of
         :class:`RobotFailure`, in the batch's order).
     """
+    if all(np.isfinite(np.sum(a)) for a in (y, c) + (() if u_ctrl is None else (u_ctrl,))):
+        # none failed (the usual case), seen in one pass: a sum is finite only if every term is (one that
+        # overflows only sends the batch to the search below)
+        shape = y.shape[:-2]
+        return {"failed": np.zeros(shape, dtype=bool), "failed_at": np.full(shape, np.nan), "failures": ()}
     bad = ~(np.isfinite(y).all(axis=-1) & np.isfinite(c).all(axis=-1))  # (..., T)
     failed = bad.any(axis=-1)
     first = np.where(failed, np.argmax(bad, axis=-1), -1)

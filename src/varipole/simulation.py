@@ -27,9 +27,9 @@ from typing import Any, Callable, Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import _engines
+from . import _cbackend, _engines
 from ._diagnosis import nonfinite_cause
-from ._engines import BACKENDS, NUMBA_FROM  # noqa: F401  (public here)
+from ._engines import BACKENDS  # noqa: F401  (public here)
 from ._errors import ScenarioError, SimulationError
 from ._failures import isolating, robot_seeds, stop_failed
 from ._grid import MAX_STEPS, TimeGrid, sample_grid  # noqa: F401  (MAX_STEPS, sample_grid: public here)
@@ -300,8 +300,9 @@ def simulate(
         Engine of the continuous ``rk4`` loop (see :data:`BACKENDS`): the C
         extension built at install, numba's compiled loop, or numpy. ``"auto"``
         picks the fastest for the whole job, loading and compiling included:
-        C for a built-in pair, numba for batches of more than
-        :data:`NUMBA_FROM` robot-steps, numpy for other plants and laws.
+        C for a built-in pair (a big batch on every core,
+        ``$VARIPOLE_NUM_THREADS`` to say how many), numba where the extension
+        was not built, numpy for other plants and laws.
         ``result.info["backend"]`` says which ran.
     control : ControlSettings, optional
         Control rate, measurement delay and low-speed policy.
@@ -416,7 +417,8 @@ def simulate(
         if sampled:
             u, signals = rec.signals(controller, t, stepper.state_names, stepper.record_names)
         else:
-            u, signals = _continuous_outputs(plant, controller, t, y, c, hardware.control, signals)
+            samples = traj if engine == "c" else None  # the C law's commands at the C loop's samples
+            u, signals = _continuous_outputs(plant, controller, t, y, c, hardware.control, signals, samples)
     return SimulationResult(
         t=t,
         y=y,
@@ -433,13 +435,18 @@ def simulate(
     )
 
 
-def _continuous_outputs(plant, controller, t, y, c, control, named=True) -> tuple:
+def _continuous_outputs(plant, controller, t, y, c, control, named=True, samples=None) -> tuple:
     """``(u, signals)`` of a continuous loop at the sample times; the low-speed rule checked.
 
     ``named=False``: only ``e1, e2`` of the signals, where the law's reference holds the desired point.
+    ``samples``: the C loop's samples, shape ``(T, ..., ns)`` (``y`` and ``c`` are views of them): the
+    commands are then its law's, computed in C (:func:`varipole._cbackend.commands`).
     """
     ref = controller.reference(t)  # once for the commands and, by Controller.signals' contract, the signals
-    u, _ = controller.law(ref, y, c)
+    if samples is None:
+        u, _ = controller.law(ref, y, c)
+    else:
+        u = np.moveaxis(_cbackend.commands(controller, ref, samples, plant.n_state), 0, -2)
     own = type(controller).signals is not Controller.signals
     if not named and not own and hasattr(controller, "split_reference"):
         zd = controller.split_reference(ref)[0][..., 0, :]  # the desired point, as signals_at takes it

@@ -27,14 +27,18 @@ Done = Iterator[tuple[int, dict[str, np.ndarray]]]
 
 
 def in_process(plan: Plan, tasks: Iterable[Task]) -> Done:
-    """One chunk after another, here (the batch loop uses every core)."""
+    """One chunk after another, here (the C loop runs a chunk on every core)."""
     for index, rows in tasks:
         yield index, run_chunk(plan, rows)
 
 
+#: A worker's environment: one thread for the compiled loops (the workers already fill the cores).
+ONE_THREAD = {"NUMBA_NUM_THREADS": "1", "VARIPOLE_NUM_THREADS": "1"}
+
+
 def _one_thread() -> None:
-    """In a worker: one numba thread (the workers already fill the cores)."""
-    os.environ["NUMBA_NUM_THREADS"] = "1"
+    """In a worker: one thread for the C loop and numba's (the workers already fill the cores)."""
+    os.environ.update(ONE_THREAD)
     if "numba" in sys.modules:
         sys.modules["numba"].set_num_threads(1)
 
@@ -59,7 +63,7 @@ def _sliding(submit: Callable[[Task], object], wait_one: Callable[[], tuple], ta
 
 
 def processes(plan: Plan, tasks: Iterable[Task], jobs: int) -> Done:
-    """``jobs`` worker processes on this machine, one numba thread each.
+    """``jobs`` worker processes on this machine, one thread for the compiled loop each.
 
     Started by a fork server where there is one (else spawned), never
     forked from this process: a process whose numba threads have run cannot
@@ -92,7 +96,7 @@ def dask_cluster(plan: Plan, tasks: Iterable[Task], *, scheduler: str | None = N
     """Chunks as Dask tasks on a running scheduler (``scheduler``) or a new ``LocalCluster`` of ``local`` workers.
 
     The local cluster listens on 127.0.0.1 only: ``local`` single-threaded
-    worker processes (one numba thread each). A worker that dies loses only
+    worker processes (one thread for the compiled loop each). A worker that dies loses only
     its chunks in flight; the scheduler runs them again elsewhere.
     """
     try:
@@ -102,7 +106,7 @@ def dask_cluster(plan: Plan, tasks: Iterable[Task], *, scheduler: str | None = N
     cluster = None
     if local is not None:
         cluster = LocalCluster(n_workers=local, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address="127.0.0.1:0", env={"NUMBA_NUM_THREADS": "1"})  # fmt: skip
+                               dashboard_address="127.0.0.1:0", env=ONE_THREAD)  # fmt: skip
         client = Client(cluster)
     else:
         try:

@@ -10,7 +10,8 @@ times and ``tol`` the success tolerance:
   the settling time on (m; NaN if not settled);
 * ``max_error``, ``final_error``: largest and last ``e`` (m);
 * ``effort``: ``sum_k |u(t_k)|^2 * sample_dt``, the commands' squared norm
-  integrated over the run (rectangle rule; units of the inputs squared times s);
+  integrated over the run (rectangle rule, summed in time order; units of the
+  inputs squared times s);
 * ``peak_<input>``: largest ``|u_i|`` over the run, per input;
 * ``saturated_fraction``: the fraction of control samples whose command
   exceeded a limit (0 without limits);
@@ -26,36 +27,43 @@ __all__ = ["metric_columns", "failed_columns"]
 
 
 def metric_columns(result, tolerance: float) -> dict[str, np.ndarray]:
-    """The metric columns of a batch result of shape ``(n, T, ...)``, each shape ``(n,)``."""
+    """The metric columns of a batch result of shape ``(n, T, ...)``, each shape ``(n,)``.
+
+    Computed time-major, ``(T, n)``: the layout the loops write their samples
+    in (``result``'s arrays are views of it), so every pass reads memory in order.
+    """
     n = result.y.shape[0]
     t = result.t
     with np.errstate(invalid="ignore"):
-        e = np.hypot(result.signals["e1"], result.signals["e2"])  # (n, T)
+        e = np.hypot(np.moveaxis(result.signals["e1"], -1, 0), np.moveaxis(result.signals["e2"], -1, 0))  # (T, n)
         exceed = ~(e <= tolerance)  # NaN counts as above
     info = result.info
     failed = np.asarray(info.get("failed", np.zeros(n, dtype=bool)), dtype=bool).reshape(n)
-    T = e.shape[-1]
-    any_exceed = exceed.any(axis=-1)
-    last = np.where(any_exceed, T - 1 - np.argmax(exceed[:, ::-1], axis=-1), -1)
-    settled = ~exceed[:, -1] & ~failed
+    T = e.shape[0]
+    any_exceed = exceed.any(axis=0)
+    last = np.where(any_exceed, T - 1 - np.argmax(exceed[::-1], axis=0), -1)
+    settled = ~exceed[-1] & ~failed
     start = np.minimum(last + 1, T - 1)
-    after = np.arange(T) >= start[:, None]
-    count = after.sum(axis=-1)
-    with np.errstate(invalid="ignore"):
-        rms = np.sqrt(_sums(np.where(after, e**2, 0.0)) / count)
-        peak = np.where(after, e, -np.inf).max(axis=-1)
-        u = result.u
+    after = np.arange(T)[:, None] >= start  # (T, n)
+    count = after.sum(axis=0)
+    with np.errstate(invalid="ignore", over="ignore"):
+        rms = np.sqrt(_time_sums(np.where(after, np.square(e), 0.0)) / count)
+        peak = np.where(after, e, -np.inf).max(axis=0)
+        u = np.moveaxis(result.u, -2, 0)  # (T, n, n_input)
+        squared = np.square(u[..., 0])
+        for j in range(1, u.shape[-1]):
+            squared = squared + np.square(u[..., j])
         cols = {
             "success": settled,
             "settling_time": np.where(settled, t[start], np.nan),
             "rms_error_settled": np.where(settled, rms, np.nan),
             "peak_error_settled": np.where(settled, peak, np.nan),
-            "max_error": e.max(axis=-1),
-            "final_error": e[:, -1],
-            "effort": _sums((u**2).reshape(n, -1)) * float(t[1] - t[0] if len(t) > 1 else 0.0),
+            "max_error": e.max(axis=0),
+            "final_error": e[-1],
+            "effort": _time_sums(squared) * float(t[1] - t[0] if len(t) > 1 else 0.0),
         }
         for j, name in enumerate(result.input_names):
-            cols[f"peak_{name}"] = np.abs(u[..., j]).max(axis=-1)
+            cols[f"peak_{name}"] = np.abs(u[..., j]).max(axis=0)
     cols["saturated_fraction"] = np.asarray(info.get("saturated_fraction", np.zeros(n)), dtype=float).reshape(n)
     cols["failed"] = failed
     cols["failed_at"] = np.asarray(info.get("failed_at", np.full(n, np.nan)), dtype=float).reshape(n)
@@ -66,15 +74,18 @@ def metric_columns(result, tolerance: float) -> dict[str, np.ndarray]:
     return cols
 
 
-def _sums(a: np.ndarray) -> np.ndarray:
-    """Row sums of ``(n, m)``, each of one contiguous row alone: the same bits whatever the batch around a row.
+def _time_sums(a: np.ndarray) -> np.ndarray:
+    """Each run's sum over time of ``(T, n)``, added in time order: the same bits whatever the batch around a run.
 
-    numpy's sum over several axes, or over a whole batch, follows the array's
-    layout, so a row's sum could change in the last bit with the number of
-    runs in its batch call; one 1-D contiguous row at a time, it cannot.
+    numpy's reductions pick their order of additions by the array's layout
+    (pairwise along a contiguous axis), so a run's sum could change in the
+    last bit with the number of runs in its batch call; one sample after
+    the other, elementwise over the runs, it cannot.
     """
-    a = np.ascontiguousarray(a)
-    return np.array([row.sum() for row in a]) if a.shape[0] else np.zeros(0)
+    total = np.array(a[0], dtype=float)
+    for row in a[1:]:
+        total += row
+    return total
 
 
 def failed_columns(n: int, reason: str, inputs: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
