@@ -98,20 +98,24 @@ static inline __attribute__((always_inline)) Py_ssize_t rk4_block_of(const rk4_j
     const int ny = plant->n_dy, ns = plant->n_dy + law->n_cd;
     const double h = job->h, h6 = h / 6.0;
     static const double weights[4] = {0.0, 0.5, 0.5, 1.0};
-    double x[BLOCK * MAX_STATE], k[5][BLOCK * MAX_STATE], cs[2][BLOCK], c0[BLOCK], s0[BLOCK];
+    /* Robot b's state entry j at x[j * BLOCK + b] (and its slopes alike): the loops over the block read and
+     * write memory in order. A block of fewer than BLOCK robots fills its other lanes with copies of its
+     * last robot, computed and never written back. */
+    double x[MAX_STATE * BLOCK], k[5][MAX_STATE * BLOCK], cs[2][BLOCK], c0[BLOCK], s0[BLOCK];
     Py_ssize_t bad = -1;
-    for (int b = 0; b < m; b++)
-        for (int j = 0; j < ns; j++) x[b * ns + j] = job->s[(lo + b) * ns + j], k[0][b * ns + j] = 0.0;
+    for (int b = 0; b < BLOCK; b++)
+        for (int j = 0; j < ns; j++)
+            x[j * BLOCK + b] = job->s[(lo + (b < m ? b : m - 1)) * ns + j], k[0][j * BLOCK + b] = 0.0;
     for (Py_ssize_t i = 0; i < job->n; i++) {
-        for (int b = 0; b < m; b++) c0[b] = cos(x[b * ns + HEADING]), s0[b] = sin(x[b * ns + HEADING]);
+        for (int b = 0; b < BLOCK; b++) c0[b] = cos(x[HEADING * BLOCK + b]), s0[b] = sin(x[HEADING * BLOCK + b]);
         for (int stage = 0; stage < 4; stage++) {
             const double *r = job->ref + (2 * i + (stage + 1) / 2) * job->n_ref;
             const double w = weights[stage] * h;
             const double *kp = k[stage];
             double *kn = k[stage + 1];
             int turns = 0;
-            for (int b = 0; b < m; b++) {
-                const double d = w * kp[b * ns + HEADING];
+            for (int b = 0; b < BLOCK; b++) {
+                const double d = w * kp[HEADING * BLOCK + b];
                 double dc, ds;
                 rotation(d, &dc, &ds);
                 cs[0][b] = c0[b] * dc - s0[b] * ds;
@@ -119,36 +123,37 @@ static inline __attribute__((always_inline)) Py_ssize_t rk4_block_of(const rk4_j
                 turns |= !(fabs(d) <= SMALL_ANGLE);
             }
             if (turns) { /* a fast turn or a long step */
-                for (int b = 0; b < m; b++) {
-                    const double d = w * kp[b * ns + HEADING];
+                for (int b = 0; b < BLOCK; b++) {
+                    const double d = w * kp[HEADING * BLOCK + b];
                     if (!(fabs(d) <= SMALL_ANGLE)) {
-                        cs[0][b] = cos(x[b * ns + HEADING] + d);
-                        cs[1][b] = sin(x[b * ns + HEADING] + d);
+                        cs[0][b] = cos(x[HEADING * BLOCK + b] + d);
+                        cs[1][b] = sin(x[HEADING * BLOCK + b] + d);
                     }
                 }
             }
-            for (int b = 0; b < m; b++) {
-                double st[MAX_STATE], u[MAX_U];
-                for (int j = 0; j < ns; j++) st[j] = x[b * ns + j] + w * kp[b * ns + j];
-                law->f(job->pc, r, st, st + ny, cs[0][b], cs[1][b], u, kn + b * ns + ny);
-                plant->f(job->pp, st, u, cs[0][b], cs[1][b], kn + b * ns);
+            for (int b = 0; b < BLOCK; b++) {
+                double st[MAX_STATE], dx[MAX_STATE], u[MAX_U];
+                for (int j = 0; j < ns; j++) st[j] = x[j * BLOCK + b] + w * kp[j * BLOCK + b];
+                law->f(job->pc, r, st, st + ny, cs[0][b], cs[1][b], u, dx + ny);
+                plant->f(job->pp, st, u, cs[0][b], cs[1][b], dx);
+                for (int j = 0; j < ns; j++) kn[j * BLOCK + b] = dx[j];
             }
         }
-        for (int q = 0; q < m * ns; q++) x[q] += h6 * (k[1][q] + 2.0 * (k[2][q] + k[3][q]) + k[4][q]);
+        for (int q = 0; q < ns * BLOCK; q++) x[q] += h6 * (k[1][q] + 2.0 * (k[2][q] + k[3][q]) + k[4][q]);
         if ((i + 1) % job->stride == 0) {
             double *rows = job->out + ((i + 1) / job->stride - 1) * job->batch * ns;
             for (int b = 0; b < m; b++) {
                 int finite = 1;
                 for (int j = 0; j < ns; j++) {
-                    rows[(lo + b) * ns + j] = x[b * ns + j];
-                    finite &= isfinite(x[b * ns + j]) != 0;
+                    rows[(lo + b) * ns + j] = x[j * BLOCK + b];
+                    finite &= isfinite(x[j * BLOCK + b]) != 0;
                 }
                 if (!finite && bad < 0) bad = i + 1;
             }
         }
     }
     for (int b = 0; b < m; b++)
-        for (int j = 0; j < ns; j++) job->s[(lo + b) * ns + j] = x[b * ns + j];
+        for (int j = 0; j < ns; j++) job->s[(lo + b) * ns + j] = x[j * BLOCK + b];
     return bad;
 }
 
@@ -171,8 +176,17 @@ static inline __attribute__((always_inline)) Py_ssize_t rk4_pair(const rk4_job *
     return rk4_block_of(job, lo, m, law, plant);
 }
 
+/* The pairs' loops twice where the compiler can choose at load time (GCC, x86-64 Linux): with AVX2 (four robots
+ * per instruction) and without. Both give the same bits: no fused multiply-add either way (-ffp-contract=off,
+ * and "avx2" does not enable FMA), and cos and sin stay the C library's. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define WIDE __attribute__((target_clones("avx2", "default")))
+#else
+#define WIDE
+#endif
+
 #define PAIR(li, pi) \
-    static __attribute__((flatten)) Py_ssize_t rk4_pair_##li##_##pi(const rk4_job *job, Py_ssize_t lo, int m) { \
+    static WIDE __attribute__((flatten)) Py_ssize_t rk4_pair_##li##_##pi(const rk4_job *job, Py_ssize_t lo, int m) { \
         return rk4_pair(job, lo, m, li, pi);                                                                 \
     }
 #define PAIRS(li) PAIR(li, 0) PAIR(li, 1) PAIR(li, 2) PAIR(li, 3) PAIR(li, 4) PAIR(li, 5)
@@ -352,7 +366,7 @@ typedef struct {
 
 #define COMMAND_ROWS 16
 
-static Py_ssize_t commands_item(void *ctx, Py_ssize_t item) {
+static WIDE Py_ssize_t commands_item(void *ctx, Py_ssize_t item) {
     const commands_job *job = (const commands_job *)ctx;
     const law_entry *law = job->law;
     double cd[MAX_STATE];
