@@ -182,6 +182,29 @@ def test_the_c_loop_refuses_buffers_too_small_for_the_run():
         ext.rk4(dynamic_law, plant, np.zeros(6), pp, np.zeros((21, 14)), s, 0.01, 10, 1, out, 14)
 
 
+@needs_ext
+def test_the_c_commands_refuse_what_does_not_fit_and_equal_the_array_law():
+    sc = builtin("paper-kinematic")
+    ctrl = sc.controller()
+    law = ext.LAWS["varipole._kernels.kinematic_flatness_law"][0]
+    t = np.linspace(0.0, 2.0, 5)
+    ref = np.ascontiguousarray(ctrl.reference(t))
+    rng = np.random.default_rng(2)
+    s = np.concatenate([rng.normal(0.0, 0.3, (5, 3, 3)), rng.uniform(0.05, 0.3, (5, 3, 1))], axis=-1)
+    u = _cbackend.commands(ctrl, ref, s, 3)
+    expected, _ = ctrl.law(ref[:, None, :], s[..., :3], s[..., 3:])  # the oracle: the kernel on numpy arrays
+    np.testing.assert_allclose(u, expected, rtol=1e-14, atol=1e-14)
+    pc, out = np.array([0.02]), np.empty((5, 3, 2))
+    with pytest.raises(ValueError, match=r"^s: needs a multiple of 20 float64 values \(5 sample rows of 4\); got 56"):
+        ext.commands(law, pc, ref, np.zeros((14, 4)), out, 10, 3)
+    with pytest.raises(ValueError, match=r"^u: needs 30 float64 values; got 28"):
+        ext.commands(law, pc, ref, s, np.empty(28), 10, 3)
+    with pytest.raises(ValueError, match=r"cannot take a reference row of 10 and 2 plant states"):
+        ext.commands(law, pc, ref, s, out, 10, 2)
+    with pytest.raises(TypeError, match=r"^s: must be a C-contiguous float64 array"):
+        ext.commands(law, pc, ref, s[:, ::2], out, 10, 3)
+
+
 def test_a_numba_compilation_says_so_on_stderr_unless_turned_off(tmp_path, monkeypatch, capsys):
     """numba fires the event only when it compiles (a function loaded from its disk cache is silent)."""
     pytest.importorskip("numba")

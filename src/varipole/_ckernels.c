@@ -98,23 +98,22 @@ static inline __attribute__((always_inline)) Py_ssize_t rk4_block_of(const rk4_j
     const int ny = plant->n_dy, ns = plant->n_dy + law->n_cd;
     const double h = job->h, h6 = h / 6.0;
     static const double weights[4] = {0.0, 0.5, 0.5, 1.0};
-    /* Robot b's state entry j at x[j * BLOCK + b] (and its slopes alike): the loops over the block read and
-     * write memory in order. A block of fewer than BLOCK robots fills its other lanes with copies of its
-     * last robot, computed and never written back. */
+    /* Robot b's state entry j at x[j * BLOCK + b] (and its slopes alike): the loops over the block's
+     * robots read and write memory in order. */
     double x[MAX_STATE * BLOCK], k[5][MAX_STATE * BLOCK], cs[2][BLOCK], c0[BLOCK], s0[BLOCK];
     Py_ssize_t bad = -1;
-    for (int b = 0; b < BLOCK; b++)
+    for (int b = 0; b < m; b++)
         for (int j = 0; j < ns; j++)
-            x[j * BLOCK + b] = job->s[(lo + (b < m ? b : m - 1)) * ns + j], k[0][j * BLOCK + b] = 0.0;
+            x[j * BLOCK + b] = job->s[(lo + b) * ns + j], k[0][j * BLOCK + b] = 0.0;
     for (Py_ssize_t i = 0; i < job->n; i++) {
-        for (int b = 0; b < BLOCK; b++) c0[b] = cos(x[HEADING * BLOCK + b]), s0[b] = sin(x[HEADING * BLOCK + b]);
+        for (int b = 0; b < m; b++) c0[b] = cos(x[HEADING * BLOCK + b]), s0[b] = sin(x[HEADING * BLOCK + b]);
         for (int stage = 0; stage < 4; stage++) {
             const double *r = job->ref + (2 * i + (stage + 1) / 2) * job->n_ref;
             const double w = weights[stage] * h;
             const double *kp = k[stage];
             double *kn = k[stage + 1];
             int turns = 0;
-            for (int b = 0; b < BLOCK; b++) {
+            for (int b = 0; b < m; b++) {
                 const double d = w * kp[HEADING * BLOCK + b];
                 double dc, ds;
                 rotation(d, &dc, &ds);
@@ -123,7 +122,7 @@ static inline __attribute__((always_inline)) Py_ssize_t rk4_block_of(const rk4_j
                 turns |= !(fabs(d) <= SMALL_ANGLE);
             }
             if (turns) { /* a fast turn or a long step */
-                for (int b = 0; b < BLOCK; b++) {
+                for (int b = 0; b < m; b++) {
                     const double d = w * kp[HEADING * BLOCK + b];
                     if (!(fabs(d) <= SMALL_ANGLE)) {
                         cs[0][b] = cos(x[HEADING * BLOCK + b] + d);
@@ -131,7 +130,7 @@ static inline __attribute__((always_inline)) Py_ssize_t rk4_block_of(const rk4_j
                     }
                 }
             }
-            for (int b = 0; b < BLOCK; b++) {
+            for (int b = 0; b < m; b++) {
                 double st[MAX_STATE], dx[MAX_STATE], u[MAX_U];
                 for (int j = 0; j < ns; j++) st[j] = x[j * BLOCK + b] + w * kp[j * BLOCK + b];
                 law->f(job->pc, r, st, st + ny, cs[0][b], cs[1][b], u, dx + ny);
@@ -139,7 +138,11 @@ static inline __attribute__((always_inline)) Py_ssize_t rk4_block_of(const rk4_j
                 for (int j = 0; j < ns; j++) kn[j * BLOCK + b] = dx[j];
             }
         }
-        for (int q = 0; q < ns * BLOCK; q++) x[q] += h6 * (k[1][q] + 2.0 * (k[2][q] + k[3][q]) + k[4][q]);
+        for (int j = 0; j < ns; j++)
+            for (int b = 0; b < m; b++) {
+                const int q = j * BLOCK + b;
+                x[q] += h6 * (k[1][q] + 2.0 * (k[2][q] + k[3][q]) + k[4][q]);
+            }
         if ((i + 1) % job->stride == 0) {
             double *rows = job->out + ((i + 1) / job->stride - 1) * job->batch * ns;
             for (int b = 0; b < m; b++) {
@@ -415,8 +418,12 @@ static PyObject *py_commands(PyObject *self, PyObject *const *args, Py_ssize_t n
     }
     if (n_pc < law->n_p) return bad_size("pc", law->n_p, n_pc);
     const Py_ssize_t rows = n_rf / n_ref, count = n_s / ns, batch = rows ? count / rows : 0;
-    if (rows * n_ref != n_rf || count * ns != n_s || batch * rows != count)
-        return bad_size("s", rows * (count / (rows ? rows : 1)) * ns, n_s);
+    if (rows * n_ref != n_rf) return bad_size("ref", (rows + 1) * n_ref, n_rf);
+    if (count * ns != n_s || batch * rows != count) {
+        PyErr_Format(PyExc_ValueError, "s: needs a multiple of %zd float64 values (%zd sample rows of %zd); got %zd",
+                     rows * ns, rows, ns, n_s);
+        return NULL;
+    }
     if (n_u != count * law->n_u) return bad_size("u", count * law->n_u, n_u);
     commands_job job = {law, pc, ref, s, u, n_ref, ny, ns, rows, batch};
     work_queue q = {commands_item, &job, (rows + COMMAND_ROWS - 1) / COMMAND_ROWS, 0};
