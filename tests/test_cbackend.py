@@ -71,16 +71,48 @@ def test_c_runs_equal_the_python_kernels_for_every_builtin_law(name):
 
 
 @needs_ext
-def test_auto_runs_single_robots_in_c_and_big_batches_on_numba(monkeypatch):
+def test_auto_runs_single_robots_and_batches_of_a_builtin_pair_in_c():
     sc = builtin("paper-kinematic")
     y0, c0 = sc.initial_state()
     assert simulate(sc.plant(), sc.controller(), y0, c0, duration=0.5, sample_dt=0.1).info["backend"] == "c"
-    pytest.importorskip("numba")
-    from varipole import _engines
+    many = np.tile(y0, (300, 1))
+    assert simulate(sc.plant(), sc.controller(), many, c0, duration=0.5, sample_dt=0.1).info["backend"] == "c"
 
-    monkeypatch.setattr(_engines, "NUMBA_FROM", 1000)  # 500 steps x 4 robots is then "big"
-    many = np.tile(y0, (4, 1))
-    assert simulate(sc.plant(), sc.controller(), many, c0, duration=0.5, sample_dt=0.1).info["backend"] == "numba"
+
+@needs_ext
+@pytest.mark.parametrize("name", ["paper-kinematic", "paper-dynamic"])
+def test_the_c_loop_gives_each_robot_the_same_bits_whatever_its_batch_and_threads(name, monkeypatch):
+    """A robot alone, in a batch of 70 (blocks of 32: the last one partial) on 1 and 3 threads: one result.
+
+    The starts spread the heading and the speed widely, and the step is long (50 ms), so that some stages
+    turn by more than the rotation formulas take (the loop then calls cos and sin).
+    """
+    sc = builtin(name)
+    plant, ctrl = sc.plant(), sc.controller()
+    y_base, c_base = sc.initial_state()
+    rng = np.random.default_rng(5)
+    y0 = y_base + rng.normal(0.0, [0.3, 0.3, 2.0] + [0.5] * (len(y_base) - 3), (70, len(y_base)))
+    c0 = np.tile(c_base, (70, 1))
+    run = dict(duration=2.0, dt=0.05, sample_dt=0.1, backend="c", on_failure="stop")
+    batches = []
+    for count in (1, 3):
+        monkeypatch.setattr(_cbackend, "THREADED_FROM", 1)  # threads even for this small job
+        _cbackend.set_threads(count)
+        try:
+            batches.append(simulate(plant, ctrl, y0, c0, **run))
+        finally:
+            _cbackend.set_threads(None)
+    for other in batches[1:]:
+        np.testing.assert_array_equal(other.y, batches[0].y)
+        np.testing.assert_array_equal(other.u, batches[0].u)
+    for i in (0, 31, 32, 69):
+        alone = simulate(plant, ctrl, y0[i], c0[i], **run)
+        np.testing.assert_array_equal(alone.y, batches[0].y[i])
+        np.testing.assert_array_equal(alone.u, batches[0].u[i])
+    numpy = simulate(plant, ctrl, y0[:8], c0[:8], **{**run, "backend": "numpy"})  # the oracle: rk4_step in numpy
+    finite = np.isfinite(numpy.y).all(axis=(-1, -2))
+    np.testing.assert_allclose(batches[0].y[:8][finite], numpy.y[finite], rtol=0, atol=C_TOL)
+    np.testing.assert_allclose(batches[0].u[:8][finite], numpy.u[finite], rtol=0, atol=C_TOL)
 
 
 @needs_ext
@@ -148,6 +180,29 @@ def test_the_c_loop_refuses_buffers_too_small_for_the_run():
     dynamic_law = ext.LAWS["varipole._kernels.dynamic_flatness_law"][0]
     with pytest.raises(ValueError, match=r"dynamic_flatness_law does not fit varipole\._kernels\.unicycle_rhs"):
         ext.rk4(dynamic_law, plant, np.zeros(6), pp, np.zeros((21, 14)), s, 0.01, 10, 1, out, 14)
+
+
+@needs_ext
+def test_the_c_commands_refuse_what_does_not_fit_and_equal_the_array_law():
+    sc = builtin("paper-kinematic")
+    ctrl = sc.controller()
+    law = ext.LAWS["varipole._kernels.kinematic_flatness_law"][0]
+    t = np.linspace(0.0, 2.0, 5)
+    ref = np.ascontiguousarray(ctrl.reference(t))
+    rng = np.random.default_rng(2)
+    s = np.concatenate([rng.normal(0.0, 0.3, (5, 3, 3)), rng.uniform(0.05, 0.3, (5, 3, 1))], axis=-1)
+    u = _cbackend.commands(ctrl, ref, s, 3)
+    expected, _ = ctrl.law(ref[:, None, :], s[..., :3], s[..., 3:])  # the oracle: the kernel on numpy arrays
+    np.testing.assert_allclose(u, expected, rtol=1e-14, atol=1e-14)
+    pc, out = np.array([0.02]), np.empty((5, 3, 2))
+    with pytest.raises(ValueError, match=r"^s: needs a multiple of 20 float64 values \(5 sample rows of 4\); got 56"):
+        ext.commands(law, pc, ref, np.zeros((14, 4)), out, 10, 3)
+    with pytest.raises(ValueError, match=r"^u: needs 30 float64 values; got 28"):
+        ext.commands(law, pc, ref, s, np.empty(28), 10, 3)
+    with pytest.raises(ValueError, match=r"cannot take a reference row of 10 and 2 plant states"):
+        ext.commands(law, pc, ref, s, out, 10, 2)
+    with pytest.raises(TypeError, match=r"^s: must be a C-contiguous float64 array"):
+        ext.commands(law, pc, ref, s[:, ::2], out, 10, 3)
 
 
 def test_a_numba_compilation_says_so_on_stderr_unless_turned_off(tmp_path, monkeypatch, capsys):
