@@ -77,7 +77,7 @@ def hand_loop(sc, rate, arc, delay=0):
 
 @pytest.mark.parametrize("delay", [0, 2])
 def test_sampled_run_matches_a_hand_written_digital_loop(oracle, delay):
-    sc = _scenario(oracle, "kinematic", duration=4.0, control={"rate": 50.0, "delay": delay})
+    sc = _scenario(oracle, "kinematic", duration=4.0, control={"rate": 50.0, "delay": delay, "hold": "sample"})
     r = sc.simulate()
     poses, commands = hand_loop(sc, 50.0, oracle.unicycle_arc, delay)
     assert r.t.size == poses.shape[0]  # sample_dt = period: one output per control sample
@@ -102,7 +102,8 @@ def convergence(oracle):
         cont = _scenario(oracle, model, duration=CONVERGENCE_DURATION).simulate()
         assert not cont.info["sampled"]
         for rate in RATES + (1000,):
-            sc = _scenario(oracle, model, duration=CONVERGENCE_DURATION, control={"rate": float(rate)})
+            control = {"rate": float(rate), "hold": "sample"}
+            sc = _scenario(oracle, model, duration=CONVERGENCE_DURATION, control=control)
             r = sc.simulate()
             assert r.info["control_period"] == pytest.approx(1.0 / rate, rel=1e-12)
             out[model, rate] = np.abs(r.y[:, :2] - cont.y[:, :2]).max()
@@ -150,8 +151,28 @@ def test_midpoint_hold_without_a_rate_samples_every_step(oracle):
     assert r.info["sampled"] and r.info["control_period"] == pytest.approx(sc.dt, rel=1e-12)
 
 
+@pytest.mark.parametrize(("model", "table", "expected"), [
+    ("dynamic", {"control": {"rate": 50.0}}, "midpoint"),  # a rate and a model: predicted to the midpoint
+    ("kinematic", {"control": {"rate": 50.0}}, "midpoint"),
+    ("kinematic", {"limits": {"linear_acceleration": 0.1}}, "sample"),  # sampled at every dt only for the limits
+    ("kinematic", {}, None),  # continuous: nothing is held
+])  # fmt: skip
+def test_the_default_hold_is_the_midpoint_where_there_is_a_rate(oracle, model, table, expected):
+    """``hold = "auto"``: the same run, bit for bit, as the hold it resolves to, and recorded."""
+    sc = _scenario(oracle, model, duration=0.5, **table)
+    assert sc.control.hold == "auto"
+    r = sc.simulate()
+    assert r.info.get("hold") == expected
+    if expected is not None:
+        control = {**table.get("control", {}), "hold": expected}
+        same = _scenario(oracle, model, duration=0.5, **{**table, "control": control}).simulate()
+        np.testing.assert_array_equal(r.y, same.y)
+        other = {**control, "hold": "sample" if expected == "midpoint" else "midpoint"}
+        assert not np.array_equal(r.y, _scenario(oracle, model, duration=0.5, **{**table, "control": other}).simulate().y)
+
+
 @pytest.mark.parametrize(("control", "message"), [
-    ({"rate": 50.0, "hold": "end"}, "must be one of 'sample', 'midpoint'; got 'end'"),
+    ({"rate": 50.0, "hold": "end"}, "must be one of 'auto', 'sample', 'midpoint'; got 'end'"),
     ({"rate": 50.0, "hold": 1}, "must be a string"),
 ])  # fmt: skip
 def test_hold_setting_is_checked(oracle, control, message):
@@ -300,10 +321,13 @@ def test_tracking_error_after_the_transient_is_within_a_few_noise_sigmas(noisy_r
 
 @pytest.fixture(scope="module")
 def windup_runs(oracle):
-    """A tight linear-acceleration limit (kinematic) and tight torque limits with a heavier plant (dynamic)."""
-    kin = _scenario(oracle, "kinematic", duration=4.0, control={"rate": 50.0}, limits={"linear_acceleration": 0.1})
+    """A tight linear-acceleration limit (kinematic) and tight torque limits with a heavier plant (dynamic).
+
+    Under the sample's hold: the sync formulas below are its."""
+    kin = _scenario(oracle, "kinematic", duration=4.0, control={"rate": 50.0, "hold": "sample"},
+                    limits={"linear_acceleration": 0.1})  # fmt: skip
     d = oracle.paper_dict("dynamic")
-    d.update(duration=4.0, sample_dt=0.02, control={"rate": 50.0}, plant={"mass": 12.0},
+    d.update(duration=4.0, sample_dt=0.02, control={"rate": 50.0, "hold": "sample"}, plant={"mass": 12.0},
              limits={"wheel_torque": 0.15, "linear_acceleration": 0.3})  # fmt: skip
     d["initial"].update(x=-0.4, y=0.3)
     dyn = from_dict(d)

@@ -287,7 +287,7 @@ class DigitalController:
         self.adaptation = getattr(controller, "adaptation", None)
         if self.adaptation is not None:
             self.adaptation.reset(batch, t0)
-        self.midpoint = control.hold == "midpoint"
+        self.midpoint = control.holds_midpoint(model)
         if self.midpoint:
             if model is None:
                 raise ScenarioError("control.hold", "'midpoint' predicts with the controller's model: it needs a plant "
@@ -426,8 +426,8 @@ class DigitalController:
         """The controller's part of a :class:`SampledRecord`."""
         return {
             "t_ctrl": self.t_ctrl, "meas": self.meas, "c_ctrl": self.c_ctrl, "u_ctrl": self.u,
-            "ratio": self.ratio, "period": self.period, "seed": self.seed,
-            "pole_scale": self.scale if self.adaptation is not None else None,
+            "ratio": self.ratio, "period": self.period, "hold": "midpoint" if self.midpoint else "sample",
+            "seed": self.seed, "pole_scale": self.scale if self.adaptation is not None else None,
             "ref": np.stack(self.refs) if self.refs else None,
         }  # fmt: skip
 
@@ -450,6 +450,8 @@ class SampledRecord:
         Command over limit ratio at each sample (0 without limits).
     period : float
         Control period, s.
+    hold : {"sample", "midpoint"}
+        What was held over each period (``control.hold`` resolved).
     seed : int or None
         The noise seed used.
     pole_scale : ndarray, shape (K, ...), or None
@@ -468,6 +470,7 @@ class SampledRecord:
     u_ctrl: Array
     ratio: Array
     period: float
+    hold: str
     seed: int | None
     pole_scale: Array | None
     ref: Array | None
@@ -477,7 +480,7 @@ class SampledRecord:
         """The sampled-run entries of ``result.info``."""
         ratio = np.moveaxis(self.ratio, 0, -1)  # (..., K)
         return {
-            "control_period": self.period, "seed": self.seed,
+            "control_period": self.period, "hold": self.hold, "seed": self.seed,
             "saturated_fraction": (ratio > 1.0 + 1e-12).mean(axis=-1), "peak_limit_ratio": ratio.max(axis=-1),
         }  # fmt: skip
 

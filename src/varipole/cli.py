@@ -146,7 +146,8 @@ def _control_row(data: dict) -> str:
     """The summary's ``control`` row: period, saturation, and the noise seed only when there is noise."""
     run, m = data["run"], data["metrics"]
     noise = f"noise seed {run['seed']}" if run["noise"] else "no noise"
-    return (f"sampled, period {run['control_period_s']:g} s, saturated "
+    hold = " (midpoint hold)" if run.get("hold") == "midpoint" else ""
+    return (f"sampled, period {run['control_period_s']:g} s{hold}, saturated "
             f"{_num(m['saturated_fraction'], '.1f', scale=100)} % of samples, {noise}")  # fmt: skip
 
 

@@ -245,6 +245,7 @@ def summary(
             "noise": scenario.sensors.active,
             "sampled": bool(info.get("sampled", False)),
             "control_period_s": info.get("control_period"),
+            "hold": info.get("hold"),  # what the sampled law held: "sample" or "midpoint" (None: continuous)
         },
         "versions": versions(result),
         "units": summary_units(metrics["peaks"]),

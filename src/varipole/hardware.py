@@ -42,8 +42,12 @@ LOW_SPEED_POLICIES = ("guard", "error", "none")
 #: controller's model predicts under the sample's command and with the internal
 #: state and the reference advanced to then: the held command is the
 #: continuous law's mean over the period to second order (the tracking error
-#: the hold adds is second order in the period).
-HOLDS = ("sample", "midpoint")
+#: the hold adds is second order in the period). ``auto`` (the default):
+#: ``midpoint`` where there is a control rate and the controller has a model
+#: to predict with (a kinematic or dynamic model, or a MuJoCo body of one),
+#: ``sample`` otherwise (continuous control, a loop sampled at every ``dt``
+#: only for noise or limits, a plant of another model).
+HOLDS = ("auto", "sample", "midpoint")
 
 #: Default threshold (m/s) of the low-speed guard, shared by scenario files
 #: (``[control] v_min``) and the controllers of the Python API: the law is
@@ -75,10 +79,11 @@ class ControlSettings:
     time_scaling : bool
         Slow the reference's clock when a command exceeds a limit
         (:mod:`varipole.paths._scaling`); needs limits.
-    hold : {"sample", "midpoint"}
+    hold : {"auto", "sample", "midpoint"}
         What is held over each period (see :data:`HOLDS`); ``midpoint``
         makes the loop sampled (every ``dt`` without ``rate``) and needs a
-        plant of the kinematic or dynamic model.
+        plant of the kinematic or dynamic model; ``auto`` is ``midpoint``
+        where there is a rate and such a model (:meth:`holds_midpoint`).
     """
 
     rate: float | None = None
@@ -86,7 +91,7 @@ class ControlSettings:
     low_speed: str = "guard"
     v_min: float = V_MIN
     time_scaling: bool = False
-    hold: str = "sample"
+    hold: str = "auto"
 
     def __post_init__(self) -> None:
         if self.rate is not None:
@@ -106,6 +111,14 @@ class ControlSettings:
             raise ScenarioError("control.time_scaling", f"must be true or false; got {self.time_scaling!r}.")
         if self.hold not in HOLDS:
             raise ScenarioError("control.hold", f"must be one of {', '.join(map(repr, HOLDS))}; got {self.hold!r}.")
+
+    def holds_midpoint(self, model: str | None) -> bool:
+        """Whether the law runs at the middle of each period, for a loop whose controller's model is ``model``.
+
+        ``model``: ``"kinematic"``, ``"dynamic"`` or ``None`` (no model to
+        predict with). ``hold = "auto"`` resolves here, and only here.
+        """
+        return self.hold == "midpoint" or (self.hold == "auto" and self.rate is not None and model is not None)
 
     @property
     def period(self) -> float | None:
@@ -221,9 +234,9 @@ class Hardware:
 
     @property
     def sampled(self) -> bool:
-        """Whether these settings need the sampled-data loop (a rate, noise, limits or a hold other than the sample's)."""
+        """Whether these settings need the sampled-data loop (a rate, noise, limits or ``hold = "midpoint"``)."""
         return (self.control.rate is not None or self.sensors.active or self.limits.active
-                or self.control.hold != "sample")  # fmt: skip
+                or self.control.hold == "midpoint")  # fmt: skip
 
 
 def _wheel_scale(v, omega, anchor_v, anchor_w, r, b, w_max):

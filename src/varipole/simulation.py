@@ -89,7 +89,7 @@ class SimulationResult:
     info : mapping
         ``sampled`` (bool), ``method`` and ``backend`` (the engine that
         ran: ``"numba"`` or ``"numpy"``, whatever was asked); for sampled runs also ``control_period`` (s),
-        ``seed`` (the noise seed used, or None), ``saturated_fraction``
+        ``hold`` (``"sample"`` or ``"midpoint"``, what ran), ``seed`` (the noise seed used, or None), ``saturated_fraction``
         (shape ``(...)``, the fraction of control samples whose command
         exceeded a limit) and ``peak_limit_ratio`` (the largest command over
         limit ratio).

@@ -40,6 +40,7 @@ from .suite import (
     MPC_RATE,
     NOISE_SEED,
     ON_REQUEST,
+    SUITE_HOLD,
     SUITE_TRAJECTORIES,
     VARIANTS,
     Condition,
@@ -222,7 +223,7 @@ def _run_one(
             c0 = integral_state(sc.model, y0, c_flat)
         control, sample_dt = sc.control, sc.sample_dt
         if task.controller == "nmpc":
-            control = replace(control, rate=MPC_RATE)
+            control = replace(control, rate=MPC_RATE, hold=SUITE_HOLD)
             period = 1.0 / MPC_RATE
             if abs(duration / period - round(duration / period)) < 1e-9 * duration / period:
                 sample_dt = period  # each logged sample costs the NMPC a cold solve

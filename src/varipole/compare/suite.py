@@ -35,6 +35,11 @@ Array = NDArray[np.float64]
 CONTROL_RATE = 50.0
 #: Rate of the NMPC in every condition (one nonlinear program per sample), Hz.
 MPC_RATE = 20.0
+#: What every sampled loop of the suite holds over a period (``[control] hold``): the law at the sample, the
+#: classical zero-order-hold emulation the baselines were designed for, so that the suite compares laws, not
+#: holds (the default ``auto`` would predict to the midpoint for the model plants, and run the NMPC's program
+#: three times a sample).
+SUITE_HOLD = "sample"
 #: Seed of the sensor noise: every controller of a condition sees the same noise sequence.
 NOISE_SEED = 2026
 #: Duration of the paper's run, over which its pole schedule grows, s.
@@ -307,7 +312,7 @@ class Condition:
         model = base.model
         out: dict[str, dict[str, Any]] = {}
         if self.rate is not None:
-            out["control"] = {"rate": self.rate}
+            out["control"] = {"rate": self.rate, "hold": SUITE_HOLD}
         if self.noise:
             keys = ("x", "y", "theta") + (("v", "omega") if model == "dynamic" else ())
             out["sensors"] = {"seed": seed, **{k: NOISE[k] for k in keys}}
@@ -416,7 +421,7 @@ def variant_controller(base: Scenario, key: str) -> Controller:
     if key == "integral":
         poles["integral"] = True
     else:
-        table["control"] = {"rate": CONTROL_RATE}  # the filter needs a sampled loop; the condition's settings win
+        table["control"] = {"rate": CONTROL_RATE, "hold": SUITE_HOLD}  # the filter needs a sampled loop; the condition's settings win
         speed = {"speed_noise": NOISE["v"]} if base.model == "dynamic" else {}
         table["estimator"] = {"kind": "flat-kalman", "measurement_noise": NOISE["x"], **speed}
         if key == "flat-kalman-bounded":

@@ -163,7 +163,7 @@ class LiveLaw:
             pass
         controller = scenario.controller()
         period = scenario.control.period
-        step = period / 2 if scenario.control.hold == "midpoint" else period  # the law also runs mid-period
+        step = period / 2 if scenario.control.holds_midpoint(scenario.model) else period  # the law also runs mid-period
         count = 0  # a stateful reference (limit-aware poles) depends on the run
         if controller.adaptation is None:  # the time-only part does not: ahead, on the grid
             count = min(MAX_GRID_ROWS, int(math.ceil(scenario.duration / step)) + 1)
