@@ -16,7 +16,8 @@ Run from the repository root (not part of the test suite; needs toppra and numba
 4. The tracking target on limit-aware timed routes (paper's poles, exact
    model, 50 Hz, the ``all`` limits; torque for the dynamic model only):
    every route (a figure-eight, a noisy loop, an S with a cusp, a noisy S
-   with a cusp) and model, under both ``[control] hold`` settings: commands
+   with a cusp) and model, under the default ``[control] hold`` (``auto``:
+   the midpoint's, printed as ``midpoint*``) and under ``hold = "sample"``: commands
    cut after the first 2 s (target 0) and the largest error after settling
    (``metrics.settle_time``, half the run; target < 1e-4 m), each printed
    beside its target, with the largest error after 2 s
@@ -162,7 +163,7 @@ def route_scenario(folder: Path, name: str, model: str, hold: str, limit_set: st
 def tracking(limit_sets: list[str]) -> None:
     import tempfile
 
-    print(f"{'route':<13} {'limits':<10} {'model':<9} {'hold':<8} {'T s':>6} {'cut after 2 s':>13} {'target':>6} "
+    print(f"{'route':<13} {'limits':<10} {'model':<9} {'hold':<9} {'T s':>6} {'cut after 2 s':>13} {'target':>6} "
           f"{'error after settling m':>22} {'target':>7} {'after 2 s m':>11}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         for key in limit_sets:
@@ -170,13 +171,14 @@ def tracking(limit_sets: list[str]) -> None:
                 for model in ("kinematic", "dynamic"):
                     if model == "kinematic" and all(v is None for k, v in vars(LIMITS[key]).items() if k != "wheel_torque"):
                         continue  # nothing bounds the kinematic model's speed
-                    for hold in ("sample", "midpoint"):
+                    for hold in ("sample", "auto"):  # auto, the default: the midpoint's here (it has a rate)
                         sc = route_scenario(Path(tmp), name, model, hold, key)
                         r = sc.simulate()
+                        ran = r.info["hold"] + ("*" if hold == "auto" else "")
                         err, t = np.hypot(*r.position_error.T), r.t
                         cut = float(np.mean(r.signals["limit_ratio"][t >= CUT_AFTER] > 1.0 + 1e-12))
                         late = err[t >= sc.settle_time].max()
-                        print(f"{name:<13} {key:<10} {model:<9} {hold:<8} {sc.trajectory.end_time:>6.2f} {cut:>13.4f} "
+                        print(f"{name:<13} {key:<10} {model:<9} {ran:<9} {sc.trajectory.end_time:>6.2f} {cut:>13.4f} "
                               f"{'0':>6} {late:>22.2e} {ERROR_TARGET:>7.0e} {err[t >= CUT_AFTER].max():>11.2e}")  # fmt: skip
 
 
