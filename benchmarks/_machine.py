@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import os
 import platform
+import statistics
+import time
 
 import numpy as np
 
@@ -61,3 +63,18 @@ def describe() -> str:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return (f"machine: {cpu_model()} ({simd()}), {platform.machine()}, {os.cpu_count()} cores, load {load:.1f}; "
             f"Python {platform.python_version()}, numpy {np.__version__}; {tape_kernels()}")  # fmt: skip
+
+
+def median_time(fn, repeats: int, *, warm_up: bool = False) -> tuple[float, object]:
+    """``(median wall time of fn() in s over repeats, the last result)``; ``warm_up``: one untimed call first.
+
+    The one timing helper of the benchmarks (a numba compile or a cache load belongs in the warm-up).
+    """
+    if warm_up:
+        fn()
+    times, out = [], None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), out

@@ -34,7 +34,7 @@ import statistics
 import time
 
 import numpy as np
-from _machine import describe
+from _machine import describe, median_time
 
 from varipole.scenarios import builtin, from_dict
 from varipole.spectral import gains
@@ -68,16 +68,6 @@ def at(res, t: float) -> float:
     return float(distance(res)[int(round(t / (res.t[1] - res.t[0])))])
 
 
-def timed(fn, repeats: int) -> tuple[float, object]:
-    fn()  # warm-up: numba compile or cache load
-    times, out = [], None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), out
-
-
 def drag(repeats: int) -> None:
     print("\n0.5 N drag on the dynamic model plant (paper-dynamic, dt = 1 ms)")
     base = builtin("paper-dynamic")
@@ -86,7 +76,7 @@ def drag(repeats: int) -> None:
     runs = {}
     for key, integral, observer in (("paper law", False, None), ("no observer", True, 0.0), ("integral", True, None)):
         sc = variant("paper-dynamic", integral=integral, plant={"drag": 0.5}, observer=observer)
-        wall, res = timed(lambda sc=sc: sc.simulate(), repeats)
+        wall, res = median_time(lambda sc=sc: sc.simulate(), repeats, warm_up=True)
         runs[key] = (wall, res, sc)
         e = distance(res)[res.t >= 10.0]
         print(f"  {key:<11} |e|(10 s) = {at(res, 10.0):.3e} m  max t>=10 = {e.max():.3e} m  |e|(20 s) = "

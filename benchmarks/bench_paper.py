@@ -20,11 +20,10 @@ and the ratio of each time to varipole's compiled one.
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 
 import numpy as np
-from _machine import describe
+from _machine import describe, median_time
 
 from varipole.scenarios import builtin
 
@@ -59,16 +58,6 @@ def analytic_error(scenario, t: np.ndarray) -> np.ndarray:
     return np.stack(modes, axis=-1) @ coef
 
 
-def timed(fn, repeats: int) -> tuple[float, object]:
-    out = None
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), out
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=7)
@@ -88,7 +77,7 @@ def main() -> None:
         base = None
         for label, fn in runs.items():
             reps = args.repeats if "numpy" not in label else max(3, args.repeats // 2)
-            med, res = timed(fn, reps)
+            med, res = median_time(fn, reps)
             base = base or med
             err = np.abs(res.position_error - analytic_error(sc, res.t)).max()
             print(f"{name:<16} {label:<28} {med:>10.4f} {med / base:>8.1f} {err:>20.2e}")

@@ -32,14 +32,12 @@ Run from the repository root (not part of the test suite; needs toppra and numba
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from _machine import describe
+from _machine import describe, median_time
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
@@ -77,16 +75,6 @@ def routes() -> dict[str, tuple[np.ndarray, float | None]]:
             "noisy-s-cusp": (noisy_s, 0.003)}  # fmt: skip
 
 
-def median_s(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
@@ -106,7 +94,7 @@ def main() -> None:
                   f"{timed.end_time / optimum:>6.3f} {timed.info['peak_ratio']:>10.4f}  {timed.info['binding']}")
     a = np.linspace(0.0, 2 * np.pi, 1000)
     big = np.column_stack([2 * np.sin(a), np.sin(2 * a)])
-    wall = median_s(lambda: time_path(big, LIMITS["all"], robot, margin=MARGIN), args.repeats)
+    wall, _ = median_time(lambda: time_path(big, LIMITS["all"], robot, margin=MARGIN), args.repeats, warm_up=True)
     print(f"timing a 1000-point route: {wall:.3f} s (median of {args.repeats}; target < 1 s)")
 
     sc = scenarios.load(ROOT / "docs" / "examples" / "route-figure-eight.toml")

@@ -45,19 +45,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _machine import describe  # noqa: E402
+from _machine import describe, median_time  # noqa: E402
 from bench_paper import analytic_error  # noqa: E402
 
 from varipole.scenarios import builtin  # noqa: E402
-
-
-def median_time(fn, repeats: int) -> tuple[float, object]:
-    times, out = [], None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), out
 
 
 # --- the paper's closed loops written plainly, for the peers ------------------------

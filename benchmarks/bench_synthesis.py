@@ -16,26 +16,13 @@ Run from the repository root (not part of the test suite; needs numba)::
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
-import time
 
 import numpy as np
-from _machine import describe
+from _machine import describe, median_time
 
 from varipole import _jit, spectral  # noqa: F401  (_jit loaded: the compiled path may run)
 from varipole.poles import paper_poles
-
-
-def median_ms(fn, repeats: int) -> float:
-    """Median wall time of ``fn()`` in ms (after one warm-up call)."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * statistics.median(times)
 
 
 def on_path(compiled: bool, fn):
@@ -63,8 +50,8 @@ def main() -> None:
             calls = {"gains_from_spectrum": lambda rho=rho, t=t: spectral.gains_from_spectrum(rho, t=t),
                      "gains": lambda schedule=schedule, t=t: spectral.gains(schedule, t)}  # fmt: skip
             for name, fn in calls.items():
-                numpy_ms = median_ms(on_path(False, fn), args.repeats)
-                compiled_ms = median_ms(on_path(True, fn), args.repeats)
+                numpy_ms = 1e3 * median_time(on_path(False, fn), args.repeats, warm_up=True)[0]
+                compiled_ms = 1e3 * median_time(on_path(True, fn), args.repeats, warm_up=True)[0]
                 same = np.array_equal(on_path(False, fn)(), on_path(True, fn)())
                 print(f"{order:>5} {count:>7} {name:<20} {numpy_ms:>9.3f} {compiled_ms:>11.3f} "
                       f"{numpy_ms / compiled_ms:>5.1f}x  {'yes' if same else 'NO'}")  # fmt: skip
@@ -77,8 +64,8 @@ def main() -> None:
             def fn(rho=rho, t=t):
                 return spectral.gains_from_spectrum(rho, t=t)
 
-            numpy_ms = median_ms(on_path(False, fn), args.repeats)
-            compiled_ms = median_ms(on_path(True, fn), args.repeats)
+            numpy_ms = 1e3 * median_time(on_path(False, fn), args.repeats, warm_up=True)[0]
+            compiled_ms = 1e3 * median_time(on_path(True, fn), args.repeats, warm_up=True)[0]
             print(f"{order:>5} {count:>7} {'':<20} {numpy_ms:>9.3f} {compiled_ms:>11.3f} {numpy_ms / compiled_ms:>5.1f}x")
 
 

@@ -125,7 +125,7 @@ class _Integral:
     held_states: tuple[int, ...] = ()
 
     def __init__(self, *args, observer: float = OBSERVER_BANDWIDTH, **kwargs) -> None:
-        super().__init__(*args, **kwargs)  # type: ignore[call-arg]
+        super().__init__(*args, **kwargs)
         self.observer = real(observer, "poles.disturbance_observer", nonnegative=True, high=MAX_MAGNITUDE)
 
     @property
