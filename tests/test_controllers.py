@@ -198,6 +198,28 @@ def test_dynamic_law_makes_error_equation_hold_at_any_state(oracle):
         np.testing.assert_allclose(res, 0.0, atol=RESIDUAL_TOL, err_msg=f"axis {'xy'[i]}")
 
 
+def test_a_robot_turning_at_rest_has_its_turn_damped_as_the_closed_form_says(dynamic_dict):
+    """At rest on a resting reference the law sees no error (ū = C = 0): only the guard's damping acts.
+
+    ``ω' = -k ω`` with ``k = LOW_SPEED_DAMPING`` (its full weight at ``v = 0``): ``ω = ω0 exp(-k t)``,
+    ``θ = θ0 + ω0 (1 - exp(-k t)) / k``; without it the turn would go on unseen at ``ω0``. Above
+    ``v_min`` nothing changes: the error-equation tests above run there.
+    """
+    from varipole._kernels import LOW_SPEED_DAMPING as k
+
+    dynamic_dict.update(duration=0.5, sample_dt=0.01, trajectory={"x": "0.3", "y": "-0.2"})
+    dynamic_dict["initial"] = {"x": 0.3, "y": -0.2, "theta": 0.4, "v": 0.0, "omega": 0.5}
+    r = from_dict(dynamic_dict).simulate()
+    t, theta, v, omega = r.t, r.y[:, 2], r.y[:, 3], r.y[:, 4]
+    np.testing.assert_allclose(v, 0.0, rtol=0, atol=1e-15)  # the torques' rounding: the robot stays put
+    np.testing.assert_allclose(r.y[:, :2], np.broadcast_to([0.3, -0.2], (t.size, 2)), rtol=0, atol=1e-15)
+    z = -k * r.dt  # RK4 on ω' = -k ω multiplies ω by R(z) = 1 + z + z²/2 + z³/6 + z⁴/24 a step
+    steps = np.rint(t / r.dt)
+    np.testing.assert_allclose(omega, 0.5 * (1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24) ** steps, rtol=1e-12)
+    np.testing.assert_allclose(omega, 0.5 * np.exp(-k * t), rtol=2e-8, atol=1e-15)  # RK4's own error
+    np.testing.assert_allclose(theta, 0.4 + 0.5 * (1 - np.exp(-k * t)) / k, rtol=0, atol=1e-9)
+
+
 def test_dynamic_torques_recover_the_transformed_inputs_at_any_state():
     t, y, c = _random_states("dynamic", 9, seed=2)
     params = RobotParams(**OTHER_ROBOT)

@@ -104,6 +104,22 @@ def guarded_speed(v, v_min):
     return np.copysign(np.maximum(np.abs(v), v_min), v)
 
 
+#: Rate (1/s) at which the dynamic laws damp the turning rate at rest: see :func:`low_speed_turning`.
+LOW_SPEED_DAMPING = 20.0
+
+
+def low_speed_turning(u2bar, v, omega, v_min):
+    """``ū2 - LOW_SPEED_DAMPING (1 - |v|/v_min) ω`` below ``|v| < v_min``, ``ū2`` itself above (and for ``v_min = 0``).
+
+    At rest the flat output does not see the heading: a turning rate that the
+    law started while the robot slowed (its lateral correction over the
+    guarded speed) would go on unseen and carry a heading error into the next
+    motion. The damping fades in linearly below ``v_min``, so the law stays
+    exact wherever ``|v| >= v_min``.
+    """
+    return u2bar - LOW_SPEED_DAMPING * np.maximum(v_min - np.abs(v), 0.0) / np.maximum(v_min, 1e-300) * omega
+
+
 # --- plants ---------------------------------------------------------------------
 
 
@@ -155,6 +171,7 @@ def dynamic_flatness_law(p, r, y, c, cs):
         r[7] - r[11] * (y[1] - r[1]) - r[12] * (v * st - r[3]) - r[13] * (a * st + v * omega * ct - r[5])
     )
     w1, u2bar = dynamic_decoupling(cs, v, omega, a, uxbar, uybar, guarded_speed(v, p[5]))
+    u2bar = low_speed_turning(u2bar, v, omega, p[5])
     tau_r, tau_l = torques(p, v, omega, a, u2bar)
     return (tau_r, tau_l), (w1,), (u2bar,)
 
@@ -274,6 +291,7 @@ def dynamic_integral_law(p, r, y, c, cs):
         r[7] - r[12] * c[2] - r[13] * e2 - r[14] * (v * st - r[3]) - r[15] * (acc * st + v * omega * ct - r[5])
     )
     w1, u2bar = dynamic_decoupling(cs, v, omega, acc, uxbar, uybar, guarded_speed(v, p[5]))
+    u2bar = low_speed_turning(u2bar, v, omega, p[5])
     tau_r, tau_l = torques(p, v, omega, a, u2bar - c[6])
     ev, ew = v - c[3], omega - c[4]
     ddv, ddw = c[7] + 3.0 * lam * lam * ev, c[8] + 3.0 * lam * lam * ew
