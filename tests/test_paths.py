@@ -419,6 +419,19 @@ def test_retime_writes_a_plan_that_reads_back_as_samples(tmp_path, capsys):
     assert np.abs(plan(t, 1) - timed(t, 1)).max() < 1e-4
 
 
+def test_the_retime_parser_names_every_limit_without_importing_numpy():
+    """Its help lists the limits by hand (so building the command line imports no numpy): they are Limits'."""
+    import subprocess
+    import sys
+    from dataclasses import fields
+
+    from varipole._cli_features import _RETIME_LIMITS
+
+    assert _RETIME_LIMITS == tuple(f.name for f in fields(Limits))
+    code = "import sys, varipole.cli as c; c._parser(); assert 'numpy' not in sys.modules, 'numpy imported'"
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
 def test_retime_refuses_an_existing_file_and_bad_limits(tmp_path, capsys):
     from varipole.cli import main
 

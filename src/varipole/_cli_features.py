@@ -285,6 +285,32 @@ def add_feature_parsers(sub) -> None:  # noqa: ANN001
     sw.add_argument("--no-plots", action="store_true", help="skip the figures")
     sw.set_defaults(func=_cmd_sweep)
 
-    from .paths._cli import add_retime_parser
+    _add_retime_parser(sub)
 
-    add_retime_parser(sub, _cmd_retime)
+
+#: The limits ``retime --limits`` takes (the fields of :class:`varipole.hardware.Limits`; a test holds them equal).
+_RETIME_LIMITS = ("wheel_torque", "wheel_speed", "linear_acceleration", "angular_acceleration")
+
+
+def _add_retime_parser(sub: argparse._SubParsersAction) -> None:
+    """Add ``retime`` (:mod:`varipole.paths._cli`) to the ``varipole`` sub-command parsers."""
+    r = sub.add_parser(
+        "retime", help="time a geometric route (CSV of x, y) within the limits; write the timed plan",
+        description="Fit a quintic spline through ROUTE.csv (columns x, y; split at cusps), find the fastest "
+        "smooth timing whose commands stay within --margin of every limit, check it on a dense grid and "
+        "write t, x, y, vx, vy, ax, ay (readable as a [trajectory] type = \"samples\" file).",
+    )  # fmt: skip
+    r.add_argument("route", metavar="ROUTE.csv", help="the route: a CSV file with a header row naming x and y")
+    r.add_argument("--out", metavar="FILE", required=True, help="the timed plan CSV to write")
+    r.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    r.add_argument("--scenario", metavar="SCENARIO", help="take the model, [robot] and [limits] from this scenario")
+    r.add_argument("--model", choices=("kinematic", "dynamic"), help="the model (default: the scenario's, else dynamic)")
+    r.add_argument("--limits", nargs="+", metavar="KEY=VALUE", default=[],
+                   help=f"limits ({', '.join(_RETIME_LIMITS)}), over the scenario's")  # fmt: skip
+    r.add_argument("--robot", nargs="+", metavar="KEY=VALUE", default=[],
+                   help="robot parameters (mass, inertia, com_offset, wheel_radius, half_track), over the scenario's")
+    r.add_argument("--max-speed", metavar="V", help="bound on |v|, m/s")
+    r.add_argument("--margin", metavar="M", default="0.8", help="fraction of every limit the plan may use (default 0.8)")
+    r.add_argument("--smoothing", metavar="M", help="noise of the points, m (standard deviation per coordinate): a smoothing spline")
+    r.add_argument("--sample-dt", metavar="DT", default="0.01", help="interval of the written rows, s (default 0.01)")
+    r.set_defaults(func=_cmd_retime)

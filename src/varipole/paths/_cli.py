@@ -1,38 +1,15 @@
-"""``varipole retime ROUTE.csv``: time a route within the limits and write the timed plan as CSV."""
+"""``varipole retime ROUTE.csv``: time a route within the limits and write the timed plan as CSV.
+
+Its parser is built with the others in :mod:`varipole._cli_features`, so that building the command
+line does not import this package (and numpy with it).
+"""
 
 from __future__ import annotations
 
 import argparse
 from typing import Any
 
-__all__ = ["add_retime_parser", "retime"]
-
-_LIMIT_KEYS = ("wheel_torque", "wheel_speed", "linear_acceleration", "angular_acceleration")
-
-
-def add_retime_parser(sub: Any, func: Any) -> None:
-    """Add ``retime`` to the ``varipole`` sub-command parsers; ``func`` runs it."""
-    r = sub.add_parser(
-        "retime", help="time a geometric route (CSV of x, y) within the limits; write the timed plan",
-        description="Fit a quintic spline through ROUTE.csv (columns x, y; split at cusps), find the fastest "
-        "smooth timing whose commands stay within --margin of every limit, check it on a dense grid and "
-        "write t, x, y, vx, vy, ax, ay (readable as a [trajectory] type = \"samples\" file).",
-    )  # fmt: skip
-    r.add_argument("route", metavar="ROUTE.csv", help="the route: a CSV file with a header row naming x and y")
-    r.add_argument("--out", metavar="FILE", required=True, help="the timed plan CSV to write")
-    r.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
-    r.add_argument("--scenario", metavar="SCENARIO", help="take the model, [robot] and [limits] from this scenario")
-    r.add_argument("--model", choices=("kinematic", "dynamic"), help="the model (default: the scenario's, else dynamic)")
-    r.add_argument("--limits", nargs="+", metavar="KEY=VALUE", default=[],
-                   help=f"limits ({', '.join(_LIMIT_KEYS)}), over the scenario's")  # fmt: skip
-    r.add_argument("--robot", nargs="+", metavar="KEY=VALUE", default=[],
-                   help="robot parameters (mass, inertia, com_offset, wheel_radius, half_track), over the scenario's")
-    r.add_argument("--max-speed", metavar="V", help="bound on |v|, m/s")
-    r.add_argument("--margin", metavar="M", default="0.8", help="fraction of every limit the plan may use (default 0.8)")
-    r.add_argument("--smoothing", metavar="M", help="noise of the points, m (standard deviation per coordinate): a smoothing spline")
-    r.add_argument("--sample-dt", metavar="DT", default="0.01", help="interval of the written rows, s (default 0.01)")
-    r.set_defaults(func=func)
-
+__all__ = ["retime"]
 
 def _pairs(values: list[str], option: str, allowed: tuple[str, ...]) -> dict[str, float]:
     from .._errors import ScenarioError
@@ -79,7 +56,7 @@ def retime(args: argparse.Namespace, load: Any) -> dict[str, Any]:
         sc = load(args.scenario, "--scenario")
         robot, limits, model = sc.robot, sc.limits, sc.model
     model = args.model or model
-    limits = Limits(**(asdict(limits) | _pairs(args.limits, "--limits", _LIMIT_KEYS)))
+    limits = Limits(**(asdict(limits) | _pairs(args.limits, "--limits", tuple(f.name for f in fields(Limits)))))
     robot = RobotParams(**(asdict(robot) | _pairs(args.robot, "--robot", tuple(f.name for f in fields(RobotParams)))))
     if model == "kinematic" and limits.wheel_torque is not None:
         raise ScenarioError("--limits wheel_torque", "applies to the dynamic model only (the kinematic plant takes "
