@@ -182,6 +182,64 @@ def test_the_c_loop_refuses_buffers_too_small_for_the_run():
         ext.rk4(dynamic_law, plant, np.zeros(6), pp, np.zeros((21, 14)), s, 0.01, 10, 1, out, 14)
 
 
+def _plants():
+    from varipole.disturbances import DisturbedDynamicPlant, DisturbedKinematicPlant, Disturbance
+    from varipole.models import DynamicPlant, KinematicPlant
+
+    push = Disturbance(drag=0.3, viscous=0.2, coulomb=0.1, torque_bias=(0.02, -0.01), slope=0.05, slope_direction=1.0)
+    return [KinematicPlant(), DynamicPlant(), DisturbedDynamicPlant(disturbance=push),
+            DisturbedKinematicPlant(disturbance=push)]  # fmt: skip
+
+
+@needs_ext
+@pytest.mark.parametrize("plant", _plants(), ids=lambda p: type(p).__name__)
+def test_the_c_plant_step_under_a_held_command_is_the_python_rk4_step(plant):
+    """ext.hold against varipole._rk4.rk4_step on the Python kernel (the sampled loop's step), 50 steps."""
+    from varipole._kernels import heading
+    from varipole._rk4 import rk4_step
+
+    step = _cbackend.hold_stepper(plant)
+    assert step is not None
+    rng = np.random.default_rng(11)
+    rhs, p = plant.kernel, plant.kernel_params
+    for _ in range(5):
+        y0 = rng.normal(0.0, 1.0, plant.n_state)
+        u = rng.normal(0.0, 0.5, 2)
+        ys, uu = tuple(y0.tolist()), tuple(u.tolist())
+        for _ in range(50):
+            ys = rk4_step(lambda a, y: rhs(p, y, a, heading(y)), ys, 1e-3, (uu, uu, uu))
+        y = y0.copy()
+        step(y, u, 1e-3, 50)
+        np.testing.assert_allclose(y, ys, rtol=C_TOL, atol=C_TOL)
+
+
+@needs_ext
+def test_the_c_plant_step_refuses_what_does_not_fit():
+    plant = _plants()[1]
+    index = ext.PLANTS["varipole._kernels.dynamic_rhs"][0]
+    pp, u = np.ascontiguousarray(plant.kernel_params), np.zeros(2)
+    with pytest.raises(ValueError, match=r"^y: needs 5 float64 values; got 3"):
+        ext.hold(index, pp, np.zeros(3), u, 1e-3, 1)
+    with pytest.raises(ValueError, match=r"^pp: needs 5 float64 values; got 2"):
+        ext.hold(index, pp[:2].copy(), np.zeros(5), u, 1e-3, 1)
+    with pytest.raises(ValueError, match=r"^hold: needs n >= 0"):
+        ext.hold(index, pp, np.zeros(5), u, 1e-3, -1)
+    with pytest.raises(TypeError, match=r"^y: must be a C-contiguous writable float64 array"):
+        ext.hold(index, pp, np.zeros(10)[::2], u, 1e-3, 1)
+    with pytest.raises(ValueError, match=r"^plant: no entry 99"):
+        ext.hold(99, pp, np.zeros(5), u, 1e-3, 1)
+
+
+@needs_ext
+@pytest.mark.parametrize("name", ["paper-kinematic-50hz", "paper-dynamic-noise-mismatch", "paper-dynamic-limits"])
+def test_sampled_runs_step_one_robot_in_c_and_equal_the_python_loop(name):
+    sc = builtin(name)
+    a, b = sc.simulate(), sc.simulate(backend="numpy")
+    assert (a.info["backend"], b.info["backend"]) == ("c", "numpy")
+    np.testing.assert_allclose(a.y, b.y, rtol=0, atol=C_TOL)
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=C_TOL)
+
+
 @needs_ext
 def test_the_c_commands_refuse_what_does_not_fit_and_equal_the_array_law():
     sc = builtin("paper-kinematic")

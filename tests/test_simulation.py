@@ -597,7 +597,7 @@ def test_numba_loop_cache_follows_edits_of_the_kernels(tmp_path):
 
 @pytest.mark.parametrize(("asked", "sampled", "ran"), [
     ("auto", False, "c"), ("c", False, "c"), ("numba", False, "numba"), ("numpy", False, "numpy"),
-    ("auto", True, "numpy"),
+    ("auto", True, "c"), ("numpy", True, "numpy"),  # sampled: one robot's plant steps in C unless numpy is asked
 ])  # fmt: skip
 def test_result_info_records_the_engine_that_ran_not_the_one_asked(asked, sampled, ran):
     pytest.importorskip("numba")

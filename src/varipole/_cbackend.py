@@ -27,7 +27,8 @@ import numpy as np
 from . import _backends
 from ._errors import ScenarioError, VaripoleWarning
 
-__all__ = ["load", "holds_law", "covers", "rk4_runner", "commands", "one_robot_law", "threads", "set_threads"]
+__all__ = ["load", "holds_law", "covers", "rk4_runner", "hold_stepper", "commands", "one_robot_law", "threads",
+           "set_threads"]
 
 _MODULE: list[ModuleType | None] = []
 
@@ -127,6 +128,26 @@ def set_threads(count: int | None) -> None:
         if isinstance(count, bool) or not isinstance(count, int) or count < 1:
             raise ScenarioError("threads", f"must be a whole number >= 1; got {count!r}.")
         _THREADS.append(count)
+
+
+def hold_stepper(plant: Any) -> Callable[[np.ndarray, np.ndarray, float, int], None] | None:
+    """``step(y, u, h, n)``: ``n`` RK4 steps of ``h`` of one robot's ``plant`` under the held ``u``, ``y`` in place, in C.
+
+    :func:`varipole._rk4.rk4_step` operation for operation (the sampled loop's plant step); ``y`` and ``u``
+    C-contiguous float64 of the plant's sizes. None if the extension is not loaded or does not hold the
+    plant's kernel.
+    """
+    ext = load()
+    rhs = None if ext is None or plant.kernel is None else ext.PLANTS.get(_key(plant.kernel))
+    if rhs is None or rhs[4] != plant.n_state:
+        return None
+    index, hold = rhs[0], ext.hold
+    pp = np.ascontiguousarray(plant.kernel_params, dtype=float)
+
+    def step(y: np.ndarray, u: np.ndarray, h: float, n: int) -> None:
+        hold(index, pp, y, u, h, n)
+
+    return step
 
 
 def rk4_runner(plant: Any, controller: Any, shape: tuple[int, ...]) -> Callable:

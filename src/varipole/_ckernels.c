@@ -606,9 +606,58 @@ static PyObject *py_synthesis(PyObject *self, PyObject *const *args, Py_ssize_t 
     Py_RETURN_NONE;
 }
 
+/* hold(plant, pp, y, u, h, n): n RK4 steps of h of one robot's plant under the held command u, y in place;
+ * varipole._rk4.rk4_step operation for operation, the heading's cosine and sine from the C library at every
+ * stage (as the sampled loop's Python path for one robot takes them). */
+static PyObject *py_hold(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError, "hold takes 6 arguments");
+        return NULL;
+    }
+    const int pi = entry_index(args[0], N_PLANTS, "plant");
+    if (pi < 0) return NULL;
+    const plant_entry *plant = &PLANTS[pi];
+    const double h = PyFloat_AsDouble(args[4]);
+    const Py_ssize_t n = PyLong_AsSsize_t(args[5]);
+    if (PyErr_Occurred()) return NULL;
+    if (n < 0) {
+        PyErr_SetString(PyExc_ValueError, "hold: needs n >= 0 steps");
+        return NULL;
+    }
+    Py_ssize_t n_pp, n_y, n_u;
+    const double *pp = get_doubles(args[1], &n_pp, 0, "pp");
+    double *y = pp ? get_doubles(args[2], &n_y, 1, "y") : NULL;
+    const double *u = y ? get_doubles(args[3], &n_u, 0, "u") : NULL;
+    if (u == NULL) return NULL;
+    const int ny = plant->n_dy;
+    if (n_pp < plant->n_p) return bad_size("pp", plant->n_p, n_pp);
+    if (n_y != ny) return bad_size("y", ny, n_y);
+    if (n_u < plant->n_u) return bad_size("u", plant->n_u, n_u);
+    if (ny > MAX_STATE || ny <= HEADING) {
+        PyErr_Format(PyExc_ValueError, "hold: %s has no heading in a state of %d", plant->name, ny);
+        return NULL;
+    }
+    const double h2 = 0.5 * h, h6 = h / 6.0;
+    double k[4][MAX_STATE], st[MAX_STATE];
+    for (Py_ssize_t i = 0; i < n; i++) {
+        plant->f(pp, y, u, cos(y[HEADING]), sin(y[HEADING]), k[0]);
+        for (int j = 0; j < ny; j++) st[j] = y[j] + h2 * k[0][j];
+        plant->f(pp, st, u, cos(st[HEADING]), sin(st[HEADING]), k[1]);
+        for (int j = 0; j < ny; j++) st[j] = y[j] + h2 * k[1][j];
+        plant->f(pp, st, u, cos(st[HEADING]), sin(st[HEADING]), k[2]);
+        for (int j = 0; j < ny; j++) st[j] = y[j] + h * k[2][j];
+        plant->f(pp, st, u, cos(st[HEADING]), sin(st[HEADING]), k[3]);
+        for (int j = 0; j < ny; j++) y[j] = y[j] + h6 * (k[0][j] + 2.0 * (k[1][j] + k[2][j]) + k[3][j]);
+    }
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"synthesis", (PyCFunction)(void (*)(void))py_synthesis, METH_FASTCALL,
      "synthesis(rho, alpha_r, alpha_i, flags): the PD-spectral gains at every point"},
+    {"hold", (PyCFunction)(void (*)(void))py_hold, METH_FASTCALL,
+     "hold(plant, pp, y, u, h, n): n RK4 steps of one robot's plant under a held command, y in place"},
     {"rk4", (PyCFunction)(void (*)(void))py_rk4, METH_FASTCALL,
      "rk4(law, plant, pc, pp, ref, s, h, n, stride, out, n_ref[, threads]) -> first non-finite step or -1"},
     {"commands", (PyCFunction)(void (*)(void))py_commands, METH_FASTCALL,

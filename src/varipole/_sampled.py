@@ -56,12 +56,15 @@ class Stepper(ABC):
         then anything else the plant can tell (a body's wheel speeds, say).
     what : str
         Names the plant in messages ("the plant state").
+    compiled : bool
+        Whether the model's steps run in C (recorded as the run's ``backend``).
     """
 
     batch: tuple[int, ...]
     state_names: tuple[str, ...]
     record_names: tuple[str, ...]
     what: str = "the plant state"
+    compiled: bool = False
 
     @abstractmethod
     def state(self) -> Array:
@@ -124,13 +127,22 @@ class SteppedPlant(ABC):
 class ModelStepper(Stepper):
     """An ODE plant under a held command, one :func:`~varipole._rk4.rk4_step` per step.
 
-    One robot with a component kernel steps tuples of Python floats (the
-    fastest Python path); otherwise the stacked arrays ``(..., n)``.
+    One robot whose plant kernel the C extension holds steps in C (the same
+    step, :func:`varipole._cbackend.hold_stepper`) unless ``compiled`` is
+    false; else one robot with a component kernel steps tuples of Python
+    floats (the fastest Python path); otherwise the stacked arrays ``(..., n)``.
+    :attr:`compiled` says whether C steps it.
     """
 
-    def __init__(self, plant: Plant, y0: Array, batch: tuple[int, ...]) -> None:
+    def __init__(self, plant: Plant, y0: Array, batch: tuple[int, ...], *, compiled: bool = True) -> None:
         self.batch, self.state_names, self.record_names = batch, plant.state_names, plant.state_names
-        self.scalar = not batch and plant.kernel is not None
+        self._c = None
+        if compiled and not batch and plant.kernel is not None:
+            from . import _cbackend
+
+            self._c = _cbackend.hold_stepper(plant)
+        self.compiled = self._c is not None
+        self.scalar = not batch and plant.kernel is not None and not self.compiled
         if self.scalar:
             rhs, p = plant.kernel, plant.kernel_params
 
@@ -151,17 +163,19 @@ class ModelStepper(Stepper):
         if self.scalar:
             self.y: tuple | Array = tuple(np.asarray(y0, dtype=float).tolist())
         else:
-            self.y = np.broadcast_to(y0, self.batch + y0.shape[-1:]).astype(float)
+            self.y = np.broadcast_to(y0, self.batch + y0.shape[-1:]).astype(float)  # a fresh array: C steps it in place
 
     def state(self) -> Array:
-        return np.array(self.y) if self.scalar else self.y
+        return np.array(self.y) if self.scalar or self.compiled else self.y
 
     def hold(self, u: Array) -> None:
-        self.u = tuple(u.tolist()) if self.scalar else u
+        self.u = tuple(u.tolist()) if self.scalar else (np.array(u, dtype=float) if self.compiled else u)
 
     def step(self, h: float) -> None:
         u = self.u
-        if self.scalar:
+        if self._c is not None:
+            self._c(self.y, u, h, 1)
+        elif self.scalar:
             self.y = rk4_step(self.f, self.y, h, (u, u, u))
         else:
             self.y = rk4_step(self.f, (self.y,), h, (u, u, u))[0]

@@ -88,7 +88,8 @@ class SimulationResult:
         Seconds spent integrating.
     info : mapping
         ``sampled`` (bool), ``method`` and ``backend`` (the engine that
-        ran: ``"numba"`` or ``"numpy"``, whatever was asked); for sampled runs also ``control_period`` (s),
+        ran: ``"c"``, ``"numba"`` or ``"numpy"``, whatever was asked; a sampled run of one robot says
+        ``"c"`` when its plant stepped in C); for sampled runs also ``control_period`` (s),
         ``hold`` (``"sample"`` or ``"midpoint"``, what ran), ``seed`` (the noise seed used, or None), ``saturated_fraction``
         (shape ``(...)``, the fraction of control samples whose command
         exceeded a limit) and ``peak_limit_ratio`` (the largest command over
@@ -241,7 +242,7 @@ def _dop853(plant, controller, s0, t0, dt, steps, stride, *, rtol=1e-10, atol=1e
 
 
 #: The integration methods :func:`simulate` accepts; each returns the samples, the right-hand-side
-#: evaluations and the engine that ran (``"numba"`` or ``"numpy"``).
+#: evaluations and the engine that ran (``"c"``, ``"numba"`` or ``"numpy"``).
 METHODS: dict[str, Callable[..., tuple[Array, int, str]]] = {"rk4": _rk4, "dop853": _dop853}
 
 
@@ -386,14 +387,15 @@ def simulate(
     info: dict[str, Any] = {"sampled": sampled}
     if sampled:
         stepper: Stepper = (plant.stepper(y0, batch=batch, dt=float(dt)) if isinstance(plant, SteppedPlant)
-                            else ModelStepper(plant, y0, batch))  # fmt: skip
+                            else ModelStepper(plant, y0, batch, compiled=backend in ("auto", "c")))  # fmt: skip
         rec = run_sampled(
             stepper, controller, c0, t0=float(t0), grid=grid, hardware=hardware, model=model_of(plant),
             u0=None if u0 is None else np.asarray(u0, dtype=float), isolate=isolate,
             noise_seeds=robot_seeds(noise_seeds, batch),
         )  # fmt: skip
         traj_y, traj_c, n_rhs = rec.y, rec.c, (rec.n_steps if stepped else 4 * steps)
-        engine = plant.method if isinstance(plant, SteppedPlant) else "numpy"  # the sampled loop runs in Python
+        # the sampled loop runs in Python; one robot's plant steps in C where the extension holds it
+        engine = plant.method if isinstance(plant, SteppedPlant) else ("c" if stepper.compiled else "numpy")
         method = plant.method if isinstance(plant, SteppedPlant) else method
     else:
         assert isinstance(plant, Plant)  # a stepped plant always runs sampled
