@@ -44,7 +44,7 @@ __all__ = ["TimedPath", "time_path", "demands", "compose", "SPEED_LIMITS", "DEFA
 #: Default fraction of every limit the timed reference may use (the rest is the feedback's).
 DEFAULT_MARGIN = 0.8
 #: Longest default smoothing step of ``ṡ(t)``, s: longer is gentler on a sampled controller (smaller jerk) and slower.
-DEFAULT_SMOOTH_TIME = 0.05
+DEFAULT_SMOOTH_TIME = 0.06
 #: Longest smoothing step where a segment starts and stops, s; and at most its unsmoothed time over ``END_SHARE``
 #: (the wider steps cost about ``3 END_SMOOTH_TIME`` of time per segment).
 END_SMOOTH_TIME = 0.5
