@@ -214,12 +214,30 @@ def test_the_c_plant_step_under_a_held_command_is_the_python_rk4_step(plant):
 
 
 @needs_ext
+def test_the_c_plant_step_takes_a_batch_each_robot_on_its_own():
+    """A batch of robots under their own commands (and under one for all) equals each robot stepped alone."""
+    plant = _plants()[2]
+    step = _cbackend.hold_stepper(plant)
+    rng = np.random.default_rng(5)
+    y0, u = rng.normal(0.0, 1.0, (4, 3, plant.n_state)), rng.normal(0.0, 0.5, (4, 3, 2))
+    for commands in (u, u[0, 0]):
+        y = y0.copy()
+        step(y, np.ascontiguousarray(commands), 1e-3, 20)
+        for i in np.ndindex(4, 3):
+            alone = y0[i].copy()
+            step(alone, np.ascontiguousarray(np.broadcast_to(commands, u.shape)[i]), 1e-3, 20)
+            np.testing.assert_array_equal(y[i], alone)
+
+
+@needs_ext
 def test_the_c_plant_step_refuses_what_does_not_fit():
     plant = _plants()[1]
     index = ext.PLANTS["varipole._kernels.dynamic_rhs"][0]
     pp, u = np.ascontiguousarray(plant.kernel_params), np.zeros(2)
-    with pytest.raises(ValueError, match=r"^y: needs 5 float64 values; got 3"):
+    with pytest.raises(ValueError, match=r"^y: needs a positive multiple of 5 float64 values; got 3"):
         ext.hold(index, pp, np.zeros(3), u, 1e-3, 1)
+    with pytest.raises(ValueError, match=r"^u: needs 2 or 6 float64 values; got 4"):
+        ext.hold(index, pp, np.zeros(15), np.zeros(4), 1e-3, 1)
     with pytest.raises(ValueError, match=r"^pp: needs 5 float64 values; got 2"):
         ext.hold(index, pp[:2].copy(), np.zeros(5), u, 1e-3, 1)
     with pytest.raises(ValueError, match=r"^hold: needs n >= 0"):
@@ -232,9 +250,14 @@ def test_the_c_plant_step_refuses_what_does_not_fit():
 
 @needs_ext
 @pytest.mark.parametrize("name", ["paper-kinematic-50hz", "paper-dynamic-noise-mismatch", "paper-dynamic-limits"])
-def test_sampled_runs_step_one_robot_in_c_and_equal_the_python_loop(name):
+@pytest.mark.parametrize("robots", [(), (3,)])
+def test_sampled_runs_step_the_plant_in_c_and_equal_the_python_loop(name, robots):
     sc = builtin(name)
-    a, b = sc.simulate(), sc.simulate(backend="numpy")
+    y0, c0 = sc.initial_state()
+    y0 = y0 + np.random.default_rng(1).normal(0.0, 0.01, robots + y0.shape)
+    opts = {"duration": 4.0, "dt": sc.dt, "sample_dt": sc.sample_dt, "hardware": sc.hardware}
+    a = simulate(sc.plant(), sc.controller(), y0, c0, **opts)
+    b = simulate(sc.plant(), sc.controller(), y0, c0, backend="numpy", **opts)
     assert (a.info["backend"], b.info["backend"]) == ("c", "numpy")
     np.testing.assert_allclose(a.y, b.y, rtol=0, atol=C_TOL)
     np.testing.assert_allclose(a.u, b.u, rtol=0, atol=C_TOL)

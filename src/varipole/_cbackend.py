@@ -131,11 +131,11 @@ def set_threads(count: int | None) -> None:
 
 
 def hold_stepper(plant: Any) -> Callable[[np.ndarray, np.ndarray, float, int], None] | None:
-    """``step(y, u, h, n)``: ``n`` RK4 steps of ``h`` of one robot's ``plant`` under the held ``u``, ``y`` in place, in C.
+    """``step(y, u, h, n)``: ``n`` RK4 steps of ``h`` of ``plant`` under the held ``u``, ``y`` in place, in C.
 
-    :func:`varipole._rk4.rk4_step` operation for operation (the sampled loop's plant step); ``y`` and ``u``
-    C-contiguous float64 of the plant's sizes. None if the extension is not loaded or does not hold the
-    plant's kernel.
+    :func:`varipole._rk4.rk4_step` operation for operation (the sampled loop's plant step), each robot on
+    its own: ``y`` C-contiguous float64 ``(..., n_state)``, ``u`` ``(..., n_input)`` (a row per robot, or
+    one for all). None if the extension is not loaded or does not hold the plant's kernel.
     """
     ext = load()
     rhs = None if ext is None or plant.kernel is None else ext.PLANTS.get(_key(plant.kernel))

@@ -606,9 +606,10 @@ static PyObject *py_synthesis(PyObject *self, PyObject *const *args, Py_ssize_t 
     Py_RETURN_NONE;
 }
 
-/* hold(plant, pp, y, u, h, n): n RK4 steps of h of one robot's plant under the held command u, y in place;
- * varipole._rk4.rk4_step operation for operation, the heading's cosine and sine from the C library at every
- * stage (as the sampled loop's Python path for one robot takes them). */
+/* hold(plant, pp, y, u, h, n): n RK4 steps of h of each robot's plant under its held command, y in place: y holds
+ * B rows of the plant's state, u B rows of its command (or one row for all); varipole._rk4.rk4_step operation for
+ * operation, the heading's cosine and sine from the C library at every stage (as the sampled loop's Python path
+ * for one robot takes them). Each robot's arithmetic is its own: the same bits alone and in any batch. */
 static PyObject *py_hold(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
     if (nargs != 6) {
@@ -630,26 +631,40 @@ static PyObject *py_hold(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     double *y = pp ? get_doubles(args[2], &n_y, 1, "y") : NULL;
     const double *u = y ? get_doubles(args[3], &n_u, 0, "u") : NULL;
     if (u == NULL) return NULL;
-    const int ny = plant->n_dy;
-    if (n_pp < plant->n_p) return bad_size("pp", plant->n_p, n_pp);
-    if (n_y != ny) return bad_size("y", ny, n_y);
-    if (n_u < plant->n_u) return bad_size("u", plant->n_u, n_u);
+    const int ny = plant->n_dy, nu = plant->n_u;
     if (ny > MAX_STATE || ny <= HEADING) {
         PyErr_Format(PyExc_ValueError, "hold: %s has no heading in a state of %d", plant->name, ny);
         return NULL;
     }
+    const Py_ssize_t batch = n_y / ny;
+    if (n_pp < plant->n_p) return bad_size("pp", plant->n_p, n_pp);
+    if (batch < 1 || batch * ny != n_y) {
+        PyErr_Format(PyExc_ValueError, "y: needs a positive multiple of %d float64 values; got %zd", ny, n_y);
+        return NULL;
+    }
+    if (n_u != nu && n_u != batch * nu) {
+        PyErr_Format(PyExc_ValueError, "u: needs %d or %zd float64 values; got %zd", nu, batch * nu, n_u);
+        return NULL;
+    }
+    const Py_ssize_t u_stride = n_u == nu ? 0 : nu;
     const double h2 = 0.5 * h, h6 = h / 6.0;
     double k[4][MAX_STATE], st[MAX_STATE];
-    for (Py_ssize_t i = 0; i < n; i++) {
-        plant->f(pp, y, u, cos(y[HEADING]), sin(y[HEADING]), k[0]);
-        for (int j = 0; j < ny; j++) st[j] = y[j] + h2 * k[0][j];
-        plant->f(pp, st, u, cos(st[HEADING]), sin(st[HEADING]), k[1]);
-        for (int j = 0; j < ny; j++) st[j] = y[j] + h2 * k[1][j];
-        plant->f(pp, st, u, cos(st[HEADING]), sin(st[HEADING]), k[2]);
-        for (int j = 0; j < ny; j++) st[j] = y[j] + h * k[2][j];
-        plant->f(pp, st, u, cos(st[HEADING]), sin(st[HEADING]), k[3]);
-        for (int j = 0; j < ny; j++) y[j] = y[j] + h6 * (k[0][j] + 2.0 * (k[1][j] + k[2][j]) + k[3][j]);
+    PyThreadState *released = batch * n >= 64 ? PyEval_SaveThread() : NULL; /* one robot's step: not worth it */
+    for (Py_ssize_t b = 0; b < batch; b++) {
+        double *x = y + b * ny;
+        const double *ub = u + b * u_stride;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            plant->f(pp, x, ub, cos(x[HEADING]), sin(x[HEADING]), k[0]);
+            for (int j = 0; j < ny; j++) st[j] = x[j] + h2 * k[0][j];
+            plant->f(pp, st, ub, cos(st[HEADING]), sin(st[HEADING]), k[1]);
+            for (int j = 0; j < ny; j++) st[j] = x[j] + h2 * k[1][j];
+            plant->f(pp, st, ub, cos(st[HEADING]), sin(st[HEADING]), k[2]);
+            for (int j = 0; j < ny; j++) st[j] = x[j] + h * k[2][j];
+            plant->f(pp, st, ub, cos(st[HEADING]), sin(st[HEADING]), k[3]);
+            for (int j = 0; j < ny; j++) x[j] = x[j] + h6 * (k[0][j] + 2.0 * (k[1][j] + k[2][j]) + k[3][j]);
+        }
     }
+    if (released != NULL) PyEval_RestoreThread(released);
     Py_RETURN_NONE;
 }
 
@@ -657,7 +672,7 @@ static PyMethodDef methods[] = {
     {"synthesis", (PyCFunction)(void (*)(void))py_synthesis, METH_FASTCALL,
      "synthesis(rho, alpha_r, alpha_i, flags): the PD-spectral gains at every point"},
     {"hold", (PyCFunction)(void (*)(void))py_hold, METH_FASTCALL,
-     "hold(plant, pp, y, u, h, n): n RK4 steps of one robot's plant under a held command, y in place"},
+     "hold(plant, pp, y, u, h, n): n RK4 steps of each robot's plant under its held command, y in place"},
     {"rk4", (PyCFunction)(void (*)(void))py_rk4, METH_FASTCALL,
      "rk4(law, plant, pc, pp, ref, s, h, n, stride, out, n_ref[, threads]) -> first non-finite step or -1"},
     {"commands", (PyCFunction)(void (*)(void))py_commands, METH_FASTCALL,

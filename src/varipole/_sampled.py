@@ -127,17 +127,17 @@ class SteppedPlant(ABC):
 class ModelStepper(Stepper):
     """An ODE plant under a held command, one :func:`~varipole._rk4.rk4_step` per step.
 
-    One robot whose plant kernel the C extension holds steps in C (the same
-    step, :func:`varipole._cbackend.hold_stepper`) unless ``compiled`` is
-    false; else one robot with a component kernel steps tuples of Python
-    floats (the fastest Python path); otherwise the stacked arrays ``(..., n)``.
-    :attr:`compiled` says whether C steps it.
+    A plant whose kernel the C extension holds steps in C, one robot or a
+    batch (the same step, :func:`varipole._cbackend.hold_stepper`), unless
+    ``compiled`` is false; else one robot with a component kernel steps
+    tuples of Python floats (the fastest Python path); otherwise the stacked
+    arrays ``(..., n)``. :attr:`compiled` says whether C steps it.
     """
 
     def __init__(self, plant: Plant, y0: Array, batch: tuple[int, ...], *, compiled: bool = True) -> None:
         self.batch, self.state_names, self.record_names = batch, plant.state_names, plant.state_names
         self._c = None
-        if compiled and not batch and plant.kernel is not None:
+        if compiled and plant.kernel is not None:
             from . import _cbackend
 
             self._c = _cbackend.hold_stepper(plant)
@@ -166,10 +166,13 @@ class ModelStepper(Stepper):
             self.y = np.broadcast_to(y0, self.batch + y0.shape[-1:]).astype(float)  # a fresh array: C steps it in place
 
     def state(self) -> Array:
-        return np.array(self.y) if self.scalar or self.compiled else self.y
+        return np.array(self.y) if self.scalar or self.compiled else self.y  # C steps self.y in place
 
     def hold(self, u: Array) -> None:
-        self.u = tuple(u.tolist()) if self.scalar else (np.array(u, dtype=float) if self.compiled else u)
+        if self.compiled:  # one row per robot, C-contiguous
+            self.u = np.array(np.broadcast_to(u, self.batch + np.shape(u)[-1:]), dtype=float)
+        else:
+            self.u = tuple(u.tolist()) if self.scalar else u
 
     def step(self, h: float) -> None:
         u = self.u
