@@ -136,25 +136,36 @@ class ModelStepper(Stepper):
 
     def __init__(self, plant: Plant, y0: Array, batch: tuple[int, ...], *, compiled: bool = True) -> None:
         self.batch, self.state_names, self.record_names = batch, plant.state_names, plant.state_names
-        self._c = None
+        in_c = None
         if compiled and plant.kernel is not None:
             from . import _cbackend
 
-            self._c = _cbackend.hold_stepper(plant)
-        self.compiled = self._c is not None
+            in_c = _cbackend.hold_stepper(plant)
+        self.compiled = in_c is not None
         self.scalar = not batch and plant.kernel is not None and not self.compiled
-        if self.scalar:
+        if in_c is not None:
+
+            def advance(h: float) -> None:  # self.y in place
+                in_c(self.y, self.u, h, 1)
+
+        elif self.scalar:
             rhs, p = plant.kernel, plant.kernel_params
 
             def f(u: tuple, y: tuple) -> tuple:
                 return rhs(p, y, u, heading(y))
 
+            def advance(h: float) -> None:
+                self.y = rk4_step(f, self.y, h, (self.u, self.u, self.u))
+
         else:
 
-            def f(u: Array, y: tuple[Array]) -> tuple[Array]:  # the stacked state as one component
+            def f_stacked(u: Array, y: tuple[Array]) -> tuple[Array]:  # the stacked state as one component
                 return (plant.rhs(y[0], u),)
 
-        self.f = f
+            def advance(h: float) -> None:
+                self.y = rk4_step(f_stacked, (self.y,), h, (self.u, self.u, self.u))[0]
+
+        self._advance = advance
         self.u: tuple | Array = ()
         self.start(y0)
 
@@ -175,13 +186,7 @@ class ModelStepper(Stepper):
             self.u = tuple(u.tolist()) if self.scalar else u
 
     def step(self, h: float) -> None:
-        u = self.u
-        if self._c is not None:
-            self._c(self.y, u, h, 1)
-        elif self.scalar:
-            self.y = rk4_step(self.f, self.y, h, (u, u, u))
-        else:
-            self.y = rk4_step(self.f, (self.y,), h, (u, u, u))[0]
+        self._advance(h)
 
 
 def resolve_seed(sensors: SensorNoise) -> int | None:

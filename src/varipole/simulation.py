@@ -88,8 +88,8 @@ class SimulationResult:
         Seconds spent integrating.
     info : mapping
         ``sampled`` (bool), ``method`` and ``backend`` (the engine that
-        ran: ``"c"``, ``"numba"`` or ``"numpy"``, whatever was asked; a sampled run of one robot says
-        ``"c"`` when its plant stepped in C); for sampled runs also ``control_period`` (s),
+        ran: ``"c"``, ``"numba"`` or ``"numpy"``, whatever was asked; a sampled run says ``"c"`` when
+        its plant stepped in C); for sampled runs also ``control_period`` (s),
         ``hold`` (``"sample"`` or ``"midpoint"``, what ran), ``seed`` (the noise seed used, or None), ``saturated_fraction``
         (shape ``(...)``, the fraction of control samples whose command
         exceeded a limit) and ``peak_limit_ratio`` (the largest command over
@@ -394,7 +394,7 @@ def simulate(
             noise_seeds=robot_seeds(noise_seeds, batch),
         )  # fmt: skip
         traj_y, traj_c, n_rhs = rec.y, rec.c, (rec.n_steps if stepped else 4 * steps)
-        # the sampled loop runs in Python; one robot's plant steps in C where the extension holds it
+        # the sampled loop runs in Python; its plant steps in C where the extension holds the kernel
         engine = plant.method if isinstance(plant, SteppedPlant) else ("c" if stepper.compiled else "numpy")
         method = plant.method if isinstance(plant, SteppedPlant) else method
     else:

@@ -11,6 +11,7 @@ from typing import Any
 
 __all__ = ["retime"]
 
+
 def _pairs(values: list[str], option: str, allowed: tuple[str, ...]) -> dict[str, float]:
     from .._errors import ScenarioError
     from .._numbers import quoted
