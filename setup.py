@@ -23,7 +23,7 @@ setup(
             sources=["src/varipole/_ckernels.c"],
             depends=["src/varipole/_ckernels_gen.h"],
             include_dirs=[numpy.get_include()],
-            extra_compile_args=["-O3", "-ffp-contract=off", "-std=c99", "-pthread"],
+            extra_compile_args=["-O3", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd", "-std=c99", "-pthread"],
             extra_link_args=["-pthread"],
             optional=True,
         ),

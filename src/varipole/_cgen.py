@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Union
 
-from ._cgen_loops import FUNCTIONS, TranslationError, translate_module
+from ._cgen_loops import FUNCTIONS, LANES, TranslationError, translate_module
 
 __all__ = ["KERNEL_MODULES", "FUNCTIONS", "TranslationError", "Kernel", "translate", "c_source", "OUTPUT"]
 
@@ -318,11 +318,16 @@ def digest(body: str) -> str:
 
 
 def _synthesis_source() -> list[str]:
-    """:func:`varipole._synthesis.synthesise` in C (by :mod:`varipole._cgen_loops`), named ``synthesise_c``."""
+    """:func:`varipole._synthesis.synthesise` in C for ``SYNTHESIS_LANES`` points at once (by
+    :mod:`varipole._cgen_loops`), named ``synthesise_lanes``."""
     from . import _synthesis
 
-    text, name = translate_module(_synthesis, "synthesise", ("arr",) * 6)
-    return ["/* varipole._synthesis, function by function */", text, f"#define synthesise_c {name}",
+    text, name = translate_module(_synthesis, "synthesise", ("arr",) * 6, lanes=True)
+    return ["/* varipole._synthesis, function by function, for SYNTHESIS_LANES points side by side */",
+            f"#define SYNTHESIS_LANES {LANES}",
+            "/* Lane `lane` of an array whose entries hold SYNTHESIS_LANES points side by side. */\n"
+            "static inline arr lane_view(arr a, int lane) {\n    a.p += lane;\n    return a;\n}",
+            text, f"#define synthesise_lanes {name}",
             f"#define SYNTHESIS_SINGULAR {_synthesis.SINGULAR}\n#define SYNTHESIS_COMPLEX {_synthesis.COMPLEX}"]
 
 

@@ -13,6 +13,12 @@ too). A function returning a tuple writes it through pointers.
 The arithmetic is the Python source's, operation by operation and in its
 order (and compiled without contraction into fused multiply-adds), so the C
 synthesis gives the numpy path's bits.
+
+``translate_module(..., lanes=True)`` translates the same functions for
+:data:`LANES` time points at once (:class:`_LaneFunction`): every operation a
+loop over the points, which the compiler turns into vector instructions (the
+synthesis of the third order 2.2 times faster than point by point, the same
+bits), the C extension's synthesis.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ import ast
 import types
 from pathlib import Path
 
-__all__ = ["FUNCTIONS", "TranslationError", "translate_module"]
+__all__ = ["FUNCTIONS", "LANES", "TranslationError", "translate_module"]
 
 #: numpy functions a kernel may call, and their C twins (numpy's NaN rules kept by the ``np_`` helpers).
 FUNCTIONS = {
@@ -261,6 +267,268 @@ class _Function:
         return f"static inline __attribute__((always_inline)) {ret} {self.name}({', '.join(params) or 'void'}) {{\n" + "\n".join(decls + self.body) + "\n}\n"
 
 
+#: Points one call of a lane translation (:class:`_LaneFunction`) works on together.
+LANES = 8
+
+_LANE = "lane "  # prefix of the type of a value that differs between the lanes: "lane double", ...
+_LANE_LOOP = "_Pragma(\"omp simd\") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++)"
+
+
+class _LaneFunction(_Function):
+    """One Python function translated for :data:`LANES` points at once, in C loops the compiler vectorises.
+
+    Each array holds every point's entry side by side: the entry ``[k, j]`` of lane ``_ln`` at
+    ``p[k * st[0] + j * st[1] + _ln]`` (the strides count lanes). Values that may differ between the
+    points (every real and truth value, the integers computed from them) are C arrays of one entry per
+    lane; the integers that cannot (loop variables, sizes) stay single. Each statement becomes one loop
+    over the lanes, in which each lane does the scalar translation's operations in its order (the same
+    bits); an ``if`` on a value that differs between lanes runs its body lane by lane, and a function of
+    arrays called there runs in its scalar translation on the lane's view of the arrays (``lane_view``:
+    the pivot's row exchange). Functions of numbers only (``cmul``) are the scalar translation's, inlined
+    in the loop. Results are written through pointers to lane arrays.
+    """
+
+    def __init__(self, module: "_Module", fn: ast.FunctionDef, arg_types: tuple[str, ...]):
+        super().__init__(module, fn, arg_types)
+        letters = {_ARRAY: "a", _LONG: "l", _LANE + _DOUBLE: "D", _LANE + _LONG: "L", _LANE + _BOOL: "I"}
+        self.name = f"{fn.name}_lanes_{''.join(letters[t] for t in arg_types)}"
+        self.uniform = self._uniform_names()
+        self.in_lane = False  # inside a loop over the lanes (or a lane's if): names read as name[_ln]
+
+    # which names hold one value for every lane
+    def _uniform_expr(self, node: ast.AST, uniform: set[str]) -> bool:
+        if isinstance(node, ast.Constant):
+            return isinstance(node.value, int) and not isinstance(node.value, bool)
+        if isinstance(node, ast.Name):
+            if node.id in self.types:
+                return self.types[node.id] == _LONG
+            return node.id in uniform or isinstance(getattr(self.module.module, node.id, None), int)
+        if isinstance(node, ast.Subscript):
+            v = node.value
+            return isinstance(v, ast.Attribute) and v.attr == "shape"
+        if isinstance(node, ast.BinOp) and not isinstance(node.op, ast.Div):
+            return self._uniform_expr(node.left, uniform) and self._uniform_expr(node.right, uniform)
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+            return self._uniform_expr(node.operand, uniform)
+        if isinstance(node, ast.Compare) and len(node.ops) == 1:
+            return self._uniform_expr(node.left, uniform) and self._uniform_expr(node.comparators[0], uniform)
+        return False
+
+    def _uniform_names(self) -> set[str]:
+        """Locals assigned only integers that are the same in every lane, outside ifs on lane values."""
+        assigned: dict[str, list] = {}
+        loops: set[str] = set()
+
+        def walk(stmts: list[ast.stmt], varying: list[ast.AST]) -> None:
+            for st in stmts:
+                if isinstance(st, ast.Assign):
+                    target = st.targets[0]
+                    targets = target.elts if isinstance(target, ast.Tuple) else [target]
+                    if isinstance(st.value, ast.Tuple) and len(st.value.elts) == len(targets):
+                        values = list(st.value.elts)
+                    else:  # one value, or a tuple a call returns (which differs between lanes)
+                        values = [st.value] if len(targets) == 1 else [None] * len(targets)
+                    for t, v in zip(targets, values):
+                        if isinstance(t, ast.Name):
+                            assigned.setdefault(t.id, []).append((v, tuple(varying)))
+                elif isinstance(st, ast.For):
+                    loops.add(st.target.id)
+                    walk(st.body, varying)
+                elif isinstance(st, ast.If):
+                    walk(st.body, varying + [st.test])
+                    walk(st.orelse, varying + [st.test])
+
+        walk(self.fn.body, [])
+        uniform = set(assigned) | loops
+        while True:
+            keep = loops | {name for name in assigned if name in uniform and all(
+                v is not None and self._uniform_expr(v, uniform) and all(self._uniform_expr(c, uniform) for c in conds)
+                for v, conds in assigned[name])}  # fmt: skip
+            if keep == uniform:
+                return uniform
+            uniform = keep
+
+    def lane_type(self, name: str) -> str | None:
+        t = self.types.get(name)
+        return t[len(_LANE):] if t is not None and t.startswith(_LANE) else None
+
+    # --- expressions ---------------------------------------------------------------------------------
+
+    def expr(self, node: ast.AST) -> tuple[str, str]:
+        if isinstance(node, ast.Name) and self.lane_type(node.id) is not None:
+            if not self.in_lane:
+                raise self.fail(node, f"{node.id!r}, a value per lane, read outside a loop over the lanes,")
+            return f"{node.id}[_ln]", self.lane_type(node.id)
+        if isinstance(node, ast.BoolOp) and self.in_lane:  # no short cut: both sides are pure, and | vectorises
+            op = " | " if isinstance(node.op, ast.Or) else " & "
+            return "(" + op.join(f"({self.expr(v)[0]} != 0)" for v in node.values) + ")", _BOOL
+        return super().expr(node)
+
+    def subscript(self, node: ast.Subscript) -> tuple[str, str]:
+        text, t = super().subscript(node)
+        if t == _DOUBLE:  # an array's entry: this lane's
+            if not self.in_lane:
+                raise self.fail(node, "an array entry read outside a loop over the lanes")
+            return f"{text[:-1]} + _ln]", t
+        return text, t
+
+    def call(self, node: ast.Call) -> tuple[str, str]:
+        f = node.func
+        if isinstance(f, ast.Name) and f.id in self.module.defs:
+            args = [self.expr(a) for a in node.args]
+            if any(t == _ARRAY for _, t in args):  # a lane's call of a function of arrays, on its views
+                if not self.in_lane:
+                    raise self.fail(node, f"{f.id}'s result used as a value")
+                callee = self.module.function(f.id, tuple(t for _, t in args))
+                views = [f"lane_view({a}, _ln)" if t == _ARRAY else a for a, t in args]
+                if callee.returns:
+                    raise self.fail(node, f"{f.id}'s result used in a lane's if")
+                return f"{callee.name}({', '.join(views)})", "void"
+        return super().call(node)
+
+    # --- statements -------------------------------------------------------------------------------------
+
+    def declare(self, name: str, t: str, node: ast.AST) -> None:
+        if name not in self.types and name not in self.uniform:
+            t = _LANE + t
+        elif name in self.types and self.lane_type(name) is not None:
+            if self.lane_type(name) != t and not (self.lane_type(name) == _DOUBLE and t in (_LONG, _BOOL)):
+                raise self.fail(node, f"{name!r}, given a {t} after a {self.lane_type(name)},")
+            return
+        super().declare(name, t, node)
+
+    def assign(self, targets: list[ast.AST], values: list[tuple[str, str]], node: ast.AST, indent: str) -> None:
+        if len(targets) > 1:  # every right-hand side before the first store, as Python
+            temps = []
+            for text, t in values:
+                tmp = f"_v{self.module.counter()}"
+                self.body.append(f"{indent}const {_C_TYPES[t]} {tmp} = {text};")
+                temps.append((tmp, t))
+            values = temps
+        for target, (text, t) in zip(targets, values):
+            if isinstance(target, ast.Name):
+                self.declare(target.id, t, node)
+                lane = self.lane_type(target.id) is not None
+                self.body.append(f"{indent}{target.id}{'[_ln]' if lane else ''} = {text};")
+            else:
+                super().assign([target], [(text, t)], node, indent)
+
+    def lanes(self, emit, indent: str) -> None:
+        """``emit(indent)`` inside a loop over the lanes (unless already in one)."""
+        if self.in_lane:
+            emit(indent)
+            return
+        self.body.append(f"{indent}{_LANE_LOOP} {{")
+        self.in_lane = True
+        try:
+            emit(indent + "    ")
+        finally:
+            self.in_lane = False
+        self.body.append(f"{indent}}}")
+
+    def _is_uniform(self, targets: list[ast.AST]) -> bool:
+        return all(isinstance(t, ast.Name) and t.id in self.uniform for t in targets)
+
+    def _array_call(self, value: ast.AST) -> bool:
+        return (isinstance(value, ast.Call) and isinstance(value.func, ast.Name) and value.func.id in self.module.defs
+                and any(self._is_array(a) for a in value.args))  # fmt: skip
+
+    def _is_array(self, node: ast.AST) -> bool:
+        return isinstance(node, ast.Name) and self.types.get(node.id) == _ARRAY
+
+    def lane_call(self, value: ast.Call, indent: str) -> tuple["_Function", list[str]]:
+        """Call the lane translation of a function of arrays; returns the callee and its result arrays."""
+        args, kinds = [], []
+        for a in value.args:
+            if isinstance(a, ast.Name) and self.lane_type(a.id) is not None:
+                args.append(a.id)
+                kinds.append(self.types[a.id])
+            else:
+                if not self._uniform_expr(a, self.uniform) and not self._is_array(a):
+                    raise self.fail(a, "an argument that differs between lanes and is not a name")
+                text, t = _Function.expr(self, a)
+                args.append(text)
+                kinds.append(t)
+        callee = self.module.function(value.func.id, tuple(kinds), lanes=True)
+        outs = [f"_r{self.module.counter()}" for _ in callee.returns or ()]
+        for o, t in zip(outs, callee.returns or ()):
+            self.body.append(f"{indent}{_C_TYPES[t]} {o}[SYNTHESIS_LANES];")
+        self.body.append(f"{indent}{callee.name}({', '.join(args + outs)});")
+        return callee, outs
+
+    def statements(self, stmts: list[ast.stmt], indent: str) -> None:
+        for st in stmts:
+            if isinstance(st, ast.Expr) and isinstance(st.value, ast.Constant):
+                continue
+            if self.in_lane or isinstance(st, (ast.For, ast.Return)):
+                super().statements([st], indent)
+            elif isinstance(st, ast.If):
+                if self._uniform_expr(st.test, self.uniform):
+                    super().statements([st], indent)
+                else:  # lane by lane
+                    self.lanes(lambda ind, st=st: super(_LaneFunction, self).statements([st], ind), indent)
+            elif isinstance(st, ast.Expr) and self._array_call(st.value):
+                self.lane_call(st.value, indent)
+            elif isinstance(st, ast.Assign) and self._array_call(st.value):
+                target = st.targets[0]
+                targets = target.elts if isinstance(target, ast.Tuple) else [target]
+                callee, outs = self.lane_call(st.value, indent)
+                if len(outs) != len(targets):
+                    raise self.fail(st, f"an unpacking of {st.value.func.id}'s result")
+                rets = callee.returns or ()
+                self.lanes(lambda ind: self.assign(targets, [(f"{o}[_ln]", t) for o, t in zip(outs, rets)], st, ind),
+                           indent)  # fmt: skip
+            elif isinstance(st, ast.Assign) and self._is_uniform(
+                    st.targets[0].elts if isinstance(st.targets[0], ast.Tuple) else st.targets):  # fmt: skip
+                super().statements([st], indent)
+            else:
+                self.lanes(lambda ind, st=st: super(_LaneFunction, self).statements([st], ind), indent)
+
+    def ret(self, st: ast.Return, indent: str) -> None:
+        v = st.value
+        if v is not None and self._array_call(v):
+            callee, outs = self.lane_call(v, indent)
+            self._set_returns(callee.returns or (), st)
+            self.lanes(lambda ind: self.body.extend(
+                f"{ind}_out{k}[_ln] = {o}[_ln];" for k, o in enumerate(outs)), indent)  # fmt: skip
+            self.body.append(f"{indent}return;")
+            return
+        if v is None:
+            raise self.fail(st, "a bare return")
+        values: list[tuple[str, str]] = []
+
+        def emit(ind: str) -> None:
+            values[:] = [self.expr(e) for e in (v.elts if isinstance(v, ast.Tuple) else [v])]
+            self.body.extend(f"{ind}_out{k}[_ln] = {text};" for k, (text, _) in enumerate(values))
+
+        self.lanes(emit, indent)
+        self._set_returns(tuple(t for _, t in values), st)
+        self.body.append(f"{indent}return;")
+
+    def _set_returns(self, kinds: tuple[str, ...], st: ast.AST) -> None:
+        if self.returns is not None and self.returns != kinds:
+            raise self.fail(st, "returns of different types")
+        self.returns = kinds
+
+    def source(self) -> str:
+        self.statements(self.fn.body, "    ")
+        params = []
+        copies = []
+        for p in self.params:
+            t = self.types[p]
+            if t.startswith(_LANE):  # the caller's array is read, never written: a local copy
+                base = _C_TYPES[t[len(_LANE):]]
+                params.append(f"const {base} *_in_{p}")
+                copies.append(f"    {base} {p}[SYNTHESIS_LANES];\n    {_LANE_LOOP} {p}[_ln] = _in_{p}[_ln];")
+            else:
+                params.append(f"{_C_TYPES[t]} {p}")
+        params += [f"{_C_TYPES[t]} *_out{k}" for k, t in enumerate(self.returns or ())]
+        decls = [f"    {_C_TYPES[self.types[v][len(_LANE):]]} {v}[SYNTHESIS_LANES];" if self.types[v].startswith(_LANE)
+                 else f"    {_C_TYPES[self.types[v]]} {v};" for v in self.locals]  # fmt: skip
+        return (f"static inline __attribute__((always_inline)) void {self.name}({', '.join(params)}) {{\n"
+                + "\n".join(copies + decls + self.body) + "\n}\n")
+
+
 class _Module:
     """The functions of one module, translated on demand for the argument types of their calls."""
 
@@ -277,10 +545,10 @@ class _Module:
         self._count += 1
         return self._count
 
-    def function(self, name: str, arg_types: tuple[str, ...]) -> _Function:
-        key = (name, arg_types)
+    def function(self, name: str, arg_types: tuple[str, ...], lanes: bool = False) -> _Function:
+        key = (name, arg_types, lanes)
         if key not in self.done:
-            f = _Function(self, self.defs[name], arg_types)
+            f = (_LaneFunction if lanes else _Function)(self, self.defs[name], arg_types)
             self.done[key] = f
             text = f.source()  # callees are translated (and ordered) before their callers
             self.order.append(f)
@@ -288,8 +556,12 @@ class _Module:
         return self.done[key]
 
 
-def translate_module(module: types.ModuleType, entry: str, arg_types: tuple[str, ...]) -> tuple[str, str]:
-    """``(C source, C name)`` of ``module.entry`` for the argument types and of every function it calls."""
+def translate_module(module: types.ModuleType, entry: str, arg_types: tuple[str, ...], *,
+                     lanes: bool = False) -> tuple[str, str]:
+    """``(C source, C name)`` of ``module.entry`` for the argument types and of every function it calls.
+
+    ``lanes``: the translation for :data:`LANES` points at once (:class:`_LaneFunction`).
+    """
     m = _Module(module)
-    top = m.function(entry, arg_types)
+    top = m.function(entry, arg_types, lanes=lanes)
     return "\n".join(f.text for f in m.order), top.name  # type: ignore[attr-defined]

@@ -45,9 +45,11 @@ typedef struct {
     long st[3];
 } arr;
 
-/* numpy's maximum and minimum: NaN in, NaN out (C's fmax would drop it). */
-static inline double np_maximum(double a, double b) { return (a >= b || a != a) ? a : b; }
-static inline double np_minimum(double a, double b) { return (a <= b || a != a) ? a : b; }
+/* numpy's maximum and minimum: NaN in, NaN out (C's fmax would drop it); of equal numbers the first, as numpy.
+ * Written as one select on an ordered comparison or a NaN test of the second, which the compiler vectorises
+ * (written with a NaN test of the first it becomes an unordered comparison that GCC 12 does not). */
+static inline double np_maximum(double a, double b) { return ((a < b) | (b != b)) ? b : a; }
+static inline double np_minimum(double a, double b) { return ((b < a) | (b != b)) ? b : a; }
 
 #include "_ckernels_gen.h"
 
@@ -535,30 +537,54 @@ static PyObject *py_bind(PyObject *self, PyObject *const *args, Py_ssize_t nargs
 /* Largest order of the compiled synthesis (larger ones stay on numpy). */
 #define MAX_ORDER 16
 
-/* The synthesis of `count` points of order n (see py_synthesis). */
-static inline __attribute__((always_inline)) void synthesis_points(const double *z, double *alpha_r, double *alpha_i,
-                                                                   unsigned char *flags, npy_intp count, const long n) {
-    double tr_[MAX_ORDER * (MAX_ORDER + 1) * (MAX_ORDER + 1)] = {0}, ti_[MAX_ORDER * (MAX_ORDER + 1) * (MAX_ORDER + 1)] = {0};
-    double xr_[MAX_ORDER], xi_[MAX_ORDER];
-    const long n1 = n + 1;
-    arr tr = {tr_, {n, n1, n1}, {n1 * n1, n1, 1}}, ti = {ti_, {n, n1, n1}, {n1 * n1, n1, 1}};
-    arr ar = {tr_, {n, n1, 0}, {n1 * n1, 1, 0}}, ai = {ti_, {n, n1, 0}, {n1 * n1, 1, 0}}; /* tr[:, 0] */
-    arr xr = {xr_, {n, 0, 0}, {1, 0, 0}}, xi = {xi_, {n, 0, 0}, {1, 0, 0}};
-    for (npy_intp p = 0; p < count; p++) {
-        for (long k = 0; k < n; k++) {
-            for (long i = 0; i < n; i++) {
-                const double *zk = z + 2 * ((p * n + k) * n + i);
-                tr_[k * n1 * n1 + i * n1 + 1] = zk[0];
-                ti_[k * n1 * n1 + i * n1 + 1] = zk[1];
+/* The synthesis of `count` points of order n (see py_synthesis), SYNTHESIS_LANES at a time: tr_ and ti_ hold the
+ * points of a block side by side (entry [k, l, j] of lane q at ((k * (n + 1) + l) * (n + 1) + j) * LANES + q), so
+ * that each of the translated synthesis's operations is one loop over the lanes, which the compiler vectorises;
+ * each lane's arithmetic is the scalar synthesis's (the same bits). The lanes past the last point repeat the
+ * block's first point. Returns -1 if the tables could not be allocated. */
+static inline __attribute__((always_inline)) int synthesis_points(const double *z, double *alpha_r, double *alpha_i,
+                                                                  unsigned char *flags, npy_intp count, const long n) {
+    enum { L = SYNTHESIS_LANES };
+    const long n1 = n + 1, size = n * n1 * n1 * L;
+    double *tr_ = calloc((size_t)(2 * size + 2 * n * L), sizeof(double)); /* the rest (P_0's derivatives) stays 0 */
+    if (tr_ == NULL) return -1;
+    double *ti_ = tr_ + size, *xr_ = ti_ + size, *xi_ = xr_ + n * L;
+    arr tr = {tr_, {n, n1, n1}, {n1 * n1 * L, n1 * L, L}}, ti = {ti_, {n, n1, n1}, {n1 * n1 * L, n1 * L, L}};
+    arr ar = {tr_, {n, n1, 0}, {n1 * n1 * L, L, 0}}, ai = {ti_, {n, n1, 0}, {n1 * n1 * L, L, 0}}; /* tr[:, 0] */
+    arr xr = {xr_, {n, 0, 0}, {L, 0, 0}}, xi = {xi_, {n, 0, 0}, {L, 0, 0}};
+    int ok[L], bad[L];
+    for (npy_intp p0 = 0; p0 < count; p0 += L) {
+        const int m = count - p0 < L ? (int)(count - p0) : L;
+        for (int q = 0; q < L; q++) {
+            const double *zp = z + 2 * (p0 + (q < m ? q : 0)) * n * n;
+            for (long k = 0; k < n; k++)
+                for (long i = 0; i < n; i++) {
+                    tr_[((k * n1 + i) * n1 + 1) * L + q] = zp[2 * (k * n + i)];
+                    ti_[((k * n1 + i) * n1 + 1) * L + q] = zp[2 * (k * n + i) + 1];
+                }
+        }
+        synthesise_lanes(tr, ti, ar, ai, xr, xi, ok, bad);
+        for (int q = 0; q < m; q++) {
+            for (long j = 0; j < n; j++) {
+                alpha_r[(p0 + q) * n + j] = -xr_[j * L + q];
+                alpha_i[(p0 + q) * n + j] = -xi_[j * L + q];
             }
+            flags[p0 + q] = (unsigned char)((ok[q] ? 0 : SYNTHESIS_SINGULAR) | (bad[q] ? SYNTHESIS_COMPLEX : 0));
         }
-        int ok, bad;
-        synthesise_c(tr, ti, ar, ai, xr, xi, &ok, &bad);
-        for (long j = 0; j < n; j++) {
-            alpha_r[p * n + j] = -xr_[j];
-            alpha_i[p * n + j] = -xi_[j];
-        }
-        flags[p] = (unsigned char)((ok ? 0 : SYNTHESIS_SINGULAR) | (bad ? SYNTHESIS_COMPLEX : 0));
+    }
+    free(tr_);
+    return 0;
+}
+
+/* synthesis_points with the order a constant for the usual orders (the compiler unrolls the synthesis's loops),
+ * twice where the compiler can choose at load time: with AVX2 (four lanes per instruction) and without. */
+static WIDE int synthesis_run(const double *z, double *alpha_r, double *alpha_i, unsigned char *flags, npy_intp count,
+                              long n) {
+    switch (n) {
+    case 2: return synthesis_points(z, alpha_r, alpha_i, flags, count, 2);
+    case 3: return synthesis_points(z, alpha_r, alpha_i, flags, count, 3);
+    case 4: return synthesis_points(z, alpha_r, alpha_i, flags, count, 4);
+    default: return synthesis_points(z, alpha_r, alpha_i, flags, count, n);
     }
 }
 
@@ -595,14 +621,11 @@ static PyObject *py_synthesis(PyObject *self, PyObject *const *args, Py_ssize_t 
     const double *z = (const double *)PyArray_DATA(rho);
     double *alpha_r = PyArray_DATA(ar_), *alpha_i = PyArray_DATA(ai_);
     unsigned char *flags = PyArray_DATA(fl);
+    int status;
     Py_BEGIN_ALLOW_THREADS
-    switch (n) { /* the order a constant: the compiler unrolls the synthesis's loops for the usual orders */
-    case 2: synthesis_points(z, alpha_r, alpha_i, flags, count, 2); break;
-    case 3: synthesis_points(z, alpha_r, alpha_i, flags, count, 3); break;
-    case 4: synthesis_points(z, alpha_r, alpha_i, flags, count, 4); break;
-    default: synthesis_points(z, alpha_r, alpha_i, flags, count, (long)n); break;
-    }
+    status = synthesis_run(z, alpha_r, alpha_i, flags, count, (long)n);
     Py_END_ALLOW_THREADS
+    if (status < 0) return PyErr_NoMemory();
     Py_RETURN_NONE;
 }
 

@@ -712,7 +712,15 @@ static const plant_entry PLANTS[] = {
 #define N_LAWS 8
 #define N_PLANTS 4
 
-/* varipole._synthesis, function by function */
+/* varipole._synthesis, function by function, for SYNTHESIS_LANES points side by side */
+
+#define SYNTHESIS_LANES 8
+
+/* Lane `lane` of an array whose entries hold SYNTHESIS_LANES points side by side. */
+static inline arr lane_view(arr a, int lane) {
+    a.p += lane;
+    return a;
+}
 
 static inline __attribute__((always_inline)) void cmul_dddd(double ar, double ai, double br, double bi, double *_out0, double *_out1) {
     *_out0 = ((double)((double)ar * (double)br) - (double)((double)ai * (double)bi));
@@ -720,57 +728,73 @@ static inline __attribute__((always_inline)) void cmul_dddd(double ar, double ai
     return;
 }
 
-static inline __attribute__((always_inline)) void riccati_aal(arr tr, arr ti, long k) {
+static inline __attribute__((always_inline)) void riccati_lanes_aal(arr tr, arr ti, long k) {
     long m;
     long n;
     long j;
     long l;
-    double pr;
-    double pi;
-    double accr;
-    double acci;
-    double c;
+    double pr[SYNTHESIS_LANES];
+    double pi[SYNTHESIS_LANES];
+    double accr[SYNTHESIS_LANES];
+    double acci[SYNTHESIS_LANES];
+    double c[SYNTHESIS_LANES];
     long i;
     const long _v1 = (tr.sh[1L] - 1L);
     const long _v2 = (tr.sh[2L] - 1L);
     m = _v1;
     n = _v2;
-    const double _v3 = 1.0;
-    const double _v4 = 0.0;
-    tr.p[(k) * tr.st[0] + (0L) * tr.st[1] + (0L) * tr.st[2]] = _v3;
-    ti.p[(k) * ti.st[0] + (0L) * ti.st[1] + (0L) * ti.st[2]] = _v4;
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        const double _v3 = 1.0;
+        const double _v4 = 0.0;
+        tr.p[(k) * tr.st[0] + (0L) * tr.st[1] + (0L) * tr.st[2] + _ln] = _v3;
+        ti.p[(k) * ti.st[0] + (0L) * ti.st[1] + (0L) * ti.st[2] + _ln] = _v4;
+    }
     for (j = 1L; j < n; j += 1L) {
         for (l = 0L; l < (m - j); l += 1L) {
-            double _r5;
-            double _r6;
-            cmul_dddd(tr.p[(k) * tr.st[0] + (0L) * tr.st[1] + (1L) * tr.st[2]], ti.p[(k) * ti.st[0] + (0L) * ti.st[1] + (1L) * ti.st[2]], tr.p[(k) * tr.st[0] + (l) * tr.st[1] + (j) * tr.st[2]], ti.p[(k) * ti.st[0] + (l) * ti.st[1] + (j) * ti.st[2]], &_r5, &_r6);
-            const double _v7 = _r5;
-            const double _v8 = _r6;
-            pr = _v7;
-            pi = _v8;
-            const double _v9 = ((double)tr.p[(k) * tr.st[0] + ((l + 1L)) * tr.st[1] + (j) * tr.st[2]] + (double)pr);
-            const double _v10 = ((double)ti.p[(k) * ti.st[0] + ((l + 1L)) * ti.st[1] + (j) * ti.st[2]] + (double)pi);
-            accr = _v9;
-            acci = _v10;
-            c = 1.0;
-            for (i = 1L; i < (l + 1L); i += 1L) {
-                c = ((double)((double)c * (double)((l - i) + 1L)) / (double)i);
-                double _r11;
-                double _r12;
-                cmul_dddd(((double)c * (double)tr.p[(k) * tr.st[0] + (i) * tr.st[1] + (1L) * tr.st[2]]), ((double)c * (double)ti.p[(k) * ti.st[0] + (i) * ti.st[1] + (1L) * ti.st[2]]), tr.p[(k) * tr.st[0] + ((l - i)) * tr.st[1] + (j) * tr.st[2]], ti.p[(k) * ti.st[0] + ((l - i)) * ti.st[1] + (j) * ti.st[2]], &_r11, &_r12);
-                const double _v13 = _r11;
-                const double _v14 = _r12;
-                pr = _v13;
-                pi = _v14;
-                const double _v15 = ((double)accr + (double)pr);
-                const double _v16 = ((double)acci + (double)pi);
-                accr = _v15;
-                acci = _v16;
+            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+                double _r5;
+                double _r6;
+                cmul_dddd(tr.p[(k) * tr.st[0] + (0L) * tr.st[1] + (1L) * tr.st[2] + _ln], ti.p[(k) * ti.st[0] + (0L) * ti.st[1] + (1L) * ti.st[2] + _ln], tr.p[(k) * tr.st[0] + (l) * tr.st[1] + (j) * tr.st[2] + _ln], ti.p[(k) * ti.st[0] + (l) * ti.st[1] + (j) * ti.st[2] + _ln], &_r5, &_r6);
+                const double _v7 = _r5;
+                const double _v8 = _r6;
+                pr[_ln] = _v7;
+                pi[_ln] = _v8;
             }
-            const double _v17 = accr;
-            const double _v18 = acci;
-            tr.p[(k) * tr.st[0] + (l) * tr.st[1] + ((j + 1L)) * tr.st[2]] = _v17;
-            ti.p[(k) * ti.st[0] + (l) * ti.st[1] + ((j + 1L)) * ti.st[2]] = _v18;
+            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+                const double _v9 = ((double)tr.p[(k) * tr.st[0] + ((l + 1L)) * tr.st[1] + (j) * tr.st[2] + _ln] + (double)pr[_ln]);
+                const double _v10 = ((double)ti.p[(k) * ti.st[0] + ((l + 1L)) * ti.st[1] + (j) * ti.st[2] + _ln] + (double)pi[_ln]);
+                accr[_ln] = _v9;
+                acci[_ln] = _v10;
+            }
+            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+                c[_ln] = 1.0;
+            }
+            for (i = 1L; i < (l + 1L); i += 1L) {
+                _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+                    c[_ln] = ((double)((double)c[_ln] * (double)((l - i) + 1L)) / (double)i);
+                }
+                _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+                    double _r11;
+                    double _r12;
+                    cmul_dddd(((double)c[_ln] * (double)tr.p[(k) * tr.st[0] + (i) * tr.st[1] + (1L) * tr.st[2] + _ln]), ((double)c[_ln] * (double)ti.p[(k) * ti.st[0] + (i) * ti.st[1] + (1L) * ti.st[2] + _ln]), tr.p[(k) * tr.st[0] + ((l - i)) * tr.st[1] + (j) * tr.st[2] + _ln], ti.p[(k) * ti.st[0] + ((l - i)) * ti.st[1] + (j) * ti.st[2] + _ln], &_r11, &_r12);
+                    const double _v13 = _r11;
+                    const double _v14 = _r12;
+                    pr[_ln] = _v13;
+                    pi[_ln] = _v14;
+                }
+                _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+                    const double _v15 = ((double)accr[_ln] + (double)pr[_ln]);
+                    const double _v16 = ((double)acci[_ln] + (double)pi[_ln]);
+                    accr[_ln] = _v15;
+                    acci[_ln] = _v16;
+                }
+            }
+            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+                const double _v17 = accr[_ln];
+                const double _v18 = acci[_ln];
+                tr.p[(k) * tr.st[0] + (l) * tr.st[1] + ((j + 1L)) * tr.st[2] + _ln] = _v17;
+                ti.p[(k) * ti.st[0] + (l) * ti.st[1] + ((j + 1L)) * ti.st[2] + _ln] = _v18;
+            }
         }
     }
 }
@@ -789,40 +813,63 @@ static inline __attribute__((always_inline)) double cabs_dd(double re, double im
     return ((double)big * (double)sqrt(((double)1.0 + (double)((double)r * (double)r))));
 }
 
-static inline __attribute__((always_inline)) double det_scale_aa(arr ar, arr ai) {
+static inline __attribute__((always_inline)) void det_scale_lanes_aa(arr ar, arr ai, double *_out0) {
     long n;
-    double c;
+    double c[SYNTHESIS_LANES];
     long k;
-    double inv;
-    double scale;
-    double ck;
-    double row;
-    double w;
+    double inv[SYNTHESIS_LANES];
+    double scale[SYNTHESIS_LANES];
+    double ck[SYNTHESIS_LANES];
+    double row[SYNTHESIS_LANES];
+    double w[SYNTHESIS_LANES];
     long j;
     n = ar.sh[0L];
-    c = cabs_dd(ar.p[(0L) * ar.st[0] + (1L) * ar.st[1]], ai.p[(0L) * ai.st[0] + (1L) * ai.st[1]]);
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        c[_ln] = cabs_dd(ar.p[(0L) * ar.st[0] + (1L) * ar.st[1] + _ln], ai.p[(0L) * ai.st[0] + (1L) * ai.st[1] + _ln]);
+    }
     for (k = 1L; k < n; k += 1L) {
-        c = np_maximum(c, cabs_dd(ar.p[(k) * ar.st[0] + (1L) * ar.st[1]], ai.p[(k) * ai.st[0] + (1L) * ai.st[1]]));
-    }
-    c = np_maximum(c, 2.2250738585072014e-308);
-    inv = ((double)1.0 / (double)c);
-    const double _v21 = 1.0;
-    const double _v22 = 1.0;
-    scale = _v21;
-    ck = _v22;
-    for (k = 0L; k < n; k += 1L) {
-        const double _v23 = 1.0;
-        const double _v24 = inv;
-        row = _v23;
-        w = _v24;
-        for (j = 2L; j < n; j += 1L) {
-            w = ((double)w * (double)inv);
-            row = np_maximum(row, ((double)cabs_dd(ar.p[(k) * ar.st[0] + (j) * ar.st[1]], ai.p[(k) * ai.st[0] + (j) * ai.st[1]]) * (double)w));
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+            c[_ln] = np_maximum(c[_ln], cabs_dd(ar.p[(k) * ar.st[0] + (1L) * ar.st[1] + _ln], ai.p[(k) * ai.st[0] + (1L) * ai.st[1] + _ln]));
         }
-        scale = ((double)((double)scale * (double)row) * (double)ck);
-        ck = ((double)ck * (double)c);
     }
-    return scale;
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        c[_ln] = np_maximum(c[_ln], 2.2250738585072014e-308);
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        inv[_ln] = ((double)1.0 / (double)c[_ln]);
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        const double _v21 = 1.0;
+        const double _v22 = 1.0;
+        scale[_ln] = _v21;
+        ck[_ln] = _v22;
+    }
+    for (k = 0L; k < n; k += 1L) {
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+            const double _v23 = 1.0;
+            const double _v24 = inv[_ln];
+            row[_ln] = _v23;
+            w[_ln] = _v24;
+        }
+        for (j = 2L; j < n; j += 1L) {
+            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+                w[_ln] = ((double)w[_ln] * (double)inv[_ln]);
+            }
+            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+                row[_ln] = np_maximum(row[_ln], ((double)cabs_dd(ar.p[(k) * ar.st[0] + (j) * ar.st[1] + _ln], ai.p[(k) * ai.st[0] + (j) * ai.st[1] + _ln]) * (double)w[_ln]));
+            }
+        }
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+            scale[_ln] = ((double)((double)scale[_ln] * (double)row[_ln]) * (double)ck[_ln]);
+        }
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+            ck[_ln] = ((double)ck[_ln] * (double)c[_ln]);
+        }
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        _out0[_ln] = scale[_ln];
+    }
+    return;
 }
 
 static inline __attribute__((always_inline)) void crecip_dd(double br, double bi, double *_out0, double *_out1) {
@@ -831,94 +878,116 @@ static inline __attribute__((always_inline)) void crecip_dd(double br, double bi
     double ci;
     double d;
     s = ((double)1.0 / (double)np_maximum(fabs(br), fabs(bi)));
-    const double _v35 = ((double)br * (double)s);
-    const double _v36 = ((double)bi * (double)s);
-    cr = _v35;
-    ci = _v36;
+    const double _v36 = ((double)br * (double)s);
+    const double _v37 = ((double)bi * (double)s);
+    cr = _v36;
+    ci = _v37;
     d = ((double)s / (double)((double)((double)cr * (double)cr) + (double)((double)ci * (double)ci)));
     *_out0 = ((double)cr * (double)d);
     *_out1 = ((double)(-ci) * (double)d);
     return;
 }
 
-static inline __attribute__((always_inline)) void cramer_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, double *_out1) {
-    double t1r;
-    double t1i;
-    double t2r;
-    double t2i;
-    double detr;
-    double deti;
-    double invr;
-    double invi;
-    double _r25;
-    double _r26;
-    cmul_dddd(ar.p[(0L) * ar.st[0] + (0L) * ar.st[1]], ai.p[(0L) * ai.st[0] + (0L) * ai.st[1]], ar.p[(1L) * ar.st[0] + (1L) * ar.st[1]], ai.p[(1L) * ai.st[0] + (1L) * ai.st[1]], &_r25, &_r26);
-    const double _v27 = _r25;
-    const double _v28 = _r26;
-    t1r = _v27;
-    t1i = _v28;
-    double _r29;
-    double _r30;
-    cmul_dddd(ar.p[(0L) * ar.st[0] + (1L) * ar.st[1]], ai.p[(0L) * ai.st[0] + (1L) * ai.st[1]], ar.p[(1L) * ar.st[0] + (0L) * ar.st[1]], ai.p[(1L) * ai.st[0] + (0L) * ai.st[1]], &_r29, &_r30);
-    const double _v31 = _r29;
-    const double _v32 = _r30;
-    t2r = _v31;
-    t2i = _v32;
-    const double _v33 = ((double)t1r - (double)t2r);
-    const double _v34 = ((double)t1i - (double)t2i);
-    detr = _v33;
-    deti = _v34;
-    double _r37;
-    double _r38;
-    crecip_dd(detr, deti, &_r37, &_r38);
-    const double _v39 = _r37;
-    const double _v40 = _r38;
-    invr = _v39;
-    invi = _v40;
-    double _r41;
-    double _r42;
-    cmul_dddd(ar.p[(0L) * ar.st[0] + (2L) * ar.st[1]], ai.p[(0L) * ai.st[0] + (2L) * ai.st[1]], ar.p[(1L) * ar.st[0] + (1L) * ar.st[1]], ai.p[(1L) * ai.st[0] + (1L) * ai.st[1]], &_r41, &_r42);
-    const double _v43 = _r41;
-    const double _v44 = _r42;
-    t1r = _v43;
-    t1i = _v44;
-    double _r45;
-    double _r46;
-    cmul_dddd(ar.p[(0L) * ar.st[0] + (1L) * ar.st[1]], ai.p[(0L) * ai.st[0] + (1L) * ai.st[1]], ar.p[(1L) * ar.st[0] + (2L) * ar.st[1]], ai.p[(1L) * ai.st[0] + (2L) * ai.st[1]], &_r45, &_r46);
-    const double _v47 = _r45;
-    const double _v48 = _r46;
-    t2r = _v47;
-    t2i = _v48;
-    double _r49;
-    double _r50;
-    cmul_dddd(((double)t1r - (double)t2r), ((double)t1i - (double)t2i), invr, invi, &_r49, &_r50);
-    const double _v51 = _r49;
-    const double _v52 = _r50;
-    xr.p[(0L) * xr.st[0]] = _v51;
-    xi.p[(0L) * xi.st[0]] = _v52;
-    double _r53;
-    double _r54;
-    cmul_dddd(ar.p[(0L) * ar.st[0] + (0L) * ar.st[1]], ai.p[(0L) * ai.st[0] + (0L) * ai.st[1]], ar.p[(1L) * ar.st[0] + (2L) * ar.st[1]], ai.p[(1L) * ai.st[0] + (2L) * ai.st[1]], &_r53, &_r54);
-    const double _v55 = _r53;
-    const double _v56 = _r54;
-    t1r = _v55;
-    t1i = _v56;
-    double _r57;
-    double _r58;
-    cmul_dddd(ar.p[(0L) * ar.st[0] + (2L) * ar.st[1]], ai.p[(0L) * ai.st[0] + (2L) * ai.st[1]], ar.p[(1L) * ar.st[0] + (0L) * ar.st[1]], ai.p[(1L) * ai.st[0] + (0L) * ai.st[1]], &_r57, &_r58);
-    const double _v59 = _r57;
-    const double _v60 = _r58;
-    t2r = _v59;
-    t2i = _v60;
-    double _r61;
-    double _r62;
-    cmul_dddd(((double)t1r - (double)t2r), ((double)t1i - (double)t2i), invr, invi, &_r61, &_r62);
-    const double _v63 = _r61;
-    const double _v64 = _r62;
-    xr.p[(1L) * xr.st[0]] = _v63;
-    xi.p[(1L) * xi.st[0]] = _v64;
-    *_out0 = detr;
-    *_out1 = deti;
+static inline __attribute__((always_inline)) void cramer_lanes_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, double *_out1) {
+    double t1r[SYNTHESIS_LANES];
+    double t1i[SYNTHESIS_LANES];
+    double t2r[SYNTHESIS_LANES];
+    double t2i[SYNTHESIS_LANES];
+    double detr[SYNTHESIS_LANES];
+    double deti[SYNTHESIS_LANES];
+    double invr[SYNTHESIS_LANES];
+    double invi[SYNTHESIS_LANES];
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        double _r26;
+        double _r27;
+        cmul_dddd(ar.p[(0L) * ar.st[0] + (0L) * ar.st[1] + _ln], ai.p[(0L) * ai.st[0] + (0L) * ai.st[1] + _ln], ar.p[(1L) * ar.st[0] + (1L) * ar.st[1] + _ln], ai.p[(1L) * ai.st[0] + (1L) * ai.st[1] + _ln], &_r26, &_r27);
+        const double _v28 = _r26;
+        const double _v29 = _r27;
+        t1r[_ln] = _v28;
+        t1i[_ln] = _v29;
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        double _r30;
+        double _r31;
+        cmul_dddd(ar.p[(0L) * ar.st[0] + (1L) * ar.st[1] + _ln], ai.p[(0L) * ai.st[0] + (1L) * ai.st[1] + _ln], ar.p[(1L) * ar.st[0] + (0L) * ar.st[1] + _ln], ai.p[(1L) * ai.st[0] + (0L) * ai.st[1] + _ln], &_r30, &_r31);
+        const double _v32 = _r30;
+        const double _v33 = _r31;
+        t2r[_ln] = _v32;
+        t2i[_ln] = _v33;
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        const double _v34 = ((double)t1r[_ln] - (double)t2r[_ln]);
+        const double _v35 = ((double)t1i[_ln] - (double)t2i[_ln]);
+        detr[_ln] = _v34;
+        deti[_ln] = _v35;
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        double _r38;
+        double _r39;
+        crecip_dd(detr[_ln], deti[_ln], &_r38, &_r39);
+        const double _v40 = _r38;
+        const double _v41 = _r39;
+        invr[_ln] = _v40;
+        invi[_ln] = _v41;
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        double _r42;
+        double _r43;
+        cmul_dddd(ar.p[(0L) * ar.st[0] + (2L) * ar.st[1] + _ln], ai.p[(0L) * ai.st[0] + (2L) * ai.st[1] + _ln], ar.p[(1L) * ar.st[0] + (1L) * ar.st[1] + _ln], ai.p[(1L) * ai.st[0] + (1L) * ai.st[1] + _ln], &_r42, &_r43);
+        const double _v44 = _r42;
+        const double _v45 = _r43;
+        t1r[_ln] = _v44;
+        t1i[_ln] = _v45;
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        double _r46;
+        double _r47;
+        cmul_dddd(ar.p[(0L) * ar.st[0] + (1L) * ar.st[1] + _ln], ai.p[(0L) * ai.st[0] + (1L) * ai.st[1] + _ln], ar.p[(1L) * ar.st[0] + (2L) * ar.st[1] + _ln], ai.p[(1L) * ai.st[0] + (2L) * ai.st[1] + _ln], &_r46, &_r47);
+        const double _v48 = _r46;
+        const double _v49 = _r47;
+        t2r[_ln] = _v48;
+        t2i[_ln] = _v49;
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        double _r50;
+        double _r51;
+        cmul_dddd(((double)t1r[_ln] - (double)t2r[_ln]), ((double)t1i[_ln] - (double)t2i[_ln]), invr[_ln], invi[_ln], &_r50, &_r51);
+        const double _v52 = _r50;
+        const double _v53 = _r51;
+        xr.p[(0L) * xr.st[0] + _ln] = _v52;
+        xi.p[(0L) * xi.st[0] + _ln] = _v53;
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        double _r54;
+        double _r55;
+        cmul_dddd(ar.p[(0L) * ar.st[0] + (0L) * ar.st[1] + _ln], ai.p[(0L) * ai.st[0] + (0L) * ai.st[1] + _ln], ar.p[(1L) * ar.st[0] + (2L) * ar.st[1] + _ln], ai.p[(1L) * ai.st[0] + (2L) * ai.st[1] + _ln], &_r54, &_r55);
+        const double _v56 = _r54;
+        const double _v57 = _r55;
+        t1r[_ln] = _v56;
+        t1i[_ln] = _v57;
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        double _r58;
+        double _r59;
+        cmul_dddd(ar.p[(0L) * ar.st[0] + (2L) * ar.st[1] + _ln], ai.p[(0L) * ai.st[0] + (2L) * ai.st[1] + _ln], ar.p[(1L) * ar.st[0] + (0L) * ar.st[1] + _ln], ai.p[(1L) * ai.st[0] + (0L) * ai.st[1] + _ln], &_r58, &_r59);
+        const double _v60 = _r58;
+        const double _v61 = _r59;
+        t2r[_ln] = _v60;
+        t2i[_ln] = _v61;
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        double _r62;
+        double _r63;
+        cmul_dddd(((double)t1r[_ln] - (double)t2r[_ln]), ((double)t1i[_ln] - (double)t2i[_ln]), invr[_ln], invi[_ln], &_r62, &_r63);
+        const double _v64 = _r62;
+        const double _v65 = _r63;
+        xr.p[(1L) * xr.st[0] + _ln] = _v64;
+        xi.p[(1L) * xi.st[0] + _ln] = _v65;
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        _out0[_ln] = detr[_ln];
+        _out1[_ln] = deti[_ln];
+    }
     return;
 }
 
@@ -926,172 +995,231 @@ static inline __attribute__((always_inline)) double cabs1_dd(double re, double i
     return ((double)fabs(re) + (double)fabs(im));
 }
 
-static inline __attribute__((always_inline)) long pivot_aal(arr ar, arr ai, long k) {
-    long p;
-    double best;
+static inline __attribute__((always_inline)) void pivot_lanes_aal(arr ar, arr ai, long k, long *_out0) {
+    long p[SYNTHESIS_LANES];
+    double best[SYNTHESIS_LANES];
     long i;
-    double size;
-    const long _v67 = k;
-    const double _v68 = cabs1_dd(ar.p[(k) * ar.st[0] + (k) * ar.st[1]], ai.p[(k) * ai.st[0] + (k) * ai.st[1]]);
-    p = _v67;
-    best = _v68;
+    double size[SYNTHESIS_LANES];
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        const long _v70 = k;
+        const double _v71 = cabs1_dd(ar.p[(k) * ar.st[0] + (k) * ar.st[1] + _ln], ai.p[(k) * ai.st[0] + (k) * ai.st[1] + _ln]);
+        p[_ln] = _v70;
+        best[_ln] = _v71;
+    }
     for (i = (k + 1L); i < ar.sh[0L]; i += 1L) {
-        size = cabs1_dd(ar.p[(i) * ar.st[0] + (k) * ar.st[1]], ai.p[(i) * ai.st[0] + (k) * ai.st[1]]);
-        if ((size > best)) {
-            const long _v69 = i;
-            const double _v70 = size;
-            p = _v69;
-            best = _v70;
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+            size[_ln] = cabs1_dd(ar.p[(i) * ar.st[0] + (k) * ar.st[1] + _ln], ai.p[(i) * ai.st[0] + (k) * ai.st[1] + _ln]);
+        }
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+            if ((size[_ln] > best[_ln])) {
+                const long _v72 = i;
+                const double _v73 = size[_ln];
+                p[_ln] = _v72;
+                best[_ln] = _v73;
+            }
         }
     }
-    return p;
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        _out0[_ln] = p[_ln];
+    }
+    return;
 }
 
 static inline __attribute__((always_inline)) void swap_rows_aall(arr ar, arr ai, long k, long p) {
     long j;
     for (j = k; j < ar.sh[1L]; j += 1L) {
-        const double _v71 = ar.p[(p) * ar.st[0] + (j) * ar.st[1]];
-        const double _v72 = ar.p[(k) * ar.st[0] + (j) * ar.st[1]];
-        ar.p[(k) * ar.st[0] + (j) * ar.st[1]] = _v71;
-        ar.p[(p) * ar.st[0] + (j) * ar.st[1]] = _v72;
-        const double _v73 = ai.p[(p) * ai.st[0] + (j) * ai.st[1]];
-        const double _v74 = ai.p[(k) * ai.st[0] + (j) * ai.st[1]];
-        ai.p[(k) * ai.st[0] + (j) * ai.st[1]] = _v73;
-        ai.p[(p) * ai.st[0] + (j) * ai.st[1]] = _v74;
+        const double _v75 = ar.p[(p) * ar.st[0] + (j) * ar.st[1]];
+        const double _v76 = ar.p[(k) * ar.st[0] + (j) * ar.st[1]];
+        ar.p[(k) * ar.st[0] + (j) * ar.st[1]] = _v75;
+        ar.p[(p) * ar.st[0] + (j) * ar.st[1]] = _v76;
+        const double _v77 = ai.p[(p) * ai.st[0] + (j) * ai.st[1]];
+        const double _v78 = ai.p[(k) * ai.st[0] + (j) * ai.st[1]];
+        ai.p[(k) * ai.st[0] + (j) * ai.st[1]] = _v77;
+        ai.p[(p) * ai.st[0] + (j) * ai.st[1]] = _v78;
     }
 }
 
-static inline __attribute__((always_inline)) void eliminate_aaldd(arr ar, arr ai, long k, double detr, double deti, double *_out0, double *_out1) {
+static inline __attribute__((always_inline)) void eliminate_lanes_aalDD(arr ar, arr ai, long k, const double *_in_detr, const double *_in_deti, double *_out0, double *_out1) {
+    double detr[SYNTHESIS_LANES];
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) detr[_ln] = _in_detr[_ln];
+    double deti[SYNTHESIS_LANES];
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) deti[_ln] = _in_deti[_ln];
     long n;
-    double invr;
-    double invi;
+    double invr[SYNTHESIS_LANES];
+    double invi[SYNTHESIS_LANES];
     long i;
-    double fr;
-    double fi;
+    double fr[SYNTHESIS_LANES];
+    double fi[SYNTHESIS_LANES];
     long j;
-    double tr;
-    double ti;
+    double tr[SYNTHESIS_LANES];
+    double ti[SYNTHESIS_LANES];
     n = ar.sh[0L];
-    double _r77;
-    double _r78;
-    cmul_dddd(detr, deti, ar.p[(k) * ar.st[0] + (k) * ar.st[1]], ai.p[(k) * ai.st[0] + (k) * ai.st[1]], &_r77, &_r78);
-    const double _v79 = _r77;
-    const double _v80 = _r78;
-    detr = _v79;
-    deti = _v80;
-    double _r81;
-    double _r82;
-    crecip_dd(ar.p[(k) * ar.st[0] + (k) * ar.st[1]], ai.p[(k) * ai.st[0] + (k) * ai.st[1]], &_r81, &_r82);
-    const double _v83 = _r81;
-    const double _v84 = _r82;
-    invr = _v83;
-    invi = _v84;
-    const double _v85 = invr;
-    const double _v86 = invi;
-    ar.p[(k) * ar.st[0] + (k) * ar.st[1]] = _v85;
-    ai.p[(k) * ai.st[0] + (k) * ai.st[1]] = _v86;
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        double _r81;
+        double _r82;
+        cmul_dddd(detr[_ln], deti[_ln], ar.p[(k) * ar.st[0] + (k) * ar.st[1] + _ln], ai.p[(k) * ai.st[0] + (k) * ai.st[1] + _ln], &_r81, &_r82);
+        const double _v83 = _r81;
+        const double _v84 = _r82;
+        detr[_ln] = _v83;
+        deti[_ln] = _v84;
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        double _r85;
+        double _r86;
+        crecip_dd(ar.p[(k) * ar.st[0] + (k) * ar.st[1] + _ln], ai.p[(k) * ai.st[0] + (k) * ai.st[1] + _ln], &_r85, &_r86);
+        const double _v87 = _r85;
+        const double _v88 = _r86;
+        invr[_ln] = _v87;
+        invi[_ln] = _v88;
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        const double _v89 = invr[_ln];
+        const double _v90 = invi[_ln];
+        ar.p[(k) * ar.st[0] + (k) * ar.st[1] + _ln] = _v89;
+        ai.p[(k) * ai.st[0] + (k) * ai.st[1] + _ln] = _v90;
+    }
     for (i = (k + 1L); i < n; i += 1L) {
-        double _r87;
-        double _r88;
-        cmul_dddd(ar.p[(i) * ar.st[0] + (k) * ar.st[1]], ai.p[(i) * ai.st[0] + (k) * ai.st[1]], invr, invi, &_r87, &_r88);
-        const double _v89 = _r87;
-        const double _v90 = _r88;
-        fr = _v89;
-        fi = _v90;
-        for (j = (k + 1L); j < (n + 1L); j += 1L) {
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
             double _r91;
             double _r92;
-            cmul_dddd(fr, fi, ar.p[(k) * ar.st[0] + (j) * ar.st[1]], ai.p[(k) * ai.st[0] + (j) * ai.st[1]], &_r91, &_r92);
+            cmul_dddd(ar.p[(i) * ar.st[0] + (k) * ar.st[1] + _ln], ai.p[(i) * ai.st[0] + (k) * ai.st[1] + _ln], invr[_ln], invi[_ln], &_r91, &_r92);
             const double _v93 = _r91;
             const double _v94 = _r92;
-            tr = _v93;
-            ti = _v94;
-            const double _v95 = ((double)ar.p[(i) * ar.st[0] + (j) * ar.st[1]] - (double)tr);
-            const double _v96 = ((double)ai.p[(i) * ai.st[0] + (j) * ai.st[1]] - (double)ti);
-            ar.p[(i) * ar.st[0] + (j) * ar.st[1]] = _v95;
-            ai.p[(i) * ai.st[0] + (j) * ai.st[1]] = _v96;
+            fr[_ln] = _v93;
+            fi[_ln] = _v94;
+        }
+        for (j = (k + 1L); j < (n + 1L); j += 1L) {
+            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+                double _r95;
+                double _r96;
+                cmul_dddd(fr[_ln], fi[_ln], ar.p[(k) * ar.st[0] + (j) * ar.st[1] + _ln], ai.p[(k) * ai.st[0] + (j) * ai.st[1] + _ln], &_r95, &_r96);
+                const double _v97 = _r95;
+                const double _v98 = _r96;
+                tr[_ln] = _v97;
+                ti[_ln] = _v98;
+            }
+            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+                const double _v99 = ((double)ar.p[(i) * ar.st[0] + (j) * ar.st[1] + _ln] - (double)tr[_ln]);
+                const double _v100 = ((double)ai.p[(i) * ai.st[0] + (j) * ai.st[1] + _ln] - (double)ti[_ln]);
+                ar.p[(i) * ar.st[0] + (j) * ar.st[1] + _ln] = _v99;
+                ai.p[(i) * ai.st[0] + (j) * ai.st[1] + _ln] = _v100;
+            }
         }
     }
-    *_out0 = detr;
-    *_out1 = deti;
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        _out0[_ln] = detr[_ln];
+        _out1[_ln] = deti[_ln];
+    }
     return;
 }
 
-static inline __attribute__((always_inline)) void back_substitute_aaaa(arr ar, arr ai, arr xr, arr xi) {
+static inline __attribute__((always_inline)) void back_substitute_lanes_aaaa(arr ar, arr ai, arr xr, arr xi) {
     long n;
     long k;
-    double sr;
-    double si;
+    double sr[SYNTHESIS_LANES];
+    double si[SYNTHESIS_LANES];
     long j;
-    double tr;
-    double ti;
+    double tr[SYNTHESIS_LANES];
+    double ti[SYNTHESIS_LANES];
     n = ar.sh[0L];
     for (k = (n - 1L); k > (-1L); k += (-1L)) {
-        const double _v101 = ar.p[(k) * ar.st[0] + (n) * ar.st[1]];
-        const double _v102 = ai.p[(k) * ai.st[0] + (n) * ai.st[1]];
-        sr = _v101;
-        si = _v102;
-        for (j = (k + 1L); j < n; j += 1L) {
-            double _r103;
-            double _r104;
-            cmul_dddd(ar.p[(k) * ar.st[0] + (j) * ar.st[1]], ai.p[(k) * ai.st[0] + (j) * ai.st[1]], xr.p[(j) * xr.st[0]], xi.p[(j) * xi.st[0]], &_r103, &_r104);
-            const double _v105 = _r103;
-            const double _v106 = _r104;
-            tr = _v105;
-            ti = _v106;
-            const double _v107 = ((double)sr - (double)tr);
-            const double _v108 = ((double)si - (double)ti);
-            sr = _v107;
-            si = _v108;
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+            const double _v105 = ar.p[(k) * ar.st[0] + (n) * ar.st[1] + _ln];
+            const double _v106 = ai.p[(k) * ai.st[0] + (n) * ai.st[1] + _ln];
+            sr[_ln] = _v105;
+            si[_ln] = _v106;
         }
-        double _r109;
-        double _r110;
-        cmul_dddd(sr, si, ar.p[(k) * ar.st[0] + (k) * ar.st[1]], ai.p[(k) * ai.st[0] + (k) * ai.st[1]], &_r109, &_r110);
-        const double _v111 = _r109;
-        const double _v112 = _r110;
-        xr.p[(k) * xr.st[0]] = _v111;
-        xi.p[(k) * xi.st[0]] = _v112;
+        for (j = (k + 1L); j < n; j += 1L) {
+            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+                double _r107;
+                double _r108;
+                cmul_dddd(ar.p[(k) * ar.st[0] + (j) * ar.st[1] + _ln], ai.p[(k) * ai.st[0] + (j) * ai.st[1] + _ln], xr.p[(j) * xr.st[0] + _ln], xi.p[(j) * xi.st[0] + _ln], &_r107, &_r108);
+                const double _v109 = _r107;
+                const double _v110 = _r108;
+                tr[_ln] = _v109;
+                ti[_ln] = _v110;
+            }
+            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+                const double _v111 = ((double)sr[_ln] - (double)tr[_ln]);
+                const double _v112 = ((double)si[_ln] - (double)ti[_ln]);
+                sr[_ln] = _v111;
+                si[_ln] = _v112;
+            }
+        }
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+            double _r113;
+            double _r114;
+            cmul_dddd(sr[_ln], si[_ln], ar.p[(k) * ar.st[0] + (k) * ar.st[1] + _ln], ai.p[(k) * ai.st[0] + (k) * ai.st[1] + _ln], &_r113, &_r114);
+            const double _v115 = _r113;
+            const double _v116 = _r114;
+            xr.p[(k) * xr.st[0] + _ln] = _v115;
+            xi.p[(k) * xi.st[0] + _ln] = _v116;
+        }
     }
 }
 
-static inline __attribute__((always_inline)) void gauss_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, double *_out1) {
-    double detr;
-    double deti;
+static inline __attribute__((always_inline)) void gauss_lanes_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, double *_out1) {
+    double detr[SYNTHESIS_LANES];
+    double deti[SYNTHESIS_LANES];
     long k;
-    long p;
-    const double _v65 = 1.0;
-    const double _v66 = 0.0;
-    detr = _v65;
-    deti = _v66;
-    for (k = 0L; k < ar.sh[0L]; k += 1L) {
-        p = pivot_aal(ar, ai, k);
-        if ((p != k)) {
-            swap_rows_aall(ar, ai, k, p);
-            const double _v75 = (-detr);
-            const double _v76 = (-deti);
-            detr = _v75;
-            deti = _v76;
-        }
-        double _r97;
-        double _r98;
-        eliminate_aaldd(ar, ai, k, detr, deti, &_r97, &_r98);
-        const double _v99 = _r97;
-        const double _v100 = _r98;
-        detr = _v99;
-        deti = _v100;
+    long p[SYNTHESIS_LANES];
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        const double _v68 = 1.0;
+        const double _v69 = 0.0;
+        detr[_ln] = _v68;
+        deti[_ln] = _v69;
     }
-    back_substitute_aaaa(ar, ai, xr, xi);
-    *_out0 = detr;
-    *_out1 = deti;
+    for (k = 0L; k < ar.sh[0L]; k += 1L) {
+        long _r74[SYNTHESIS_LANES];
+        pivot_lanes_aal(ar, ai, k, _r74);
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+            p[_ln] = _r74[_ln];
+        }
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+            if ((p[_ln] != k)) {
+                swap_rows_aall(lane_view(ar, _ln), lane_view(ai, _ln), k, p[_ln]);
+                const double _v79 = (-detr[_ln]);
+                const double _v80 = (-deti[_ln]);
+                detr[_ln] = _v79;
+                deti[_ln] = _v80;
+            }
+        }
+        double _r101[SYNTHESIS_LANES];
+        double _r102[SYNTHESIS_LANES];
+        eliminate_lanes_aalDD(ar, ai, k, detr, deti, _r101, _r102);
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+            const double _v103 = _r101[_ln];
+            const double _v104 = _r102[_ln];
+            detr[_ln] = _v103;
+            deti[_ln] = _v104;
+        }
+    }
+    back_substitute_lanes_aaaa(ar, ai, xr, xi);
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        _out0[_ln] = detr[_ln];
+        _out1[_ln] = deti[_ln];
+    }
     return;
 }
 
-static inline __attribute__((always_inline)) void solve_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, double *_out1) {
+static inline __attribute__((always_inline)) void solve_lanes_aaaa(arr ar, arr ai, arr xr, arr xi, double *_out0, double *_out1) {
     if ((ar.sh[0L] == 2L)) {
-        cramer_aaaa(ar, ai, xr, xi, _out0, _out1);
+        double _r66[SYNTHESIS_LANES];
+        double _r67[SYNTHESIS_LANES];
+        cramer_lanes_aaaa(ar, ai, xr, xi, _r66, _r67);
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+            _out0[_ln] = _r66[_ln];
+            _out1[_ln] = _r67[_ln];
+        }
         return;
     }
-    gauss_aaaa(ar, ai, xr, xi, _out0, _out1);
+    double _r117[SYNTHESIS_LANES];
+    double _r118[SYNTHESIS_LANES];
+    gauss_lanes_aaaa(ar, ai, xr, xi, _r117, _r118);
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        _out0[_ln] = _r117[_ln];
+        _out1[_ln] = _r118[_ln];
+    }
     return;
 }
 
@@ -1103,38 +1231,50 @@ static inline __attribute__((always_inline)) int regular_ddd(double detr, double
     return (cabs_dd(detr, deti) > ((double)1e-12 * (double)scale));
 }
 
-static inline __attribute__((always_inline)) void synthesise_aaaaaa(arr tr, arr ti, arr ar, arr ai, arr xr, arr xi, int *_out0, int *_out1) {
+static inline __attribute__((always_inline)) void synthesise_lanes_aaaaaa(arr tr, arr ti, arr ar, arr ai, arr xr, arr xi, int *_out0, int *_out1) {
     long n;
     long k;
-    double scale;
-    double detr;
-    double deti;
-    int bad;
+    double scale[SYNTHESIS_LANES];
+    double detr[SYNTHESIS_LANES];
+    double deti[SYNTHESIS_LANES];
+    int bad[SYNTHESIS_LANES];
     long j;
     n = tr.sh[0L];
     for (k = 0L; k < n; k += 1L) {
-        riccati_aal(tr, ti, k);
+        riccati_lanes_aal(tr, ti, k);
     }
-    scale = det_scale_aa(ar, ai);
-    double _r113;
-    double _r114;
-    solve_aaaa(ar, ai, xr, xi, &_r113, &_r114);
-    const double _v115 = _r113;
-    const double _v116 = _r114;
-    detr = _v115;
-    deti = _v116;
-    bad = 0;
+    double _r25[SYNTHESIS_LANES];
+    det_scale_lanes_aa(ar, ai, _r25);
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        scale[_ln] = _r25[_ln];
+    }
+    double _r119[SYNTHESIS_LANES];
+    double _r120[SYNTHESIS_LANES];
+    solve_lanes_aaaa(ar, ai, xr, xi, _r119, _r120);
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        const double _v121 = _r119[_ln];
+        const double _v122 = _r120[_ln];
+        detr[_ln] = _v121;
+        deti[_ln] = _v122;
+    }
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        bad[_ln] = 0;
+    }
     for (j = 0L; j < n; j += 1L) {
-        bad = (bad || complex_gain_dd(xr.p[(j) * xr.st[0]], xi.p[(j) * xi.st[0]]));
+        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+            bad[_ln] = ((bad[_ln] != 0) | (complex_gain_dd(xr.p[(j) * xr.st[0] + _ln], xi.p[(j) * xi.st[0] + _ln]) != 0));
+        }
     }
-    *_out0 = regular_ddd(detr, deti, scale);
-    *_out1 = bad;
+    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
+        _out0[_ln] = regular_ddd(detr[_ln], deti[_ln], scale[_ln]);
+        _out1[_ln] = bad[_ln];
+    }
     return;
 }
 
-#define synthesise_c synthesise_aaaaaa
+#define synthesise_lanes synthesise_lanes_aaaaaa
 
 #define SYNTHESIS_SINGULAR 1
 #define SYNTHESIS_COMPLEX 2
 
-#define KERNELS_DIGEST "958299f3aec41351691db7d369c56b5fd93e6283c2ab8d13bab5ad74210c8bce"
+#define KERNELS_DIGEST "9483acdd988da4cf028ec2c7989a03f5eb4df55132e0874e2ab2aa31e7553748"
