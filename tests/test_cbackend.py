@@ -341,3 +341,73 @@ def test_an_extension_built_from_other_kernels_is_not_used(monkeypatch):
     sc = builtin("paper-kinematic")
     y0, c0 = sc.initial_state()
     assert simulate(sc.plant(), sc.controller(), y0, c0, duration=0.2, sample_dt=0.1).info["backend"] != "c"
+
+
+# --- reused_memory: numpy's buffers through the extension's cache ---------------------------------------------
+
+def _handler(a=None) -> str:
+    """numpy's name of the allocator in use here (or of ``a``'s); numpy has only a private spelling."""
+    try:
+        from numpy._core.multiarray import get_handler_name
+    except ImportError:  # numpy < 2
+        from numpy.core.multiarray import get_handler_name
+    return get_handler_name() if a is None else get_handler_name(a)
+
+
+def _address(a: np.ndarray) -> int:
+    return a.__array_interface__["data"][0]
+
+
+@needs_ext
+def test_reused_memory_hands_a_freed_buffer_out_again_for_the_same_size_only():
+    outside = _handler()
+    with _cbackend.reused_memory():
+        assert _handler() == "varipole_reuse"
+        a = np.full(40_000, 7.0)
+        where = _address(a)
+        del a
+        b = np.empty(40_000)
+        assert _address(b) == where  # the same pages, already mapped
+        c = np.empty(40_001)
+        assert _address(c) != where
+        del b
+        z = np.zeros(40_000)  # a reused buffer is zeroed for zeros (calloc)
+        assert _address(z) == where and not z.any()
+    assert _handler() == outside
+
+
+@needs_ext
+def test_reused_memory_arrays_outlive_the_block_and_the_handler_comes_back_after_an_error():
+    outside = _handler()
+    with pytest.raises(ZeroDivisionError), _cbackend.reused_memory():
+        kept = np.arange(10_000.0)
+        1 / 0
+    assert _handler() == outside and _handler(kept) == "varipole_reuse"
+    np.testing.assert_array_equal(kept * 2, 2 * np.arange(10_000.0))
+    del kept
+    assert _handler(np.ones(10_000)) == outside
+
+
+@needs_ext
+def test_reused_memory_is_this_threads_own():
+    import threading
+
+    seen = []
+    with _cbackend.reused_memory():
+        t = threading.Thread(target=lambda: seen.append(_handler(np.ones(10_000))))
+        t.start()
+        t.join()
+    assert seen == ["default_allocator"]
+
+
+@needs_ext
+@pytest.mark.parametrize("name", ["paper-kinematic", "paper-dynamic"])
+def test_a_run_is_the_same_with_and_without_the_cache(monkeypatch, name):
+    import contextlib
+
+    sc = builtin(name)
+    cached = sc.simulate()
+    monkeypatch.setattr(_cbackend, "reused_memory", contextlib.nullcontext)
+    plain = sc.simulate()
+    np.testing.assert_array_equal(cached.y, plain.y)
+    np.testing.assert_array_equal(cached.u, plain.u)

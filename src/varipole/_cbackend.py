@@ -14,10 +14,11 @@ holds a pair; callers then fall back to numba or numpy.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -28,7 +29,7 @@ from . import _backends
 from ._errors import ScenarioError, VaripoleWarning
 
 __all__ = ["load", "holds_law", "covers", "rk4_runner", "hold_stepper", "commands", "one_robot_law", "threads",
-           "set_threads"]
+           "set_threads", "reused_memory"]
 
 _MODULE: list[ModuleType | None] = []
 
@@ -67,6 +68,30 @@ def _current(ext: ModuleType) -> bool:
     text = header.read_text(encoding="utf-8")
     body = text[: text.rfind("\n#define KERNELS_DIGEST")] if "#define KERNELS_DIGEST" in text else text
     return hashlib.sha256(body.encode("utf-8")).hexdigest() == getattr(ext, "KERNELS_DIGEST", None)
+
+
+@contextlib.contextmanager
+def reused_memory() -> Iterator[None]:
+    """Within: numpy's arrays take their buffers from a cache that their frees fill, for the same sizes again.
+
+    For loops that make the same large temporaries again and again (the
+    reference of each chunk of a run): freed at the top of the heap, the C
+    library gives such memory back to the system, and the next chunk faults
+    each page in again (about 100 page faults, 0.3 ms, per chunk of the
+    paper's runs: 0 with the cache). The extension keeps up to 16 MiB of
+    freed buffers of at least 16 KiB, the oldest given back first, for the
+    arrays made within; only this thread's allocations go through it. Without
+    the extension, nothing changes.
+    """
+    ext = load()
+    if ext is None:
+        yield
+        return
+    previous = ext.reuse_memory()
+    try:
+        yield
+    finally:
+        ext.restore_memory(previous)
 
 
 def _key(fn: Callable) -> str:

@@ -691,6 +691,101 @@ static PyObject *py_hold(PyObject *self, PyObject *const *args, Py_ssize_t nargs
     Py_RETURN_NONE;
 }
 
+/* A cache of numpy's data buffers, for the arrays made within reused_memory() (numpy's PyDataMem_Handler, set for
+ * the calling thread's context only). A simulation computes its reference chunk after chunk: the same few sizes
+ * of temporaries, hundreds of kilobytes each, made and freed again and again. Freed at the top of the heap, the C
+ * library gives such memory back to the system, and the next chunk faults every page in anew. This handler keeps
+ * the buffers of at least CACHE_MIN bytes that its arrays free (up to CACHE_BYTES in all, the oldest given back
+ * first) and hands them out again for the same size, in later runs too. A mutex guards the cache (numpy frees
+ * an array in whichever thread drops it). */
+#define CACHE_SLOTS 64
+#define CACHE_MIN 16384
+#define CACHE_BYTES (16u << 20)
+
+static struct {
+    void *ptr[CACHE_SLOTS];
+    size_t size[CACHE_SLOTS];
+    size_t bytes;
+    int count;
+} cache;
+static pthread_mutex_t cache_lock = PTHREAD_MUTEX_INITIALIZER;
+
+static void cache_drop_oldest(void) {
+    free(cache.ptr[0]);
+    cache.bytes -= cache.size[0];
+    cache.count--;
+    memmove(cache.ptr, cache.ptr + 1, sizeof(void *) * (size_t)cache.count);
+    memmove(cache.size, cache.size + 1, sizeof(size_t) * (size_t)cache.count);
+}
+
+static void *cache_malloc(void *ctx, size_t size) {
+    (void)ctx;
+    void *p = NULL;
+    if (size >= CACHE_MIN) {
+        pthread_mutex_lock(&cache_lock);
+        for (int i = cache.count - 1; i >= 0; i--)
+            if (cache.size[i] == size) {
+                p = cache.ptr[i];
+                cache.bytes -= size;
+                cache.count--;
+                memmove(cache.ptr + i, cache.ptr + i + 1, sizeof(void *) * (size_t)(cache.count - i));
+                memmove(cache.size + i, cache.size + i + 1, sizeof(size_t) * (size_t)(cache.count - i));
+                break;
+            }
+        pthread_mutex_unlock(&cache_lock);
+    }
+    return p != NULL ? p : malloc(size);
+}
+
+static void *cache_calloc(void *ctx, size_t nelem, size_t elsize) {
+    if (elsize != 0 && nelem > ((size_t)-1) / elsize) return NULL;
+    const size_t size = nelem * elsize;
+    if (size < CACHE_MIN) return calloc(nelem, elsize);
+    void *p = cache_malloc(ctx, size);
+    if (p != NULL) memset(p, 0, size);
+    return p;
+}
+
+static void *cache_realloc(void *ctx, void *ptr, size_t size) {
+    (void)ctx;
+    return realloc(ptr, size);
+}
+
+static void cache_free(void *ctx, void *ptr, size_t size) {
+    (void)ctx;
+    if (ptr == NULL || size < CACHE_MIN || size > CACHE_BYTES) {
+        free(ptr);
+        return;
+    }
+    pthread_mutex_lock(&cache_lock);
+    while (cache.count == CACHE_SLOTS || cache.bytes + size > CACHE_BYTES) cache_drop_oldest();
+    cache.ptr[cache.count] = ptr, cache.size[cache.count] = size, cache.count++;
+    cache.bytes += size;
+    pthread_mutex_unlock(&cache_lock);
+}
+
+static PyDataMem_Handler cache_handler = {
+    "varipole_reuse", 1, {NULL, cache_malloc, cache_calloc, cache_realloc, cache_free}};
+
+/* reuse_memory() -> the previous handler: numpy's buffers of this thread's context through the cache until
+ * restore_memory(previous). */
+static PyObject *py_reuse_memory(PyObject *self, PyObject *unused) {
+    (void)self, (void)unused;
+    PyObject *capsule = PyCapsule_New(&cache_handler, "mem_handler", NULL);
+    if (capsule == NULL) return NULL;
+    PyObject *previous = PyDataMem_SetHandler(capsule);
+    Py_DECREF(capsule);
+    return previous;
+}
+
+static PyObject *py_restore_memory(PyObject *self, PyObject *previous) {
+    (void)self;
+    PyObject *mine = PyDataMem_SetHandler(previous);
+    if (mine == NULL) return NULL;
+    Py_DECREF(mine);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"synthesis", (PyCFunction)(void (*)(void))py_synthesis, METH_FASTCALL,
      "synthesis(rho, alpha_r, alpha_i, flags): the PD-spectral gains at every point"},
@@ -701,6 +796,9 @@ static PyMethodDef methods[] = {
     {"commands", (PyCFunction)(void (*)(void))py_commands, METH_FASTCALL,
      "commands(law, pc, ref, s, u, n_ref, ny[, threads]): the law's commands at given states"},
     {"bind", (PyCFunction)(void (*)(void))py_bind, METH_FASTCALL, "bind(law, n_r, n_y, n_c, p) -> f(r, y, c)"},
+    {"reuse_memory", py_reuse_memory, METH_NOARGS,
+     "reuse_memory() -> previous: numpy's buffers of this context kept and reused until restore_memory(previous)"},
+    {"restore_memory", py_restore_memory, METH_O, "restore_memory(previous): numpy's allocator as before"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -173,27 +173,28 @@ def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto", isolat
         n = min(chunk, steps - step)
         return controller.reference(t0 + (step + 0.5 * np.arange(2 * n + 1)) * dt)
 
-    ref = reference(0)
-    for i, step in enumerate(starts):
-        n = min(chunk, steps - step)
-        rows = out[step // stride + 1 : (step + n) // stride + 1]
-        later = starts[i + 1] if i + 1 < len(starts) else None
-        if later is not None and getattr(runner, "releases_gil", False):
-            # the compiled loop integrates this chunk while this thread computes the next reference
-            s, bad, ref = _overlapped(functools.partial(runner, ref, s, dt, n, stride, rows),
-                                      functools.partial(reference, later))  # fmt: skip
-        else:
-            s, bad = runner(ref, s, dt, n, stride, rows)
-            ref = None if later is None else reference(later)
-        if bad >= 0 and not isolate:  # with `isolate` the failed robots are found afterwards (_failures.stop_failed)
-            k = step + bad
-            last, ny = out[k // stride - 1], plant.n_state
-            cause = nonfinite_cause(controller, last[..., :ny], last[..., ny:], plant.state_names,
-                                    ~np.isfinite(out[k // stride]).all(axis=-1))  # fmt: skip
-            raise SimulationError(
-                f"the closed loop became non-finite between t = {t0 + (k - stride) * dt:.6g} s "
-                f"and t = {t0 + k * dt:.6g} s: {cause}"
-            )
+    with _cbackend.reused_memory():  # each chunk's reference reuses the buffers of the one before
+        ref = reference(0)
+        for i, step in enumerate(starts):
+            n = min(chunk, steps - step)
+            rows = out[step // stride + 1 : (step + n) // stride + 1]
+            later = starts[i + 1] if i + 1 < len(starts) else None
+            if later is not None and getattr(runner, "releases_gil", False):
+                # the compiled loop integrates this chunk while this thread computes the next reference
+                s, bad, ref = _overlapped(functools.partial(runner, ref, s, dt, n, stride, rows),
+                                          functools.partial(reference, later))  # fmt: skip
+            else:
+                s, bad = runner(ref, s, dt, n, stride, rows)
+                ref = None if later is None else reference(later)
+            if bad >= 0 and not isolate:  # with `isolate`, _failures.stop_failed finds the failed robots afterwards
+                k = step + bad
+                last, ny = out[k // stride - 1], plant.n_state
+                cause = nonfinite_cause(controller, last[..., :ny], last[..., ny:], plant.state_names,
+                                        ~np.isfinite(out[k // stride]).all(axis=-1))  # fmt: skip
+                raise SimulationError(
+                    f"the closed loop became non-finite between t = {t0 + (k - stride) * dt:.6g} s "
+                    f"and t = {t0 + k * dt:.6g} s: {cause}"
+                )
     return out, 4 * steps, engine
 
 
