@@ -11,7 +11,10 @@ Run from the repository root (not part of the test suite)::
    python-control ``input_output_response`` (plant and controller as
    interconnected nonlinear I/O systems, same solver settings) on the same
    closed loop, each with its error against the analytic solution of the
-   designed error equation, and the time ratios.
+   designed error equation, and the time ratios: of the medians, and paired
+   (each peer run timed between two of varipole's, median of the ratios: a
+   shared machine's speed drifts between one median and the next). A target
+   counts as met when both are.
    The peers' right-hand sides are written for them in plain Python with the
    paper's gains (closed form for order 2, a 3 x 3 Cramer solve for order 3),
    as a user of those tools would.
@@ -204,9 +207,10 @@ def _P_or_default():
     return RobotParams()
 
 
-def section1(repeats: int) -> dict[str, dict[str, float]]:
-    print("\n1. Paper scenarios, 20 s (median wall time; error = max |e - e_ode| in m; ratio = time / varipole)")
-    print(f"{'scenario':<16} {'engine':<38} {'time s':>9} {'ratio':>8} {'error m':>10}")
+def section1(repeats: int) -> dict[str, dict[str, tuple[float, float]]]:
+    print("\n1. Paper scenarios, 20 s (median wall time; error = max |e - e_ode| in m; ratio = time / varipole;\n"
+          "   paired = the median over the peer's runs of its time / varipole's just before and after it, median of 3 each)")
+    print(f"{'scenario':<16} {'engine':<38} {'time s':>9} {'ratio':>8} {'paired':>8} {'error m':>10}")
     ratios: dict[str, dict[str, float]] = {}
     default = {}
     for name in ("paper-kinematic", "paper-dynamic"):  # the default first: in a process that has not loaded numba
@@ -220,18 +224,27 @@ def section1(repeats: int) -> dict[str, dict[str, float]]:
         sc.simulate(backend="numba")  # compile or load from cache, outside the timing
         numba_time, _ = median_time(lambda: sc.simulate(backend="numba"), repeats)
         err = np.abs(res.position_error - analytic_error(sc, res.t)).max()
-        print(f"{name:<16} {'varipole rk4 1 kHz (' + res.info['backend'] + ', the default)':<38} {med:>9.4f} {1.0:>8.1f} {err:>10.1e}")
+        print(f"{name:<16} {'varipole rk4 1 kHz (' + res.info['backend'] + ', the default)':<38} {med:>9.4f} {1.0:>8.1f}"
+              f" {'':>8} {err:>10.1e}")
         print(f"{name:<16} {'varipole rk4 1 kHz (numba)':<38} {numba_time:>9.4f} {numba_time / med:>8.1f}")
         for label, fn in (("scipy solve_ivp DOP853 rtol 1e-9", scipy_run), ("python-control i/o DOP853 rtol 1e-9", control_run)):
             try:
                 reps = max(1, repeats // 2) if "control" in label else repeats
-                m2, (t, xy) = median_time(lambda fn=fn: fn(sc), reps)
+                times, pairs = [], []
+                for _ in range(reps):  # a shared machine's speed drifts: each peer run between two of varipole's
+                    before, _ = median_time(sc.simulate, 3)
+                    peer, (t, xy) = median_time(lambda fn=fn: fn(sc), 1)
+                    after, _ = median_time(sc.simulate, 3)
+                    times.append(peer)
+                    pairs.append(peer / (0.5 * (before + after)))
             except ImportError:
                 print(f"{name:<16} {label:<38} {'(not installed)':>9}")
                 continue
+            m2, paired = statistics.median(times), statistics.median(pairs)
             e = np.abs(xy - np.stack([sc.trajectory(t)[:, 0], sc.trajectory(t)[:, 1]], -1) - analytic_error(sc, t)).max()
-            print(f"{name:<16} {label:<38} {m2:>9.4f} {m2 / med:>8.1f} {e:>10.1e}")
-            ratios[name][label.split()[0]] = m2 / med if e >= err else float("nan")  # equal or better accuracy
+            print(f"{name:<16} {label:<38} {m2:>9.4f} {m2 / med:>8.1f} {paired:>8.1f} {e:>10.1e}")
+            ok = e >= err  # equal or better accuracy
+            ratios[name][label.split()[0]] = (m2 / med, paired) if ok else (float("nan"), float("nan"))
     return ratios
 
 
@@ -367,9 +380,10 @@ def targets(one, batch, call, process) -> None:
              "paper-dynamic": {"scipy": 40.0, "python-control": 300.0}}  # fmt: skip
     for n, r in one.items():
         for peer, bound in goals[n].items():
-            value = r.get(peer, math.nan)
-            label = f"vs {peer}, {n}"
-            print(f"{label:<52} {'>= ' + format(bound, 'g') + 'x':>9} {value:>10.1f}x  {'met' if value >= bound else 'NOT met'}")
+            value, paired = r.get(peer, (math.nan, math.nan))
+            label = f"vs {peer}, {n} (medians; paired)"
+            met = "met" if min(value, paired) >= bound else "NOT met"  # both, to count as met
+            print(f"{label:<52} {'>= ' + format(bound, 'g') + 'x':>9} {value:>10.1f}x {paired:>6.1f}x  {met}")
     if 10_000 in batch:
         r = batch[10_000]
         print(f"{'batch 10^4 robots, robot-steps/s':<52} {'>= 3e7':>9} {r:>11.3e}  {'met' if r >= 3e7 else 'NOT met'}")
