@@ -149,6 +149,10 @@ class _Function:
         self.types[name] = t
         self.locals.append(name)
 
+    def variable(self, name: str) -> str:
+        """The C spelling of the declared local ``name`` as an assignment's target."""
+        return name
+
     def assign(self, targets: list[ast.AST], values: list[tuple[str, str]], node: ast.AST, indent: str) -> None:
         temps = []
         if len(targets) > 1:  # Python evaluates every right-hand side before the first store
@@ -160,7 +164,7 @@ class _Function:
         for target, (text, t) in zip(targets, values):
             if isinstance(target, ast.Name):
                 self.declare(target.id, t, node)
-                self.body.append(f"{indent}{target.id} = {text};")
+                self.body.append(f"{indent}{self.variable(target.id)} = {text};")
             elif isinstance(target, ast.Subscript):
                 lhs, _ = self.subscript(target)
                 self.body.append(f"{indent}{lhs} = {text};")
@@ -397,21 +401,8 @@ class _LaneFunction(_Function):
             return
         super().declare(name, t, node)
 
-    def assign(self, targets: list[ast.AST], values: list[tuple[str, str]], node: ast.AST, indent: str) -> None:
-        if len(targets) > 1:  # every right-hand side before the first store, as Python
-            temps = []
-            for text, t in values:
-                tmp = f"_v{self.module.counter()}"
-                self.body.append(f"{indent}const {_C_TYPES[t]} {tmp} = {text};")
-                temps.append((tmp, t))
-            values = temps
-        for target, (text, t) in zip(targets, values):
-            if isinstance(target, ast.Name):
-                self.declare(target.id, t, node)
-                lane = self.lane_type(target.id) is not None
-                self.body.append(f"{indent}{target.id}{'[_ln]' if lane else ''} = {text};")
-            else:
-                super().assign([target], [(text, t)], node, indent)
+    def variable(self, name: str) -> str:
+        return f"{name}[_ln]" if self.lane_type(name) is not None else name
 
     def lanes(self, emit, indent: str) -> None:
         """``emit(indent)`` inside a loop over the lanes (unless already in one)."""
