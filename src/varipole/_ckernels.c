@@ -178,6 +178,8 @@ static inline __attribute__((always_inline)) Py_ssize_t rk4_pair(const rk4_job *
     if (law->n_y > plant->n_dy || plant->n_y > plant->n_dy || plant->n_u > law->n_u || law->n_c > law->n_cd ||
         plant->n_dy + law->n_cd > MAX_STATE || plant->n_dy <= HEADING)
         return rk4_block_any(job, lo, m);
+    if (m == 1) /* one robot (a single run): its loops over the block disappear */
+        return rk4_block_of(job, lo, 1, law, plant);
     return rk4_block_of(job, lo, m, law, plant);
 }
 
