@@ -203,3 +203,25 @@ def test_scalar_time_matches_batched():
 def test_bad_order_rejected(name):
     with pytest.raises(ValueError, match=r"^`order`: must be a whole number"):
         TRAJECTORIES[name]()(TIMES, order=-1)
+
+
+@pytest.mark.parametrize("shape", [(5,), (4097,), (17, 241)])
+def test_flag_into_writes_the_flag_into_the_leading_columns_and_nothing_else(shape):
+    t = np.linspace(-1.0, 20.0, int(np.prod(shape))).reshape(shape)
+    for traj in (ExpressionTrajectory("3.75e-4*t**3 - 1.125e-2*t**2 + 0.15*t", "sin(t/3) + 0.1*t"), paper_trajectory()):
+        out = np.full(shape + (11,), 7.0)
+        traj.flag_into(t, 4, out)
+        np.testing.assert_array_equal(out[..., :8], traj.flag(t, 4).reshape(shape + (8,)))
+        assert np.all(out[..., 8:] == 7.0)
+
+
+def test_a_stack_fills_the_columns_it_is_given():
+    from varipole.expressions import Expression, Stack
+
+    pairs = [(Expression("t**2 + 1"), 0), (Expression("sin(2*t)"), 1), (Expression("exp(-t)"), 2)]
+    t = np.linspace(0.0, 5.0, 4097)
+    alone = Stack(pairs, float)(t)
+    table = np.full((t.size, 7), -1.0)
+    assert Stack(pairs, float)(t, out=table, first=3) is table
+    np.testing.assert_array_equal(table[:, 3:6], alone)
+    assert np.all(table[:, :3] == -1.0) and np.all(table[:, 6] == -1.0)

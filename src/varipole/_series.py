@@ -78,6 +78,12 @@ class ExpressionStacks:
         ndarray, shape (..., len(orders), n), or (..., n, len(orders)) by expression
             ``out[..., a, i]`` (``out[..., i, a]``) is ``exprs[i](t, orders[a])``.
         """
+        stack, inner = self._prepared(orders, by_expression)
+        out = stack(t)
+        return out.reshape(out.shape[:-1] + inner)
+
+    def _prepared(self, orders: tuple[int, ...], by_expression: bool) -> tuple[Stack, tuple[int, int]]:
+        """The Stack of one layout (prepared on first use) and the shape of a result's last two axes."""
         key = (orders, by_expression)
         if key not in self._stacks:
             from .expressions import Stack
@@ -86,9 +92,12 @@ class ExpressionStacks:
                 [(e, k) for k in orders for e in self.exprs]
             inner = (len(self.exprs), len(orders)) if by_expression else (len(orders), len(self.exprs))
             self._stacks[key] = Stack(pairs, self.dtype), inner
-        stack, inner = self._stacks[key]
-        out = stack(t)
-        return out.reshape(out.shape[:-1] + inner)
+        return self._stacks[key]
+
+    def into(self, t: NDArray, orders: tuple[int, ...], out: NDArray) -> None:
+        """``self(t, orders)`` (time-major layout) into the leading columns of ``out`` (shape ``(t.size, c)``,
+        C-contiguous, of the dtype), without a copy."""
+        self._prepared(orders, False)[0](t, out=out)
 
     def __reduce__(self) -> tuple:  # the prepared stacks hold interned nodes: rebuild them
         return ExpressionStacks, (self.exprs, self.dtype)

@@ -247,11 +247,13 @@ class _FlatnessController(Controller):
     def reference(self, t: ArrayLike) -> Array:
         """``[flag (z … z^{(n)}) flattened, α_x, α_y]``, shape ``(..., 2(n+1) + 2 n_poles)``."""
         t = np.asarray(t, dtype=float)
-        n = self.order
-        flag = self.trajectory.flag(t, n + 1).reshape(t.shape + (2 * (n + 1),))
-        ax = gains(self.poles_x, t, field="poles.x")
-        ay = ax if self.poles_y is self.poles_x else gains(self.poles_y, t, field="poles.y")
-        return np.concatenate([flag, ax, ay], axis=-1)
+        n, m = self.order, self.n_poles
+        k = 2 * (n + 1)
+        rows = np.empty(t.shape + (k + 2 * m,))
+        self.trajectory.flag_into(t, n + 1, rows)  # the flag straight into the rows (expression tapes)
+        rows[..., k : k + m] = ax = gains(self.poles_x, t, field="poles.x")
+        rows[..., k + m :] = ax if self.poles_y is self.poles_x else gains(self.poles_y, t, field="poles.y")
+        return rows
 
     def split_reference(self, ref: Array) -> tuple[Array, Array, Array]:
         """``(flag (..., n+1, 2), α_x (..., n_poles), α_y (..., n_poles))`` from reference rows."""

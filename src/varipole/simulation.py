@@ -424,7 +424,8 @@ def simulate(
             u, named = rec.signals(controller, t, stepper.state_names, stepper.record_names)
         else:
             samples = traj if engine == "c" else None  # the C law's commands at the C loop's samples
-            u, named = _continuous_outputs(plant, controller, t, y, c, hardware.control, signals, samples)
+            with _cbackend.reused_memory():  # the reference at the samples, as the loop's chunks
+                u, named = _continuous_outputs(plant, controller, t, y, c, hardware.control, signals, samples)
     return SimulationResult(
         t=t,
         y=y,

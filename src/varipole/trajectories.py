@@ -47,6 +47,15 @@ class Trajectory(ABC):
         """
         return np.stack([self(t, order=k) for k in range(count)], axis=-2)
 
+    def flag_into(self, t: NDArray[np.float64], count: int, out: NDArray[np.float64]) -> None:
+        """:meth:`flag` written into ``out[..., :2 count]``, flattened (``z, z', …``, each ``(x, y)``).
+
+        ``out`` has shape ``t.shape + (c,)``, ``c >= 2 count``: the leading
+        columns of a controller's reference rows. Subclasses that can write
+        there directly (the expression tapes) skip the copy.
+        """
+        out[..., : 2 * count] = self.flag(t, count).reshape(t.shape + (2 * count,))
+
 
 class PolynomialTrajectory(Trajectory):
     """Polynomials in ``t`` for each axis.
@@ -103,6 +112,12 @@ class ExpressionTrajectory(Trajectory):
     def flag(self, t: ArrayLike, count: int) -> NDArray[np.float64]:
         """Derivatives ``0 … count-1`` stacked: shape ``(..., count, 2)``, in one evaluation."""
         return self._stacks(t, tuple(range(count)))
+
+    def flag_into(self, t: NDArray[np.float64], count: int, out: NDArray[np.float64]) -> None:
+        if t.ndim == 1 and out.ndim == 2 and out.flags.c_contiguous and out.dtype == np.float64:
+            self._stacks.into(t, tuple(range(count)), out)  # the tapes write the rows' columns themselves
+        else:
+            super().flag_into(t, count, out)
 
     def __repr__(self) -> str:
         return f"ExpressionTrajectory({self.texts[0]!r}, {self.texts[1]!r})"

@@ -242,30 +242,35 @@ class Stack:
                 self._groups.append((is_complex, np.array(columns, dtype=np.int64), tuple(roots[j] for j in columns)))
         self._tapes: dict[bool, Any] = {}  # varipole.expressions._tape.Tape per kind, on first use
 
-    def __call__(self, t: ArrayLike) -> np.ndarray:
+    def __call__(self, t: ArrayLike, out: np.ndarray | None = None, first: int = 0) -> np.ndarray:
         """Evaluate at ``t``.
 
         Parameters
         ----------
         t : array_like of float, shape (...)
             Times (s).
+        out : numpy.ndarray, shape (t.size, c), optional
+            C-contiguous, of the stack's dtype: the results go into its
+            columns ``first … first + len(pairs) - 1`` (a wider table, such
+            as a controller's reference rows, filled in place).
+        first : int
 
         Returns
         -------
-        numpy.ndarray, shape (..., len(pairs))
+        numpy.ndarray, shape (..., len(pairs)), or ``out``
         """
         times = np.asarray(t, dtype=float)
         flat = np.ascontiguousarray(times.reshape(-1))
-        out = np.empty((flat.size, len(self._pairs)), dtype=self._dtype)
+        table = np.empty((flat.size, len(self._pairs)), dtype=self._dtype) if out is None else out
         for is_complex, columns, roots in self._groups:
             tape = self._tape(flat.size, is_complex, roots)
             if tape is not None:
-                tape.run(flat, out, columns)  # a complex tape reads real t as t + 0j
+                tape.run(flat, table, columns + first)  # a complex tape reads real t as t + 0j
                 continue
             for j in columns:
                 e, k = self._pairs[j]
-                out[:, j] = e(flat, k)
-        return out.reshape(times.shape + (len(self._pairs),))
+                table[:, first + j] = e(flat, k)
+        return table.reshape(times.shape + (len(self._pairs),)) if out is None else out
 
     def _tape(self, size: int, is_complex: bool, roots: tuple[Node, ...]) -> Any:
         """The compiled tape of one kind's columns, or None for numpy."""
