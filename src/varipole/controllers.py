@@ -249,10 +249,11 @@ class _FlatnessController(Controller):
         t = np.asarray(t, dtype=float)
         n, m = self.order, self.n_poles
         k = 2 * (n + 1)
+        ax = gains(self.poles_x, t, field="poles.x")  # first: its temporaries are gone before the rows exist
+        ay = ax if self.poles_y is self.poles_x else gains(self.poles_y, t, field="poles.y")
         rows = np.empty(t.shape + (k + 2 * m,))
         self.trajectory.flag_into(t, n + 1, rows)  # the flag straight into the rows (expression tapes)
-        rows[..., k : k + m] = ax = gains(self.poles_x, t, field="poles.x")
-        rows[..., k + m :] = ax if self.poles_y is self.poles_x else gains(self.poles_y, t, field="poles.y")
+        rows[..., k : k + m], rows[..., k + m :] = ax, ay
         return rows
 
     def split_reference(self, ref: Array) -> tuple[Array, Array, Array]:
