@@ -146,7 +146,7 @@ def gains_from_spectrum(
     batch, n = rho.shape[:-2], rho.shape[-1]
     flat = rho.reshape((-1, n, n))
     alpha_r, alpha_i, flags = (_compiled if _compiles(len(flat)) else _vectorised)(flat)
-    if np.any(flags):
+    if flags.any():
         _raise(flags.reshape(batch), np.abs(alpha_i), t, field)
     return alpha_r.reshape(batch + (n,))
 

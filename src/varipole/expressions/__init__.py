@@ -265,7 +265,7 @@ class Stack:
         for is_complex, columns, roots in self._groups:
             tape = self._tape(flat.size, is_complex, roots)
             if tape is not None:
-                tape.run(flat, table, columns + first)  # a complex tape reads real t as t + 0j
+                tape.run(flat, table, columns + first if first else columns)  # a complex tape reads real t as t + 0j
                 continue
             for j in columns:
                 e, k = self._pairs[j]
