@@ -50,6 +50,23 @@ def test_the_translator_refuses_what_c_cannot_take_naming_file_and_line(tmp_path
         _cgen.translate(bad, "varipole.bad_kernels")
 
 
+def test_the_lane_translation_refuses_a_return_inside_an_if_on_lane_values(tmp_path, monkeypatch):
+    import importlib
+
+    from varipole._cgen_loops import translate_module
+
+    (tmp_path / "lane_kernels.py").write_text(
+        "def first_big(a):\n    for i in range(a.shape[0]):\n        if a[i] > 1.0:\n            return a[i]\n"
+        "    return 0.0\n\n\ndef best(a):\n    b = a[0]\n    for i in range(a.shape[0]):\n        if a[i] > b:\n"
+        "            b = a[i]\n    return b\n", encoding="utf-8")  # fmt: skip
+    monkeypatch.syspath_prepend(str(tmp_path))
+    module = importlib.import_module("lane_kernels")
+    text, name = translate_module(module, "best", ("arr",), lanes=True)  # an if on lane values: lane by lane
+    assert name == "best_lanes_a" and "if ((a.p[(i) * a.st[0] + _ln] > b[_ln]))" in text
+    with pytest.raises(_cgen.TranslationError, match=r"lane_kernels\.py:4: a return inside an if on values"):
+        translate_module(module, "first_big", ("arr",), lanes=True)
+
+
 @needs_ext
 @pytest.mark.parametrize("name", ["paper-kinematic", "paper-dynamic"])
 def test_c_runs_equal_the_python_kernels_for_every_builtin_law(name):

@@ -476,6 +476,8 @@ class _LaneFunction(_Function):
                 self.lanes(lambda ind, st=st: super(_LaneFunction, self).statements([st], ind), indent)
 
     def ret(self, st: ast.Return, indent: str) -> None:
+        if self.in_lane:  # a C return there would end every lane's function
+            raise self.fail(st, "a return inside an if on values that differ between lanes")
         v = st.value
         if v is not None and self._array_call(v):
             callee, outs = self.lane_call(v, indent)
