@@ -45,6 +45,12 @@ _DOUBLE, _LONG, _BOOL, _ARRAY = "double", "long", "int", "arr"
 _C_TYPES = {_DOUBLE: "double", _LONG: "long", _BOOL: "int", _ARRAY: "arr"}
 
 
+def _targets(st: ast.Assign) -> list[ast.expr]:
+    """The names or entries an assignment ``a, b = ...`` (or ``a = ...``) stores into."""
+    target = st.targets[0]
+    return list(target.elts) if isinstance(target, ast.Tuple) else [target]
+
+
 class _Function:
     """One Python function being translated for one tuple of argument types."""
 
@@ -195,8 +201,7 @@ class _Function:
                 raise self.fail(st, f"the statement {type(st).__name__}")
 
     def assignment(self, st: ast.Assign, indent: str) -> None:
-        target, value = st.targets[0], st.value
-        targets = target.elts if isinstance(target, ast.Tuple) else [target]
+        value, targets = st.value, _targets(st)
         if isinstance(value, ast.Tuple):
             if len(value.elts) != len(targets):
                 raise self.fail(st, "an unpacking of another size")
@@ -326,8 +331,7 @@ class _LaneFunction(_Function):
         def walk(stmts: list[ast.stmt], varying: list[ast.AST]) -> None:
             for st in stmts:
                 if isinstance(st, ast.Assign):
-                    target = st.targets[0]
-                    targets = target.elts if isinstance(target, ast.Tuple) else [target]
+                    targets = _targets(st)
                     if isinstance(st.value, ast.Tuple) and len(st.value.elts) == len(targets):
                         values = list(st.value.elts)
                     else:  # one value, or a tuple a call returns (which differs between lanes)
@@ -461,16 +465,14 @@ class _LaneFunction(_Function):
             elif isinstance(st, ast.Expr) and self._array_call(st.value):
                 self.lane_call(st.value, indent)
             elif isinstance(st, ast.Assign) and self._array_call(st.value):
-                target = st.targets[0]
-                targets = target.elts if isinstance(target, ast.Tuple) else [target]
+                targets = _targets(st)
                 callee, outs = self.lane_call(st.value, indent)
                 if len(outs) != len(targets):
                     raise self.fail(st, f"an unpacking of {st.value.func.id}'s result")
                 rets = callee.returns or ()
                 self.lanes(lambda ind: self.assign(targets, [(f"{o}[_ln]", t) for o, t in zip(outs, rets)], st, ind),
                            indent)  # fmt: skip
-            elif isinstance(st, ast.Assign) and self._is_uniform(
-                    st.targets[0].elts if isinstance(st.targets[0], ast.Tuple) else st.targets):  # fmt: skip
+            elif isinstance(st, ast.Assign) and self._is_uniform(_targets(st)):
                 super().statements([st], indent)
             else:
                 self.lanes(lambda ind, st=st: super(_LaneFunction, self).statements([st], ind), indent)

@@ -712,12 +712,14 @@ static struct {
 } cache;
 static pthread_mutex_t cache_lock = PTHREAD_MUTEX_INITIALIZER;
 
-static void cache_drop_oldest(void) {
-    free(cache.ptr[0]);
-    cache.bytes -= cache.size[0];
+/* Entry i out of the cache (the lock held): its buffer. */
+static void *cache_take(int i) {
+    void *p = cache.ptr[i];
+    cache.bytes -= cache.size[i];
     cache.count--;
-    memmove(cache.ptr, cache.ptr + 1, sizeof(void *) * (size_t)cache.count);
-    memmove(cache.size, cache.size + 1, sizeof(size_t) * (size_t)cache.count);
+    memmove(cache.ptr + i, cache.ptr + i + 1, sizeof(void *) * (size_t)(cache.count - i));
+    memmove(cache.size + i, cache.size + i + 1, sizeof(size_t) * (size_t)(cache.count - i));
+    return p;
 }
 
 static void *cache_malloc(void *ctx, size_t size) {
@@ -725,15 +727,8 @@ static void *cache_malloc(void *ctx, size_t size) {
     void *p = NULL;
     if (size >= CACHE_MIN) {
         pthread_mutex_lock(&cache_lock);
-        for (int i = cache.count - 1; i >= 0; i--)
-            if (cache.size[i] == size) {
-                p = cache.ptr[i];
-                cache.bytes -= size;
-                cache.count--;
-                memmove(cache.ptr + i, cache.ptr + i + 1, sizeof(void *) * (size_t)(cache.count - i));
-                memmove(cache.size + i, cache.size + i + 1, sizeof(size_t) * (size_t)(cache.count - i));
-                break;
-            }
+        for (int i = cache.count - 1; i >= 0 && p == NULL; i--)
+            if (cache.size[i] == size) p = cache_take(i);
         pthread_mutex_unlock(&cache_lock);
     }
     return p != NULL ? p : malloc(size);
@@ -760,7 +755,7 @@ static void cache_free(void *ctx, void *ptr, size_t size) {
         return;
     }
     pthread_mutex_lock(&cache_lock);
-    while (cache.count == CACHE_SLOTS || cache.bytes + size > CACHE_BYTES) cache_drop_oldest();
+    while (cache.count == CACHE_SLOTS || cache.bytes + size > CACHE_BYTES) free(cache_take(0)); /* the oldest */
     cache.ptr[cache.count] = ptr, cache.size[cache.count] = size, cache.count++;
     cache.bytes += size;
     pthread_mutex_unlock(&cache_lock);
