@@ -32,7 +32,7 @@ setup(
             sources=["src/varipole/expressions/_ctape.c"],
             include_dirs=[numpy.get_include()],
             libraries=["m"],  # the C library's complex functions
-            extra_compile_args=["-O2", "-ffp-contract=off", "-std=c99"],
+            extra_compile_args=["-O3", "-ffp-contract=off", "-fno-math-errno", "-std=c99"],
             optional=True,
         ),
     ]

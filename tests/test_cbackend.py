@@ -428,3 +428,150 @@ def test_a_run_is_the_same_with_and_without_the_cache(monkeypatch, name):
     plain = sc.simulate()
     np.testing.assert_array_equal(cached.y, plain.y)
     np.testing.assert_array_equal(cached.u, plain.u)
+
+
+# --- the flatness laws' reference in C (flat_reference, rk4_flat) ----------------------------------------------
+
+
+def _flat_controllers():
+    """Controllers whose reference has C tapes: real and complex eigenvalues, own y poles, integral action."""
+    from varipole.controllers import DynamicFlatnessController, KinematicFlatnessController
+    from varipole.integral import IntegralDynamicController, IntegralKinematicController
+    from varipole.poles import ExpressionPoles
+    from varipole.trajectories import ExpressionTrajectory
+
+    wave = ExpressionTrajectory("0.5*t + 0.2*sin(0.7*t)", "0.3*cos(0.4*t) - 0.3 + exp(-t)*t**2")
+    pair = ExpressionPoles(["-(1 + 0.25*t) + (1 + 0.25*t)*I", "-(1 + 0.25*t) - (1 + 0.25*t)*I"])
+    real = ExpressionPoles(["-2 - 0.1*t", "-3"])
+    three = ExpressionPoles(["-1.5 + 0.5*I*cos(t)", "-1.5 - 0.5*I*cos(t)", "-2 - sqrt(1 + t)"])
+    four = ExpressionPoles(["-1 + I", "-1 - I", "-2 - 0.05*t", "-3.5"])
+    return {
+        "paper-kinematic": builtin("paper-kinematic").controller(),
+        "paper-dynamic": builtin("paper-dynamic").controller(),
+        "kinematic, own y poles": KinematicFlatnessController(wave, pair, real),
+        "dynamic, sin and sqrt": DynamicFlatnessController(wave, three),
+        "kinematic integral": IntegralKinematicController(wave, three, ExpressionPoles(["-1", "-2", "-3 - t"])),
+        "dynamic integral": IntegralDynamicController(wave, four),
+    }
+
+
+def _without_plan(monkeypatch):
+    from varipole.controllers import _FlatnessController
+
+    monkeypatch.setattr(_FlatnessController, "_reference_plan", lambda self: None)
+
+
+@needs_ext
+@pytest.mark.parametrize("name", list(_flat_controllers()))
+def test_the_c_reference_rows_are_the_numpy_paths_bit_for_bit(name, monkeypatch):
+    """Every block split (1 point, a block less one, one, one more, many) against the tapes and synthesis in numpy."""
+    ctrl = _flat_controllers()[name]
+    assert ctrl._reference_plan() is not None  # else this would compare numpy with itself
+    times = [0.37 + 0.0005 * np.arange(n) for n in (1, 255, 256, 257, 4097)]
+    fast = [ctrl.reference(t) for t in times]
+    _without_plan(monkeypatch)
+    for t, rows in zip(times, fast):
+        np.testing.assert_array_equal(rows, ctrl.reference(t))
+
+
+@needs_ext
+@pytest.mark.parametrize("name", list(_flat_controllers()))
+@pytest.mark.parametrize("robots", [1, 3])
+def test_a_run_with_the_reference_beside_the_c_loop_is_the_python_chunked_run(name, robots, monkeypatch):
+    """rk4_flat (its chunks doubling from 256 steps) against the Python loop over chunks of 2048: the same bits."""
+    from varipole.models import DynamicPlant, KinematicPlant
+
+    ctrl = _flat_controllers()[name]
+    plant = KinematicPlant() if ctrl.model == "kinematic" else DynamicPlant()
+    rng = np.random.default_rng(11)
+    y0 = np.zeros(plant.n_state) + rng.normal(0.0, 0.05, (robots, plant.n_state))
+    y0[..., 2] += 0.3
+    if ctrl.model == "dynamic":
+        y0[..., 3] += 0.5
+    c0 = ctrl.initial_state(y0)
+    calls = []
+    real = ext.rk4_flat
+    monkeypatch.setattr(ext, "rk4_flat", lambda *a: calls.append(a[6]) or real(*a))
+    run = dict(duration=5.11, dt=0.001, sample_dt=0.007, backend="c")  # 5110 steps: chunks end off the samples
+    fast = simulate(plant, ctrl, y0, c0, **run)
+    assert calls == [5110]
+    _without_plan(monkeypatch)
+    plain = simulate(plant, ctrl, y0, c0, **run)
+    for a, b in ((fast.y, plain.y), (fast.c, plain.c), (fast.u, plain.u)):
+        np.testing.assert_array_equal(a, b)
+
+
+@needs_ext
+def test_a_synthesis_flagged_mid_run_gives_the_error_of_the_python_path(monkeypatch):
+    """Eigenvalues that meet at t = 3 s: the C run stops before that chunk; numpy's path names the time."""
+    from varipole._errors import SingularityError
+    from varipole.controllers import KinematicFlatnessController
+    from varipole.models import KinematicPlant
+    from varipole.poles import ExpressionPoles
+    from varipole.trajectories import ExpressionTrajectory
+
+    ctrl = KinematicFlatnessController(ExpressionTrajectory("t", "0.1*t"), ExpressionPoles(["-1 - t", "-4"]))
+    y0 = np.array([0.0, 0.0, 0.1])
+    messages = []
+    for plan in (True, False):
+        if not plan:
+            _without_plan(monkeypatch)
+        with pytest.raises(SingularityError) as err:
+            simulate(KinematicPlant(), ctrl, y0, duration=5.0, backend="c")
+        messages.append(str(err.value))
+    assert messages[0] == messages[1] and "t = 3 s" in messages[0]
+
+
+@needs_ext
+@pytest.mark.parametrize("on_failure", ["raise", "stop"])
+def test_a_run_that_turns_non_finite_ends_as_the_python_path(on_failure, monkeypatch):
+    """Robot 0 at rest without the low-speed guard (a division by zero in the first step); robot 1 on, until the
+    desired path overflows (t ≈ 9.3 s, in a later chunk): the same error, or the same stopped robots."""
+    from varipole._errors import SimulationError
+    from varipole.controllers import KinematicFlatnessController
+    from varipole.models import KinematicPlant
+    from varipole.poles import ExpressionPoles
+    from varipole.trajectories import ExpressionTrajectory
+
+    ctrl = KinematicFlatnessController(ExpressionTrajectory("t + exp(t**3 - 100)", "0.1*t"),
+                                       ExpressionPoles(["-1 + I", "-1 - I"]), v_min=0.0)  # fmt: skip
+    y0 = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.2]])
+    c0 = ctrl.initial_state(y0) * np.array([[0.0], [1.0]])
+    results = []
+    for plan in (True, False):
+        if not plan:
+            _without_plan(monkeypatch)
+        with np.errstate(all="ignore"):
+            if on_failure == "raise":
+                with pytest.raises(SimulationError) as err:
+                    simulate(KinematicPlant(), ctrl, y0, c0, duration=10.0, backend="c")
+                results.append(str(err.value))
+            else:
+                res = simulate(KinematicPlant(), ctrl, y0, c0, duration=10.0, backend="c", on_failure="stop")
+                results.append((res.y, res.info["failed_at"]))
+    if on_failure == "raise":
+        assert results[0] == results[1] and "between t = 0 s and t = 0.001 s" in results[0]
+    else:
+        np.testing.assert_array_equal(results[0][0], results[1][0])
+        np.testing.assert_array_equal(results[0][1], results[1][1])
+        assert results[0][1][0] == 0.001 and 9.0 < results[0][1][1] < 9.5
+
+
+@needs_ext
+def test_the_c_reference_refuses_plans_that_do_not_fit():
+    ctrl = builtin("paper-kinematic").controller()
+    traj, px, py, m, fused = ctrl._reference_plan()
+    t, rows = np.linspace(0.0, 1.0, 5), np.empty((5, 10))
+    assert ext.flat_reference(traj, px, py, m, fused, t, rows) == 0
+    code = traj[0].copy()
+    code[0, 2] = traj[2] + 5  # a slot past the tape's
+    with pytest.raises(ValueError, match="trajectory has an instruction, a root or a column out of range"):
+        ext.flat_reference((code, *traj[1:]), px, py, m, fused, t, rows)
+    with pytest.raises(ValueError, match="poles_x has an instruction, a root or a column out of range"):
+        ext.flat_reference(traj, ((px[0][0], px[0][1], px[0][2], px[0][3], px[0][4] + 9),), py, m, fused, t, rows)
+    with pytest.raises(TypeError, match="poles_x must be a tuple of one or two tapes"):
+        ext.flat_reference(traj, (), py, m, fused, t, rows)
+    with pytest.raises(ValueError, match="n_poles"):
+        ext.flat_reference(traj, px, py, 17, fused, t, rows)
+    with pytest.raises(ValueError, match="rows"):
+        ext.flat_reference(traj, px, py, m, fused, t, np.empty((4, 10)))

@@ -29,7 +29,7 @@ from . import _backends
 from ._errors import ScenarioError, VaripoleWarning
 
 __all__ = ["load", "holds_law", "covers", "rk4_runner", "hold_stepper", "commands", "one_robot_law", "threads",
-           "set_threads", "reused_memory"]
+           "set_threads", "reused_memory", "flat_reference"]
 
 _MODULE: list[ModuleType | None] = []
 
@@ -92,6 +92,34 @@ def reused_memory() -> Iterator[None]:
         yield
     finally:
         ext.restore_memory(previous)
+
+
+def flat_reference(plan: tuple | None, t: np.ndarray, width: int) -> np.ndarray | None:
+    """A flatness law's reference rows at ``t`` in one pass in C, or None.
+
+    Parameters
+    ----------
+    plan : tuple or None
+        The C programs of the rows, from the controller's ``_reference_plan``:
+        ``(trajectory, poles_x, poles_y, n_poles, fused)`` as ``_ckernels.flat_reference``
+        takes them; None: there is none.
+    t : ndarray, shape (N,)
+        Times, s.
+    width : int
+        Columns of a row.
+
+    Returns
+    -------
+    ndarray, shape (N, width), or None
+        What :meth:`varipole.controllers._FlatnessController.reference` computes, by the same
+        operations (the expression tapes' and the synthesis's) on blocks of times that stay in
+        cache, with no Python between. None without a plan, or where the synthesis flags a
+        point (repeated eigenvalues, complex gains: numpy's path then names the error).
+    """
+    if plan is None:
+        return None
+    rows = np.empty((t.size, width))
+    return None if load().flat_reference(*plan, np.ascontiguousarray(t, dtype=float), rows) else rows
 
 
 def _key(fn: Callable) -> str:
@@ -203,7 +231,25 @@ def rk4_runner(plant: Any, controller: Any, shape: tuple[int, ...]) -> Callable:
             out[...] = rows
         return s, bad
 
+    def flat(plan, s0, t0, h, n, stride, out, first, chunk, stop_on_bad):
+        """``(s, bad, done)``: ``run``'s RK4 with the reference of ``plan`` computed in C beside the integration.
+
+        ``bad`` is the run's first non-finite step (or -1), ``done`` the steps integrated (fewer than ``n``
+        where a chunk's synthesis was flagged, or, with ``stop_on_bad``, after the chunk that went bad); None
+        for a batch big enough to integrate on several threads.
+        """
+        if robots * chunk >= THREADED_FROM and threads() > 1:
+            return None
+        s = np.array(s0, dtype=float, order="C")
+        rows = out if out.flags.c_contiguous else np.empty(out.shape)
+        bad, done = ext.rk4_flat(law[0], rhs[0], pc, pp, s, float(h), int(n), int(stride), rows, float(t0),
+                                 int(first), int(chunk), bool(stop_on_bad), *plan)  # fmt: skip
+        if rows is not out:
+            out[...] = rows
+        return s, bad, done
+
     run.releases_gil = True  # type: ignore[attr-defined]
+    run.flat = flat  # type: ignore[attr-defined]
     return run
 
 

@@ -8,6 +8,10 @@
  * on one thread or several (pthreads; the results do not depend on how many),
  * and the entry points Python calls with numpy arrays (read
  * through numpy's C API: the buffer protocol costs about 0.3 us per array).
+ * It also computes the flatness laws' reference rows (their expression tapes,
+ * run by varipole.expressions._ctape's interpreter through its C API, and the
+ * synthesis of _synthesis.py translated), alone or on a second thread beside
+ * the RK4 loop (rk4_flat).
  *
  * Built with -ffp-contract=off: no fused multiply-add, so the results do not
  * depend on the processor (AVX-512 or not).
@@ -19,6 +23,9 @@
 #include <math.h>
 #include <stddef.h>
 #include <pthread.h>
+#include <stdint.h>
+
+#include "expressions/_tape_vm.h"
 
 typedef void (*law_fn)(const double *, const double *, const double *, const double *, double, double,
                        double *, double *);
@@ -631,6 +638,415 @@ static PyObject *py_synthesis(PyObject *self, PyObject *const *args, Py_ssize_t 
     Py_RETURN_NONE;
 }
 
+/* --- the flatness laws' reference rows in one pass (flat_reference, rk4_flat) ---------------------------------- */
+
+/* The expression tapes' interpreter, from varipole.expressions._ctape (its capsule VM), on first use. */
+static const tape_vm *TAPE_VM = NULL;
+
+/* One tape of a reference: its program, constants and block of slots, and where its roots go. */
+typedef struct {
+    const int64_t *code, *roots, *columns;
+    const double *constants;
+    Py_ssize_t n_code, nc, n_slots, n_roots;
+    int width; /* 1 real, 2 complex */
+    double *r; /* the block of slots */
+} ref_tape;
+
+/* The reference rows (N, c + 2 m) of a flatness law: the trajectory's tape (tapes[0]) into columns 0 .. c - 1,
+ * then the gains of poles x (tapes[first_x .. first_y - 1]) and of poles y (tapes[first_y .. count - 1]; none: x's
+ * gains again), with the work space of one block. */
+typedef struct {
+    ref_tape tapes[5];
+    int count, first_x, first_y, fused;
+    long m;
+    Py_ssize_t width, c;
+    double *work, *z, *alpha_r, *alpha_i;
+    unsigned char *flags;
+} ref_plan;
+
+static PyArrayObject *typed(PyObject *obj, int type, int ndim) {
+    if (!PyArray_Check(obj)) return NULL;
+    PyArrayObject *a = (PyArrayObject *)obj;
+    return PyArray_TYPE(a) == type && PyArray_NDIM(a) == ndim && PyArray_IS_C_CONTIGUOUS(a) ? a : NULL;
+}
+
+/* A tape from (code (n, 5) int64, constants (k,) float64 or complex128, n_slots, roots (r,) int64, columns (r,)
+ * int64), its columns below `n_columns`; 0 with a TypeError or ValueError naming `what` otherwise. */
+static int ref_tape_of(PyObject *obj, Py_ssize_t n_columns, const char *what, ref_tape *tp) {
+    if (!PyTuple_Check(obj) || PyTuple_GET_SIZE(obj) != 5) {
+        PyErr_Format(PyExc_TypeError, "%s must be a tuple (code, constants, n_slots, roots, columns)", what);
+        return 0;
+    }
+    PyArrayObject *code = typed(PyTuple_GET_ITEM(obj, 0), NPY_INT64, 2);
+    PyObject *k = PyTuple_GET_ITEM(obj, 1);
+    PyArrayObject *constants = typed(k, NPY_DOUBLE, 1);
+    tp->width = 1;
+    if (constants == NULL && (constants = typed(k, NPY_CDOUBLE, 1)) != NULL) tp->width = 2;
+    PyArrayObject *roots = typed(PyTuple_GET_ITEM(obj, 3), NPY_INT64, 1);
+    PyArrayObject *columns = typed(PyTuple_GET_ITEM(obj, 4), NPY_INT64, 1);
+    tp->n_slots = PyLong_AsSsize_t(PyTuple_GET_ITEM(obj, 2));
+    if (tp->n_slots == -1 && PyErr_Occurred()) return 0;
+    if (code == NULL || constants == NULL || roots == NULL || columns == NULL || PyArray_DIM(code, 1) != 5) {
+        PyErr_Format(PyExc_TypeError, "%s needs code (n, 5) int64, constants float64 or complex128, roots and "
+                                      "columns int64, all C-contiguous", what);
+        return 0;
+    }
+    tp->code = PyArray_DATA(code), tp->n_code = PyArray_DIM(code, 0);
+    tp->constants = PyArray_DATA(constants), tp->nc = PyArray_DIM(constants, 0);
+    tp->roots = PyArray_DATA(roots), tp->columns = PyArray_DATA(columns), tp->n_roots = PyArray_DIM(roots, 0);
+    tp->r = NULL;
+    int ok = PyArray_DIM(columns, 0) == tp->n_roots && TAPE_VM->valid(tp->code, tp->n_code, tp->nc, tp->n_slots);
+    for (Py_ssize_t j = 0; ok && j < tp->n_roots; j++)
+        ok = tp->roots[j] >= 0 && tp->roots[j] < tp->n_slots && tp->columns[j] >= 0 && tp->columns[j] < n_columns;
+    if (!ok) PyErr_Format(PyExc_ValueError, "%s has an instruction, a root or a column out of range", what);
+    return ok;
+}
+
+/* The tapes of a tuple of one or two (a real and a complex one) into plan->tapes; 0 with an exception otherwise. */
+static int ref_tapes_of(PyObject *obj, Py_ssize_t n_columns, const char *what, ref_plan *plan) {
+    if (!PyTuple_Check(obj) || PyTuple_GET_SIZE(obj) < 1 || PyTuple_GET_SIZE(obj) > 2) {
+        PyErr_Format(PyExc_TypeError, "%s must be a tuple of one or two tapes", what);
+        return 0;
+    }
+    for (Py_ssize_t j = 0; j < PyTuple_GET_SIZE(obj); j++)
+        if (!ref_tape_of(PyTuple_GET_ITEM(obj, j), n_columns, what, &plan->tapes[plan->count++])) return 0;
+    return 1;
+}
+
+/* The plan of args = (trajectory, poles_x, poles_y, n_poles, fused) for rows of `width` columns, its work space
+ * allocated and its constants in place; 0 with an exception otherwise (nothing to free). The tuples stay the
+ * caller's, alive while the plan is used. */
+static int ref_plan_of(PyObject *const *args, Py_ssize_t width, ref_plan *plan) {
+    if (TAPE_VM == NULL && (TAPE_VM = (const tape_vm *)PyCapsule_Import(TAPE_VM_CAPSULE, 0)) == NULL) return 0;
+    plan->m = PyLong_AsLong(args[3]);
+    plan->fused = PyObject_IsTrue(args[4]);
+    if ((plan->m == -1 && PyErr_Occurred()) || plan->fused < 0) return 0;
+    if (plan->m < 1 || plan->m > MAX_ORDER || width < 2 * plan->m) {
+        PyErr_Format(PyExc_ValueError, "reference: needs 1 <= n_poles <= %d and rows of c + 2 n_poles columns",
+                     MAX_ORDER);
+        return 0;
+    }
+    const long m = plan->m, mm = m * m;
+    plan->width = width, plan->c = width - 2 * m, plan->count = 0;
+    if (!ref_tape_of(args[0], plan->c, "trajectory", &plan->tapes[plan->count++])) return 0;
+    if (plan->tapes[0].width != 1) {
+        PyErr_SetString(PyExc_TypeError, "the trajectory's tape must be real");
+        return 0;
+    }
+    plan->first_x = plan->count;
+    if (!ref_tapes_of(args[1], mm, "poles_x", plan)) return 0;
+    plan->first_y = plan->count;
+    if (args[2] != Py_None && !ref_tapes_of(args[2], mm, "poles_y", plan)) return 0;
+    const int B = TAPE_VM->block;
+    size_t doubles = (size_t)(B * mm * 2 + 2 * B * m);
+    for (int j = 0; j < plan->count; j++) doubles += (size_t)(plan->tapes[j].n_slots * plan->tapes[j].width * B);
+    if ((plan->work = malloc(doubles * sizeof(double) + (size_t)B)) == NULL) {
+        PyErr_NoMemory();
+        return 0;
+    }
+    plan->z = plan->work, plan->alpha_r = plan->z + B * mm * 2, plan->alpha_i = plan->alpha_r + B * m;
+    double *next = plan->alpha_i + B * m;
+    for (int j = 0; j < plan->count; j++) {
+        ref_tape *tp = &plan->tapes[j];
+        tp->r = next, next += tp->n_slots * tp->width * B;
+        TAPE_VM->block_init(tp->r, tp->constants, tp->nc, tp->width);
+    }
+    plan->flags = (unsigned char *)next;
+    return 1;
+}
+
+/* The tape on the first m times of its block (from t), its constants already in place. */
+static void ref_tape_run(const ref_tape *tp, const double *t, int m, int fused) {
+    if (tp->width == 1) {
+        for (int i = 0; i < m; i++) tp->r[i] = t[i];
+        TAPE_VM->run_real(tp->code, tp->n_code, tp->r, m, tp->nc);
+    } else {
+        for (int i = 0; i < m; i++) tp->r[2 * i] = t[i], tp->r[2 * i + 1] = 0.0; /* a complex tape reads t + 0i */
+        TAPE_VM->run_complex(tp->code, tp->n_code, tp->r, m, fused);
+    }
+}
+
+/* The plan's rows at the n times t; the number of points whose synthesis was flagged, or -1 (out of memory). */
+static Py_ssize_t ref_rows(const ref_plan *plan, const double *t, Py_ssize_t n, double *rows) {
+    const int B = TAPE_VM->block;
+    const long m = plan->m, mm = m * m;
+    const Py_ssize_t width = plan->width, c = plan->c;
+    Py_ssize_t flagged = 0;
+    for (Py_ssize_t start = 0; start < n; start += B) {
+        const int mb = (int)(n - start < B ? n - start : B);
+        double *out = rows + start * width;
+        const ref_tape *traj = &plan->tapes[0];
+        ref_tape_run(traj, t + start, mb, plan->fused);
+        for (Py_ssize_t j = 0; j < traj->n_roots; j++) {
+            const double *src = traj->r + traj->roots[j] * B;
+            for (int i = 0; i < mb; i++) out[i * width + traj->columns[j]] = src[i];
+        }
+        for (int axis = 0; axis < 2; axis++) {
+            const int lo = axis == 0 ? plan->first_x : plan->first_y, hi = axis == 0 ? plan->first_y : plan->count;
+            const Py_ssize_t col = c + axis * m;
+            if (lo == hi) { /* no poles y: the gains of x */
+                for (int i = 0; i < mb; i++)
+                    for (long j = 0; j < m; j++) out[i * width + col + j] = out[i * width + c + j];
+                continue;
+            }
+            for (int q = lo; q < hi; q++) {
+                const ref_tape *tp = &plan->tapes[q];
+                ref_tape_run(tp, t + start, mb, plan->fused);
+                for (Py_ssize_t j = 0; j < tp->n_roots; j++) {
+                    const double *src = tp->r + tp->roots[j] * B * tp->width;
+                    double *dst = plan->z + 2 * tp->columns[j];
+                    if (tp->width == 1)
+                        for (int i = 0; i < mb; i++) dst[i * 2 * mm] = src[i], dst[i * 2 * mm + 1] = 0.0;
+                    else
+                        for (int i = 0; i < mb; i++) dst[i * 2 * mm] = src[2 * i], dst[i * 2 * mm + 1] = src[2 * i + 1];
+                }
+            }
+            if (synthesis_run(plan->z, plan->alpha_r, plan->alpha_i, plan->flags, mb, m) < 0) return -1;
+            for (int i = 0; i < mb; i++) {
+                flagged += plan->flags[i] != 0;
+                for (long j = 0; j < m; j++) out[i * width + col + j] = plan->alpha_r[i * m + j];
+            }
+        }
+    }
+    return flagged;
+}
+
+/* flat_reference(trajectory, poles_x, poles_y, n_poles, fused, t, rows) -> the number of points whose synthesis
+ * was flagged (singular or complex gains; the caller then takes the path that names the error).
+ *
+ * The reference rows of the flatness laws (_FlatnessController.reference) at the times t (N,) into rows (N, c +
+ * 2 n_poles) float64: columns 0 .. c - 1 the trajectory's tape (a 5-tuple, see ref_tape_of: a real tape whose
+ * roots go to those columns), then the gains of poles_x and of poles_y (None: poles_x's again). Each poles is a
+ * tuple of one or two tapes (a real and a complex one) whose roots give rho[k, i], the i-th derivative of the k-th
+ * PD-eigenvalue, at column k * n_poles + i. The same operations as numpy's path (the tapes' and the synthesis's),
+ * on blocks of the tape's times that stay in cache, without Python between; the GIL released. */
+static PyObject *py_flat_reference(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "flat_reference takes 7 arguments");
+        return NULL;
+    }
+    Py_ssize_t n;
+    const double *t = get_doubles(args[5], &n, 0, "t");
+    if (t == NULL) return NULL;
+    PyArrayObject *rows = typed(args[6], NPY_DOUBLE, 2);
+    if (PyArray_NDIM((PyArrayObject *)args[5]) != 1 || rows == NULL || !PyArray_ISWRITEABLE(rows) ||
+        PyArray_DIM(rows, 0) != n) {
+        PyErr_SetString(PyExc_ValueError, "flat_reference: needs t (N,) and writable C-contiguous float64 rows (N, c)");
+        return NULL;
+    }
+    ref_plan plan;
+    if (!ref_plan_of(args, PyArray_DIM(rows, 1), &plan)) return NULL;
+    Py_ssize_t flagged;
+    Py_BEGIN_ALLOW_THREADS
+    flagged = ref_rows(&plan, t, n, PyArray_DATA(rows));
+    Py_END_ALLOW_THREADS
+    free(plan.work);
+    return flagged < 0 ? PyErr_NoMemory() : PyLong_FromSsize_t(flagged);
+}
+
+/* Chunks of reference rows a run keeps ready ahead of its integration. */
+#define RING 3
+
+/* An RK4 run whose reference rows one thread computes (chunk after chunk, RING ahead) while another integrates. */
+typedef struct {
+    rk4_job job; /* s, ref, out and n set per chunk */
+    const ref_plan *plan;
+    double t0;
+    Py_ssize_t steps, first, chunk, chunks;
+    double *ring[RING];
+    double *times; /* the producer's (2 chunk + 1) stage times */
+    int stop_on_bad;
+    pthread_mutex_t mu;
+    pthread_cond_t cv;
+    Py_ssize_t produced, consumed, flagged_chunk; /* flagged_chunk: the first flagged chunk, or chunks */
+    int failed;   /* out of memory (producer) */
+    int stopping; /* the consumer stopped early */
+} pipeline;
+
+/* The chunks double from `first` steps until they reach `chunk` (so that each chunk's reference, computed while
+ * the chunk before it is integrated, is ready about when it ends): chunk k's first step and its steps. */
+static Py_ssize_t chunk_start(const pipeline *p, Py_ssize_t k) {
+    Py_ssize_t start = 0, size = p->first;
+    for (; k > 0 && size < p->chunk; k--) start += size, size *= 2;
+    return start + k * p->chunk;
+}
+
+static Py_ssize_t chunk_steps(const pipeline *p, Py_ssize_t k) {
+    const Py_ssize_t start = chunk_start(p, k), next = chunk_start(p, k + 1);
+    return (p->steps < next ? p->steps : next) - start;
+}
+
+/* Chunk k's reference into its ring buffer; 0 if it was flagged or memory ran out. */
+static int produce(pipeline *p, Py_ssize_t k) {
+    const Py_ssize_t start = chunk_start(p, k), n = chunk_steps(p, k);
+    for (Py_ssize_t j = 0; j <= 2 * n; j++) p->times[j] = p->t0 + ((double)start + 0.5 * (double)j) * p->job.h;
+    const Py_ssize_t flagged = ref_rows(p->plan, p->times, 2 * n + 1, p->ring[k % RING]);
+    if (flagged < 0) p->failed = 1;
+    return flagged == 0;
+}
+
+static void *producer_main(void *arg) {
+    pipeline *p = (pipeline *)arg;
+    for (Py_ssize_t k = 1; k < p->chunks; k++) { /* chunk 0 was made before this thread started */
+        pthread_mutex_lock(&p->mu);
+        while (k - p->consumed >= RING && !p->stopping) pthread_cond_wait(&p->cv, &p->mu);
+        const int stop = p->stopping;
+        pthread_mutex_unlock(&p->mu);
+        if (stop) break;
+        const int ok = produce(p, k);
+        pthread_mutex_lock(&p->mu);
+        if (ok) p->produced = k + 1;
+        else p->flagged_chunk = k;
+        pthread_cond_broadcast(&p->cv);
+        pthread_mutex_unlock(&p->mu);
+        if (!ok) break;
+    }
+    return NULL;
+}
+
+/* Chunk k integrated from its ring buffer: the first bad step (of the run), or -1. */
+static Py_ssize_t consume(pipeline *p, Py_ssize_t k, double *s0, double *out0) {
+    const Py_ssize_t start = chunk_start(p, k);
+    rk4_job job = p->job;
+    job.ref = p->ring[k % RING], job.n = chunk_steps(p, k), job.s = s0;
+    job.out = out0 + (start / job.stride) * job.batch * job.ns;
+    const Py_ssize_t bad = rk4_loop(&job, 1);
+    return bad < 0 ? -1 : start + bad;
+}
+
+/* The run; *done receives the steps integrated (all, or up to the flagged chunk, or to the chunk that went bad). */
+static Py_ssize_t pipeline_run(pipeline *p, Py_ssize_t *done) {
+    Py_ssize_t bad = -1;
+    double *s0 = p->job.s, *out0 = p->job.out;
+    *done = 0;
+    if (!produce(p, 0)) {
+        p->flagged_chunk = 0;
+        return -1;
+    }
+    p->produced = 1;
+    pthread_t producer;
+    const int threaded = p->chunks > 1 && pthread_create(&producer, NULL, producer_main, p) == 0;
+    for (Py_ssize_t k = 0; k < p->chunks; k++) {
+        if (!threaded && k > 0) { /* no second thread: each chunk's reference just before it */
+            if (!produce(p, k)) {
+                p->flagged_chunk = k;
+                break;
+            }
+            p->produced = k + 1;
+        }
+        pthread_mutex_lock(&p->mu);
+        while (p->produced <= k && p->flagged_chunk > k) pthread_cond_wait(&p->cv, &p->mu);
+        const int ready = p->produced > k;
+        pthread_mutex_unlock(&p->mu);
+        if (!ready) break;
+        const Py_ssize_t got = consume(p, k, s0, out0);
+        *done = chunk_start(p, k) + chunk_steps(p, k);
+        if (got >= 0 && bad < 0) bad = got;
+        pthread_mutex_lock(&p->mu);
+        p->consumed = k + 1;
+        if (bad >= 0 && p->stop_on_bad) p->stopping = 1;
+        pthread_cond_broadcast(&p->cv);
+        pthread_mutex_unlock(&p->mu);
+        if (bad >= 0 && p->stop_on_bad) break;
+    }
+    if (threaded) {
+        pthread_mutex_lock(&p->mu);
+        p->stopping = 1;
+        pthread_cond_broadcast(&p->cv);
+        pthread_mutex_unlock(&p->mu);
+        pthread_join(producer, NULL);
+    }
+    return bad;
+}
+
+/* rk4_flat(law, plant, pc, pp, s, h, n, stride, out, t0, first, chunk, stop_on_bad, trajectory, poles_x, poles_y,
+ * n_poles, fused) -> (bad, done)
+ *
+ * rk4 (see py_rk4) of n steps with the reference rows of a flatness law (flat_reference's plan, the last five
+ * arguments) at the stage times t0 + (step + j / 2) h, computed here: chunk after chunk (the first of `first` steps,
+ * doubling up to `chunk`, both multiples of stride), on a second thread, RING chunks ahead of the integration (no
+ * Python and no GIL between). bad: the first step after which a sampled state was not finite, or -1 (with
+ * stop_on_bad, the run ends after that chunk); done: the steps integrated, fewer than n where a chunk's synthesis
+ * was flagged (the caller then takes the path that names the error) or the run stopped on a bad state. */
+static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    (void)self;
+    if (nargs != 18) {
+        PyErr_SetString(PyExc_TypeError, "rk4_flat takes 18 arguments");
+        return NULL;
+    }
+    int li = entry_index(args[0], N_LAWS, "law"), pi = li < 0 ? -1 : entry_index(args[1], N_PLANTS, "plant");
+    if (pi < 0) return NULL;
+    const law_entry *law = &LAWS[li];
+    const plant_entry *plant = &PLANTS[pi];
+    const double h = PyFloat_AsDouble(args[5]), t0 = PyFloat_AsDouble(args[9]);
+    const Py_ssize_t n = PyLong_AsSsize_t(args[6]), stride = PyLong_AsSsize_t(args[7]);
+    const Py_ssize_t first = PyLong_AsSsize_t(args[10]), chunk = PyLong_AsSsize_t(args[11]);
+    const int stop_on_bad = PyObject_IsTrue(args[12]);
+    if (PyErr_Occurred() || stop_on_bad < 0) return NULL;
+    if (n < 0 || stride < 1 || n % stride != 0 || first < stride || first % stride != 0 || chunk < stride ||
+        chunk % stride != 0) {
+        PyErr_SetString(PyExc_ValueError, "rk4_flat: needs n >= 0 and n, first and chunk positive multiples of stride");
+        return NULL;
+    }
+    Py_ssize_t n_pc, n_pp, n_s, n_out;
+    const double *pc = get_doubles(args[2], &n_pc, 0, "pc"), *pp = pc ? get_doubles(args[3], &n_pp, 0, "pp") : NULL;
+    double *s = pp ? get_doubles(args[4], &n_s, 1, "s") : NULL, *out = s ? get_doubles(args[8], &n_out, 1, "out") : NULL;
+    if (out == NULL) return NULL;
+    const int ny = plant->n_dy, ns = ny + law->n_cd;
+    if (ns > MAX_STATE || ny < plant->n_y || ny < law->n_y || ny <= HEADING || law->n_c > law->n_cd ||
+        plant->n_u > law->n_u) {
+        PyErr_Format(PyExc_ValueError, "rk4_flat: %s does not fit %s", law->name, plant->name);
+        return NULL;
+    }
+    const Py_ssize_t batch = n_s / ns;
+    if (n_s != batch * ns || batch == 0) {
+        PyErr_Format(PyExc_ValueError, "s: needs a positive multiple of %d float64 values; got %zd", ns, n_s);
+        return NULL;
+    }
+    if (n_pc < law->n_p) return bad_size("pc", law->n_p, n_pc);
+    if (n_pp < plant->n_p) return bad_size("pp", plant->n_p, n_pp);
+    if (n_out < (n / stride) * batch * ns) return bad_size("out", (n / stride) * batch * ns, n_out);
+    ref_plan plan;
+    const long m = PyLong_AsLong(args[16]);
+    if (m == -1 && PyErr_Occurred()) return NULL;
+    const Py_ssize_t width = law->n_r > 2 * m ? law->n_r : 2 * m; /* the plan checks that the columns fit */
+    if (!ref_plan_of(args + 13, width, &plan)) return NULL;
+    if (plan.c + 2 * m != law->n_r || plan.tapes[0].n_roots != plan.c) {
+        free(plan.work);
+        PyErr_Format(PyExc_ValueError, "rk4_flat: the plan's rows do not make the reference %s reads", law->name);
+        return NULL;
+    }
+    pipeline p = {{law, plant, li, pi, pc, pp, NULL, width, batch, 0, stride, ns, h, s, out}, &plan, t0, n,
+                  first < n ? first : n, chunk, 0, {NULL}, NULL, stop_on_bad};
+    p.chunks = 0;
+    while (chunk_start(&p, p.chunks) < n) p.chunks++;
+    Py_ssize_t biggest = 0;
+    for (Py_ssize_t k = 0; k < p.chunks && k < 64; k++) biggest = chunk_steps(&p, k) > biggest ? chunk_steps(&p, k) : biggest;
+    double *buffers = p.chunks ? malloc(sizeof(double) * (size_t)((RING * width + 1) * (2 * biggest + 1))) : NULL;
+    if (p.chunks && buffers == NULL) {
+        free(plan.work);
+        return PyErr_NoMemory();
+    }
+    for (int r = 0; r < RING; r++) p.ring[r] = buffers + r * width * (2 * biggest + 1);
+    p.times = buffers + RING * width * (2 * biggest + 1);
+    p.flagged_chunk = p.chunks;
+    pthread_mutex_init(&p.mu, NULL);
+    pthread_cond_init(&p.cv, NULL);
+    Py_ssize_t bad = -1, done = 0;
+    if (p.chunks) {
+        Py_BEGIN_ALLOW_THREADS
+        bad = pipeline_run(&p, &done);
+        Py_END_ALLOW_THREADS
+    }
+    pthread_cond_destroy(&p.cv);
+    pthread_mutex_destroy(&p.mu);
+    free(buffers);
+    free(plan.work);
+    if (p.failed) return PyErr_NoMemory();
+    return Py_BuildValue("(nn)", bad, done);
+}
+
 /* hold(plant, pp, y, u, h, n): n RK4 steps of h of each robot's plant under its held command, y in place: y holds
  * B rows of the plant's state, u B rows of its command (or one row for all); varipole._rk4.rk4_step operation for
  * operation, the heading's cosine and sine from the C library at every stage (as the sampled loop's Python path
@@ -786,6 +1202,12 @@ static PyObject *py_restore_memory(PyObject *self, PyObject *previous) {
 static PyMethodDef methods[] = {
     {"synthesis", (PyCFunction)(void (*)(void))py_synthesis, METH_FASTCALL,
      "synthesis(rho, alpha_r, alpha_i, flags): the PD-spectral gains at every point"},
+    {"flat_reference", (PyCFunction)(void (*)(void))py_flat_reference, METH_FASTCALL,
+     "flat_reference(trajectory, poles_x, poles_y, n_poles, fused, t, rows) -> flagged points: the flatness laws' "
+     "reference rows"},
+    {"rk4_flat", (PyCFunction)(void (*)(void))py_rk4_flat, METH_FASTCALL,
+     "rk4_flat(law, plant, pc, pp, s, h, n, stride, out, t0, first, chunk, stop_on_bad, trajectory, poles_x, "
+     "poles_y, n_poles, fused) -> (bad, done): rk4 with a flatness law's reference computed beside it"},
     {"hold", (PyCFunction)(void (*)(void))py_hold, METH_FASTCALL,
      "hold(plant, pp, y, u, h, n): n RK4 steps of each robot's plant under its held command, y in place"},
     {"rk4", (PyCFunction)(void (*)(void))py_rk4, METH_FASTCALL,

@@ -17,10 +17,13 @@ from ._grid import TimeGrid
 from ._numbers import byte_size, bytes_text
 
 __all__ = ["RunSize", "estimate_run", "scenario_size", "available_memory", "REF_WIDTH", "LONG_RUN_STEPS",
-           "CHUNK_STEPS"]  # fmt: skip
+           "CHUNK_STEPS", "FIRST_CHUNK_STEPS"]  # fmt: skip
 
 #: Stage times evaluated per batch of reference computations in ``rk4``.
 CHUNK_STEPS = 2048
+#: Steps of a run's first chunk where the C loop computes the reference itself: small, so that the integration
+#: starts soon; the reference of the chunks after it is computed while it runs.
+FIRST_CHUNK_STEPS = 256
 
 #: Columns assumed for a reference row (the built-in laws use 10 and 14).
 REF_WIDTH = 16

@@ -99,5 +99,9 @@ class ExpressionStacks:
         C-contiguous, of the dtype), without a copy."""
         self._prepared(orders, False)[0](t, out=out)
 
+    def tapes(self, orders: tuple[int, ...], by_expression: bool = False) -> tuple[tuple, ...] | None:
+        """The C tapes of one layout (see :meth:`Stack.tapes <varipole.expressions.Stack.tapes>`), or None."""
+        return self._prepared(orders, by_expression)[0].tapes()
+
     def __reduce__(self) -> tuple:  # the prepared stacks hold interned nodes: rebuild them
         return ExpressionStacks, (self.exprs, self.dtype)

@@ -23,13 +23,14 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import _cbackend
 from . import _kernels as _k
 from ._errors import MissingDependency, ScenarioError, SingularityError
 from ._numbers import describe, finite_array, real, whole
 from .hardware import V_MIN
 from .models import RobotParams, components, stack
 from .poles import PoleSchedule
-from .spectral import gains
+from .spectral import C_MAX_ORDER, gains
 from .trajectories import Trajectory
 
 __all__ = ["Controller", "KinematicFlatnessController", "DynamicFlatnessController", "ControlLoop"]
@@ -74,6 +75,10 @@ class Controller(ABC):
     def reference(self, t: ArrayLike) -> Array:
         """The time-only part of the law, shape ``(..., n_ref)``; default ``t[..., None]``."""
         return np.asarray(t, dtype=float)[..., None]
+
+    def _reference_plan(self) -> tuple | None:
+        """The C programs of :meth:`reference` (see :meth:`_FlatnessController._reference_plan`), or None: none."""
+        return None
 
     @abstractmethod
     def law(self, ref: Array, y: Array, c: Array) -> tuple[Array, Array]:
@@ -249,12 +254,37 @@ class _FlatnessController(Controller):
         t = np.asarray(t, dtype=float)
         n, m = self.order, self.n_poles
         k = 2 * (n + 1)
+        rows = _cbackend.flat_reference(self._reference_plan(), t, k + 2 * m) if t.ndim == 1 else None
+        if rows is not None:
+            return rows
         ax = gains(self.poles_x, t, field="poles.x")  # first: its temporaries are gone before the rows exist
         ay = ax if self.poles_y is self.poles_x else gains(self.poles_y, t, field="poles.y")
         rows = np.empty(t.shape + (k + 2 * m,))
         self.trajectory.flag_into(t, n + 1, rows)  # the flag straight into the rows (expression tapes)
         rows[..., k : k + m], rows[..., k + m :] = ax, ay
         return rows
+
+    def _reference_plan(self) -> tuple | None:
+        """The C programs of :meth:`reference`, as ``varipole._ckernels.flat_reference`` takes them, or None.
+
+        ``(trajectory, poles_x, poles_y, n_poles, fused)``: the expression tapes of the flag and of the
+        eigenvalues' derivatives (:meth:`varipole.expressions.Stack.tapes`; ``poles_y`` None when it is
+        ``poles_x``). None without the C extension, where a part has no such tape, or in a subclass that
+        computes its reference otherwise.
+        """
+        if type(self).reference is not _FlatnessController.reference or _cbackend.load() is None:
+            return None
+        n, m = self.order, self.n_poles
+        flag = self.trajectory._flag_tapes(n + 1)
+        if flag is None or len(flag) != 1 or m > C_MAX_ORDER:  # the flag: one real tape
+            return None
+        px = self.poles_x._derivative_tapes(m)
+        py = None if self.poles_y is self.poles_x or px is None else self.poles_y._derivative_tapes(m)
+        if px is None or (py is None and self.poles_y is not self.poles_x):
+            return None
+        from .expressions._tape import FUSED
+
+        return flag[0], px, py, m, FUSED
 
     def split_reference(self, ref: Array) -> tuple[Array, Array, Array]:
         """``(flag (..., n+1, 2), α_x (..., n_poles), α_y (..., n_poles))`` from reference rows."""

@@ -54,6 +54,10 @@ class PoleSchedule(ABC):
         """
         return np.stack([self(t, order=j) for j in range(count)], axis=-1)
 
+    def _derivative_tapes(self, count: int) -> tuple[tuple, ...] | None:
+        """The C tapes of :meth:`derivatives` (column ``k * count + j``: ``ρ_k^{(j)}``), or None."""
+        return None
+
 
 class PolynomialPoles(PoleSchedule):
     """Eigenvalues polynomial in ``t``.
@@ -119,6 +123,9 @@ class ExpressionPoles(PoleSchedule):
     def derivatives(self, t: ArrayLike, count: int) -> NDArray[np.complex128]:
         """Derivatives ``0 … count-1``, shape ``(..., n, count)``, in one evaluation."""
         return self._stacks(t, tuple(range(count)), by_expression=True)
+
+    def _derivative_tapes(self, count: int) -> tuple[tuple, ...] | None:
+        return self._stacks.tapes(tuple(range(count)), by_expression=True)
 
     def __repr__(self) -> str:
         return f"ExpressionPoles({list(self.texts)!r})"

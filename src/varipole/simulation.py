@@ -35,6 +35,7 @@ from ._failures import isolating, robot_seeds, stop_failed
 from ._grid import MAX_STEPS, TimeGrid, sample_grid  # noqa: F401  (MAX_STEPS, sample_grid: public here)
 from ._memory import (  # noqa: F401  (public here)
     CHUNK_STEPS,
+    FIRST_CHUNK_STEPS,
     LONG_RUN_STEPS,
     REF_WIDTH,
     RunSize,
@@ -167,15 +168,24 @@ def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto", isolat
     out[0] = s0
     s = s0
     chunk = max(1, CHUNK_STEPS // stride) * stride
-    starts = range(0, steps, chunk)
+    done, bad = 0, -1
+    plan = controller._reference_plan() if hasattr(runner, "flat") else None
+    if plan is not None:  # the reference computed in C beside the C loop, no Python between chunks
+        first = max(1, FIRST_CHUNK_STEPS // stride) * stride
+        ran = runner.flat(plan, s, t0, dt, steps, stride, out[1:], first, chunk, not isolate)
+        if ran is not None:
+            s, bad, done = ran
+    starts = range(done, steps, chunk)  # the rest (all without a plan; from a flagged chunk on, to name the error)
 
     def reference(step: int) -> Array:
         n = min(chunk, steps - step)
         return controller.reference(t0 + (step + 0.5 * np.arange(2 * n + 1)) * dt)
 
     with _cbackend.reused_memory():  # each chunk's reference reuses the buffers of the one before
-        ref = reference(0)
+        ref = reference(done) if done < steps and (isolate or bad < 0) else None
         for i, step in enumerate(starts):
+            if bad >= 0 and not isolate:
+                break
             n = min(chunk, steps - step)
             rows = out[step // stride + 1 : (step + n) // stride + 1]
             later = starts[i + 1] if i + 1 < len(starts) else None
@@ -186,15 +196,15 @@ def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto", isolat
             else:
                 s, bad = runner(ref, s, dt, n, stride, rows)
                 ref = None if later is None else reference(later)
-            if bad >= 0 and not isolate:  # with `isolate`, _failures.stop_failed finds the failed robots afterwards
-                k = step + bad
-                last, ny = out[k // stride - 1], plant.n_state
-                cause = nonfinite_cause(controller, last[..., :ny], last[..., ny:], plant.state_names,
-                                        ~np.isfinite(out[k // stride]).all(axis=-1))  # fmt: skip
-                raise SimulationError(
-                    f"the closed loop became non-finite between t = {t0 + (k - stride) * dt:.6g} s "
-                    f"and t = {t0 + k * dt:.6g} s: {cause}"
-                )
+            bad = bad if bad < 0 else step + bad
+    if bad >= 0 and not isolate:  # with `isolate`, _failures.stop_failed finds the failed robots afterwards
+        last, ny = out[bad // stride - 1], plant.n_state
+        cause = nonfinite_cause(controller, last[..., :ny], last[..., ny:], plant.state_names,
+                                ~np.isfinite(out[bad // stride]).all(axis=-1))  # fmt: skip
+        raise SimulationError(
+            f"the closed loop became non-finite between t = {t0 + (bad - stride) * dt:.6g} s "
+            f"and t = {t0 + bad * dt:.6g} s: {cause}"
+        )
     return out, 4 * steps, engine
 
 

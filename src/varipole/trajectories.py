@@ -56,6 +56,10 @@ class Trajectory(ABC):
         """
         out[..., : 2 * count] = self.flag(t, count).reshape(t.shape + (2 * count,))
 
+    def _flag_tapes(self, count: int) -> tuple[tuple, ...] | None:
+        """The C tapes that compute :meth:`flag_into`'s columns (:meth:`varipole.expressions.Stack.tapes`), or None."""
+        return None
+
 
 class PolynomialTrajectory(Trajectory):
     """Polynomials in ``t`` for each axis.
@@ -118,6 +122,9 @@ class ExpressionTrajectory(Trajectory):
             self._stacks.into(t, tuple(range(count)), out)  # the tapes write the rows' columns themselves
         else:
             super().flag_into(t, count, out)
+
+    def _flag_tapes(self, count: int) -> tuple[tuple, ...] | None:
+        return self._stacks.tapes(tuple(range(count)))
 
     def __repr__(self) -> str:
         return f"ExpressionTrajectory({self.texts[0]!r}, {self.texts[1]!r})"

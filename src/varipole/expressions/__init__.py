@@ -272,6 +272,28 @@ class Stack:
                 table[:, first + j] = e(flat, k)
         return table.reshape(times.shape + (len(self._pairs),)) if out is None else out
 
+    def tapes(self) -> tuple[tuple, ...] | None:
+        """The C interpreter's programs of every column, for an extension that runs them itself.
+
+        Returns
+        -------
+        tuple of (code, constants, n_slots, roots, columns), or None
+            One per kind of column (real, complex), as :meth:`Tape.run
+            <varipole.expressions._tape.Tape.run>` takes them; None where a
+            column would run on numpy, or tapes do not run on the C
+            interpreter here (:func:`varipole.expressions._tape.vm_kind`).
+        """
+        tapes = _import_tape()
+        if tapes.vm_kind() != "c":
+            return None
+        out = []
+        for is_complex, columns, roots in self._groups:
+            tape = self._tape(TAPE_FROM, is_complex, roots)
+            if tape is None:
+                return None
+            out.append((tape.code, tape.constants, tape.n_slots, tape.roots, columns))
+        return tuple(out)
+
     def _tape(self, size: int, is_complex: bool, roots: tuple[Node, ...]) -> Any:
         """The compiled tape of one kind's columns, or None for numpy."""
         # complex columns of a real result stay with numpy: its cast (and warning)

@@ -8,7 +8,8 @@
  * complex functions (as numpy calls them), numpy's complex division and small
  * integer complex powers, and complex products fused (fma) exactly when numpy's
  * are (the `fused` argument). _tape.reproduced checks every kernel against numpy
- * on probe values before a tape uses it.
+ * on probe values before a tape uses it. The block runners are also exported as a C API (the capsule VM, see
+ * _tape_vm.h), with which varipole._ckernels computes a flatness law's reference rows without Python between.
  *
  * Built with -ffp-contract=off: no multiply-add is fused unless written as fma.
  */
@@ -20,6 +21,8 @@
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
+
+#include "_tape_vm.h"
 
 /* The opcodes of _tape.py, in its order. */
 enum { ADD, MUL, DIV, POW, SIN, COS, TAN, EXP, LOG, SQRT, MULADD, MULADDC, N_OPS };
@@ -83,7 +86,15 @@ static cplx cpow_np(cplx a, cplx b) {
 #define LOOP(expr)                                                                                                 \
     for (int i = 0; i < m; i++) Z[i] = (expr)
 
-static void run_real(const int64_t *code, Py_ssize_t n_code, double *r, int m, Py_ssize_t nc) {
+/* The real program twice where the compiler can choose at load time (GCC, x86-64 Linux): with AVX2 (four times per
+ * instruction) and without; the same bits (no fused multiply-add either way). */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
+#define WIDE __attribute__((target_clones("avx2", "default")))
+#else
+#define WIDE
+#endif
+
+static WIDE void run_real(const int64_t *code, Py_ssize_t n_code, double *r, int m, Py_ssize_t nc) {
     for (Py_ssize_t k = 0; k < n_code; k++) {
         const int64_t *c = code + 5 * k;
         double *Z = r + c[1] * BLOCK;
@@ -145,24 +156,48 @@ static inline __attribute__((always_inline)) void complex_program(const int64_t 
     }
 }
 
-static void run_plain(const int64_t *code, Py_ssize_t n_code, cplx *r, int m) { complex_program(code, n_code, r, m, 0); }
+static WIDE void run_plain(const int64_t *code, Py_ssize_t n_code, cplx *r, int m) { complex_program(code, n_code, r, m, 0); }
 
 /* Fused products: where the processor has FMA (numpy fuses only there), compiled for it, so that fma is one
  * instruction rather than a call into the C library (whose result is the same, exactly rounded). */
 #if defined(__GNUC__) && defined(__x86_64__)
-__attribute__((target("fma"))) static void run_fused_fma(const int64_t *code, Py_ssize_t n_code, cplx *r, int m) {
+__attribute__((target("avx2,fma"))) static void run_fused_fma(const int64_t *code, Py_ssize_t n_code, cplx *r, int m) {
     complex_program(code, n_code, r, m, 1);
 }
 #endif
 static void run_fused(const int64_t *code, Py_ssize_t n_code, cplx *r, int m) {
 #if defined(__GNUC__) && defined(__x86_64__)
-    if (__builtin_cpu_supports("fma")) {
+    if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) {
         run_fused_fma(code, n_code, r, m);
         return;
     }
 #endif
     complex_program(code, n_code, r, m, 1);
 }
+
+static void run_complex(const int64_t *code, Py_ssize_t n_code, double *r, int m, int fused) {
+    if (fused) run_fused(code, n_code, (cplx *)r, m);
+    else run_plain(code, n_code, (cplx *)r, m);
+}
+
+static int valid(const int64_t *code, Py_ssize_t n_code, Py_ssize_t nc, Py_ssize_t n_slots) {
+    if (n_slots < 1 + nc) return 0;
+    for (Py_ssize_t k = 0; k < n_code; k++) {
+        const int64_t *row = code + 5 * k;
+        if (row[0] < 0 || row[0] >= N_OPS || row[1] <= nc || row[1] >= n_slots) return 0; /* t, constants: read-only */
+        for (int j = 2; j < 5; j++)
+            if (row[j] < 0 || row[j] >= n_slots) return 0;
+    }
+    return 1;
+}
+
+static void block_init(double *r, const double *constants, Py_ssize_t nc, int width) {
+    for (Py_ssize_t s = 0; s < nc; s++)
+        for (int i = 0; i < BLOCK; i++)
+            for (int w = 0; w < width; w++) r[((1 + s) * BLOCK + i) * width + w] = constants[s * width + w];
+}
+
+static const tape_vm VM = {BLOCK, valid, block_init, run_real, run_complex};
 
 /* Slot `src` of a block (m times, `width` doubles each) into column `col` of out (rows of n_cols values of
  * `ow` doubles): real into real, complex into complex, real into complex (imaginary part 0). */
@@ -232,11 +267,9 @@ static PyObject *py_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
                                           "out (len(t), c)");
         return NULL;
     }
-    for (Py_ssize_t k = 0; k < n_code; k++) {
-        const int64_t *row = c + 5 * k;
-        if (row[0] < 0 || row[0] >= N_OPS || row[1] <= nc || row[1] >= n_slots) goto bad_code; /* t, constants: read-only */
-        for (int j = 2; j < 5; j++)
-            if (row[j] < 0 || row[j] >= n_slots) goto bad_code;
+    if (!valid(c, n_code, nc, n_slots)) {
+        PyErr_SetString(PyExc_ValueError, "run: an instruction with an unknown opcode or a slot out of range");
+        return NULL;
     }
     for (Py_ssize_t j = 0; j < n_roots; j++) {
         if (rt[j] < 0 || rt[j] >= n_slots || col[j] < 0 || col[j] >= n_cols) {
@@ -251,9 +284,7 @@ static PyObject *py_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     const double *cd = PyArray_DATA(constants), *td = PyArray_DATA(t);
     double *od = PyArray_DATA(out);
     Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t s = 0; s < nc; s++)
-        for (int i = 0; i < BLOCK; i++)
-            for (int w = 0; w < width; w++) r[((1 + s) * BLOCK + i) * width + w] = cd[s * width + w];
+    block_init(r, cd, nc, width);
     for (Py_ssize_t start = 0; start < n; start += BLOCK) {
         const int m = (int)(n - start < BLOCK ? n - start : BLOCK);
         for (int i = 0; i < m; i++) {
@@ -264,8 +295,7 @@ static PyObject *py_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
             }
         }
         if (!is_complex) run_real(c, n_code, r, m, nc);
-        else if (fused) run_fused(c, n_code, (cplx *)r, m);
-        else run_plain(c, n_code, (cplx *)r, m);
+        else run_complex(c, n_code, r, m, fused);
         const int ow = out_complex ? 2 : 1;
         for (Py_ssize_t j = 0; j < n_roots; j++)
             store_column(r + rt[j] * BLOCK * width, width, od + (start * n_cols + col[j]) * ow, n_cols, ow, m);
@@ -273,9 +303,6 @@ static PyObject *py_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     Py_END_ALLOW_THREADS
     free(r);
     Py_RETURN_NONE;
-bad_code:
-    PyErr_SetString(PyExc_ValueError, "run: an instruction with an unknown opcode or a slot out of range");
-    return NULL;
 }
 
 static PyMethodDef methods[] = {
@@ -290,7 +317,9 @@ PyMODINIT_FUNC PyInit__ctape(void) {
     import_array();
     PyObject *m = PyModule_Create(&module);
     if (m == NULL) return NULL;
-    if (PyModule_AddIntConstant(m, "BLOCK", BLOCK) < 0) {
+    PyObject *vm = PyCapsule_New((void *)&VM, TAPE_VM_CAPSULE, NULL);
+    if (PyModule_AddIntConstant(m, "BLOCK", BLOCK) < 0 || vm == NULL || PyModule_AddObject(m, "VM", vm) < 0) {
+        Py_XDECREF(vm);
         Py_DECREF(m);
         return NULL;
     }
