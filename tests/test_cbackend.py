@@ -491,14 +491,23 @@ def test_a_run_with_the_reference_beside_the_c_loop_is_the_python_chunked_run(na
     c0 = ctrl.initial_state(y0)
     calls = []
     real = ext.rk4_flat
-    monkeypatch.setattr(ext, "rk4_flat", lambda *a: calls.append(a[6]) or real(*a))
+
+    def spy(*args):
+        got = real(*args)
+        calls.append((args[6], got[2]))  # the steps; whether it made the samples' reference rows
+        return got
+
+    monkeypatch.setattr(ext, "rk4_flat", spy)
     run = dict(duration=5.11, dt=0.001, sample_dt=0.007, backend="c")  # 5110 steps: chunks end off the samples
     fast = simulate(plant, ctrl, y0, c0, **run)
-    assert calls == [5110]
+    assert calls == [(5110, True)]
     _without_plan(monkeypatch)
     plain = simulate(plant, ctrl, y0, c0, **run)
     for a, b in ((fast.y, plain.y), (fast.c, plain.c), (fast.u, plain.u)):
         np.testing.assert_array_equal(a, b)
+    assert fast.signals.keys() == plain.signals.keys()
+    for key in fast.signals:  # from the reference at the samples (x_d, y_d, e1, e2, ...)
+        np.testing.assert_array_equal(fast.signals[key], plain.signals[key], err_msg=key)
 
 
 @needs_ext

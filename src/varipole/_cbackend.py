@@ -231,22 +231,26 @@ def rk4_runner(plant: Any, controller: Any, shape: tuple[int, ...]) -> Callable:
             out[...] = rows
         return s, bad
 
-    def flat(plan, s0, t0, h, n, stride, out, first, chunk, stop_on_bad):
-        """``(s, bad, done)``: ``run``'s RK4 with the reference of ``plan`` computed in C beside the integration.
+    def flat(plan, s0, t0, h, n, stride, out, first, chunk, stop_on_bad, samples=None):
+        """``(s, bad, done, ref)``: ``run``'s RK4 with the reference of ``plan`` computed in C beside the integration.
 
         ``bad`` is the run's first non-finite step (or -1), ``done`` the steps integrated (fewer than ``n``
-        where a chunk's synthesis was flagged, or, with ``stop_on_bad``, after the chunk that went bad); None
-        for a batch big enough to integrate on several threads.
+        where a chunk's synthesis was flagged, or, with ``stop_on_bad``, after the chunk that went bad);
+        ``ref`` the reference rows at the times ``samples`` (shape ``(T,)``), computed once the chunks'
+        were, or None (no ``samples``, a run that ended early, a flagged synthesis). None for a batch big
+        enough to integrate on several threads.
         """
-        if robots * chunk >= THREADED_FROM and threads() > 1:
-            return None
+        if (robots * chunk >= THREADED_FROM and threads() > 1) or plan[0][3].size + 2 * plan[3] != law[2]:
+            return None  # many threads' work; a law that reads other rows than the plan's
         s = np.array(s0, dtype=float, order="C")
         rows = out if out.flags.c_contiguous else np.empty(out.shape)
-        bad, done = ext.rk4_flat(law[0], rhs[0], pc, pp, s, float(h), int(n), int(stride), rows, float(t0),
-                                 int(first), int(chunk), bool(stop_on_bad), *plan)  # fmt: skip
+        times = None if samples is None else np.ascontiguousarray(samples, dtype=float)
+        ref = None if times is None else np.empty((times.size, law[2]))
+        bad, done, made = ext.rk4_flat(law[0], rhs[0], pc, pp, s, float(h), int(n), int(stride), rows, float(t0),
+                                       int(first), int(chunk), bool(stop_on_bad), *plan, times, ref)  # fmt: skip
         if rows is not out:
             out[...] = rows
-        return s, bad, done
+        return s, bad, done, ref if made else None
 
     run.releases_gil = True  # type: ignore[attr-defined]
     run.flat = flat  # type: ignore[attr-defined]

@@ -862,6 +862,10 @@ typedef struct {
     Py_ssize_t produced, consumed, flagged_chunk; /* flagged_chunk: the first flagged chunk, or chunks */
     int failed;   /* out of memory (producer) */
     int stopping; /* the consumer stopped early */
+    const double *sample_t; /* the reference also at these n_samples times (NULL: none), into sample_rows */
+    double *sample_rows;
+    Py_ssize_t n_samples;
+    int samples_done; /* sample_rows written, none flagged */
 } pipeline;
 
 /* The chunks double from `first` steps until they reach `chunk` (so that each chunk's reference, computed while
@@ -886,14 +890,26 @@ static int produce(pipeline *p, Py_ssize_t k) {
     return flagged == 0;
 }
 
+/* The rows at the sample times, once every chunk's are made (the integration still running). */
+static void produce_samples(pipeline *p) {
+    if (p->sample_t == NULL) return;
+    const Py_ssize_t flagged = ref_rows(p->plan, p->sample_t, p->n_samples, p->sample_rows);
+    if (flagged < 0) p->failed = 1;
+    p->samples_done = flagged == 0;
+}
+
 static void *producer_main(void *arg) {
     pipeline *p = (pipeline *)arg;
-    for (Py_ssize_t k = 1; k < p->chunks; k++) { /* chunk 0 was made before this thread started */
+    for (Py_ssize_t k = 1; k <= p->chunks; k++) { /* chunk 0 was made before this thread started */
         pthread_mutex_lock(&p->mu);
-        while (k - p->consumed >= RING && !p->stopping) pthread_cond_wait(&p->cv, &p->mu);
+        while (k < p->chunks && k - p->consumed >= RING && !p->stopping) pthread_cond_wait(&p->cv, &p->mu);
         const int stop = p->stopping;
         pthread_mutex_unlock(&p->mu);
         if (stop) break;
+        if (k == p->chunks) { /* all made */
+            produce_samples(p);
+            break;
+        }
         const int ok = produce(p, k);
         pthread_mutex_lock(&p->mu);
         if (ok) p->produced = k + 1;
@@ -950,9 +966,10 @@ static Py_ssize_t pipeline_run(pipeline *p, Py_ssize_t *done) {
         pthread_mutex_unlock(&p->mu);
         if (bad >= 0 && p->stop_on_bad) break;
     }
+    if (!threaded && *done == p->steps) produce_samples(p);
     if (threaded) {
         pthread_mutex_lock(&p->mu);
-        p->stopping = 1;
+        if (*done < p->steps) p->stopping = 1; /* else the producer ends by itself, after the samples' rows */
         pthread_cond_broadcast(&p->cv);
         pthread_mutex_unlock(&p->mu);
         pthread_join(producer, NULL);
@@ -961,18 +978,20 @@ static Py_ssize_t pipeline_run(pipeline *p, Py_ssize_t *done) {
 }
 
 /* rk4_flat(law, plant, pc, pp, s, h, n, stride, out, t0, first, chunk, stop_on_bad, trajectory, poles_x, poles_y,
- * n_poles, fused) -> (bad, done)
+ * n_poles, fused, sample_t, sample_rows) -> (bad, done, samples)
  *
  * rk4 (see py_rk4) of n steps with the reference rows of a flatness law (flat_reference's plan, the last five
  * arguments) at the stage times t0 + (step + j / 2) h, computed here: chunk after chunk (the first of `first` steps,
  * doubling up to `chunk`, both multiples of stride), on a second thread, RING chunks ahead of the integration (no
  * Python and no GIL between). bad: the first step after which a sampled state was not finite, or -1 (with
  * stop_on_bad, the run ends after that chunk); done: the steps integrated, fewer than n where a chunk's synthesis
- * was flagged (the caller then takes the path that names the error) or the run stopped on a bad state. */
+ * was flagged (the caller then takes the path that names the error) or the run stopped on a bad state. The
+ * reference is also computed at the times sample_t (T,) into sample_rows (T, n_ref) (both None: not) once the
+ * chunks' are made; samples: whether they were (not where a run ended early or they were flagged). */
 static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 18) {
-        PyErr_SetString(PyExc_TypeError, "rk4_flat takes 18 arguments");
+    if (nargs != 20) {
+        PyErr_SetString(PyExc_TypeError, "rk4_flat takes 20 arguments");
         return NULL;
     }
     int li = entry_index(args[0], N_LAWS, "law"), pi = li < 0 ? -1 : entry_index(args[1], N_PLANTS, "plant");
@@ -1019,6 +1038,17 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     }
     pipeline p = {{law, plant, li, pi, pc, pp, NULL, width, batch, 0, stride, ns, h, s, out}, &plan, t0, n,
                   first < n ? first : n, chunk, 0, {NULL}, NULL, stop_on_bad};
+    if (args[18] != Py_None || args[19] != Py_None) {
+        PyArrayObject *st = typed(args[18], NPY_DOUBLE, 1), *sr = typed(args[19], NPY_DOUBLE, 2);
+        if (st == NULL || sr == NULL || !PyArray_ISWRITEABLE(sr) || PyArray_DIM(sr, 0) != PyArray_DIM(st, 0) ||
+            PyArray_DIM(sr, 1) != width) {
+            free(plan.work);
+            PyErr_SetString(PyExc_ValueError, "rk4_flat: needs sample_t (T,) and writable C-contiguous float64 "
+                                              "sample_rows (T, n_ref), or None for both");
+            return NULL;
+        }
+        p.sample_t = PyArray_DATA(st), p.sample_rows = PyArray_DATA(sr), p.n_samples = PyArray_DIM(st, 0);
+    }
     p.chunks = 0;
     while (chunk_start(&p, p.chunks) < n) p.chunks++;
     Py_ssize_t biggest = 0;
@@ -1044,7 +1074,7 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     free(buffers);
     free(plan.work);
     if (p.failed) return PyErr_NoMemory();
-    return Py_BuildValue("(nn)", bad, done);
+    return Py_BuildValue("(nnO)", bad, done, p.samples_done ? Py_True : Py_False);
 }
 
 /* hold(plant, pp, y, u, h, n): n RK4 steps of h of each robot's plant under its held command, y in place: y holds
@@ -1207,7 +1237,8 @@ static PyMethodDef methods[] = {
      "reference rows"},
     {"rk4_flat", (PyCFunction)(void (*)(void))py_rk4_flat, METH_FASTCALL,
      "rk4_flat(law, plant, pc, pp, s, h, n, stride, out, t0, first, chunk, stop_on_bad, trajectory, poles_x, "
-     "poles_y, n_poles, fused) -> (bad, done): rk4 with a flatness law's reference computed beside it"},
+     "poles_y, n_poles, fused, sample_t, sample_rows) -> (bad, done, samples): rk4 with a flatness law's reference "
+     "computed beside it"},
     {"hold", (PyCFunction)(void (*)(void))py_hold, METH_FASTCALL,
      "hold(plant, pp, y, u, h, n): n RK4 steps of each robot's plant under its held command, y in place"},
     {"rk4", (PyCFunction)(void (*)(void))py_rk4, METH_FASTCALL,

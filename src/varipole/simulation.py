@@ -162,19 +162,19 @@ class SimulationResult:
 _POSE_SIGNALS = frozenset({"x", "y", "theta", "x_d", "y_d", "e1", "e2", "limit_ratio", "pole_scale"})
 
 
-def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto", isolate=False):
+def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto", isolate=False, samples=None):
     engine, runner = _engines.select(plant, controller, s0, steps, backend, isolate)
     out = np.empty((steps // stride + 1,) + s0.shape)
     out[0] = s0
     s = s0
     chunk = max(1, CHUNK_STEPS // stride) * stride
-    done, bad = 0, -1
+    done, bad, at_samples = 0, -1, None
     plan = controller._reference_plan() if hasattr(runner, "flat") else None
     if plan is not None:  # the reference computed in C beside the C loop, no Python between chunks
         first = max(1, FIRST_CHUNK_STEPS // stride) * stride
-        ran = runner.flat(plan, s, t0, dt, steps, stride, out[1:], first, chunk, not isolate)
+        ran = runner.flat(plan, s, t0, dt, steps, stride, out[1:], first, chunk, not isolate, samples)
         if ran is not None:
-            s, bad, done = ran
+            s, bad, done, at_samples = ran
     starts = range(done, steps, chunk)  # the rest (all without a plan; from a flagged chunk on, to name the error)
 
     def reference(step: int) -> Array:
@@ -205,7 +205,7 @@ def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto", isolat
             f"the closed loop became non-finite between t = {t0 + (bad - stride) * dt:.6g} s "
             f"and t = {t0 + bad * dt:.6g} s: {cause}"
         )
-    return out, 4 * steps, engine
+    return out, 4 * steps, engine, at_samples
 
 
 _WORKER: list[Any] = []  # one thread for the compiled loops, created on first use
@@ -249,12 +249,13 @@ def _dop853(plant, controller, s0, t0, dt, steps, stride, *, rtol=1e-10, atol=1e
     sol = solve_ivp(rhs, (t0, t1), s0.ravel(), method="DOP853", t_eval=t_eval, rtol=rtol, atol=atol)
     if not sol.success or sol.y.shape[1] != t_eval.size:
         raise SimulationError(f"DOP853 failed: {sol.message}")
-    return np.moveaxis(sol.y, -1, 0).reshape((t_eval.size,) + shape), sol.nfev, "numpy"
+    return np.moveaxis(sol.y, -1, 0).reshape((t_eval.size,) + shape), sol.nfev, "numpy", None
 
 
 #: The integration methods :func:`simulate` accepts; each returns the samples, the right-hand-side
-#: evaluations and the engine that ran (``"c"``, ``"numba"`` or ``"numpy"``).
-METHODS: dict[str, Callable[..., tuple[Array, int, str]]] = {"rk4": _rk4, "dop853": _dop853}
+#: evaluations, the engine that ran (``"c"``, ``"numba"`` or ``"numpy"``) and the controller's reference
+#: at the sample times ``samples`` where it computed it on the way (``rk4`` in C), else None.
+METHODS: dict[str, Callable[..., tuple[Array, int, str, Array | None]]] = {"rk4": _rk4, "dop853": _dop853}
 
 
 def simulate(
@@ -414,8 +415,10 @@ def simulate(
             [np.broadcast_to(y0, batch + y0.shape[-1:]), np.broadcast_to(c0, batch + c0.shape[-1:])], axis=-1
         )
         if method == "rk4":
-            options = {**options, "backend": backend, "isolate": isolate}
-        traj, n_rhs, engine = METHODS[method](plant, controller, s0, float(t0), float(dt), steps, stride, **options)
+            times = t0 + np.arange(steps // stride + 1) * sample_dt  # the sample times, as t below
+            options = {**options, "backend": backend, "isolate": isolate, "samples": times}
+        traj, n_rhs, engine, ref = METHODS[method](plant, controller, s0, float(t0), float(dt), steps, stride,
+                                                   **options)  # fmt: skip
         traj_y, traj_c = traj[..., : plant.n_state], traj[..., plant.n_state :]
     wall = time.perf_counter() - start
     y, c = np.moveaxis(traj_y, 0, -2), np.moveaxis(traj_c, 0, -2)  # (..., T, n)
@@ -435,7 +438,7 @@ def simulate(
         else:
             samples = traj if engine == "c" else None  # the C law's commands at the C loop's samples
             with _cbackend.reused_memory():  # the reference at the samples, as the loop's chunks
-                u, named = _continuous_outputs(plant, controller, t, y, c, hardware.control, signals, samples)
+                u, named = _continuous_outputs(plant, controller, t, y, c, hardware.control, signals, samples, ref)
     return SimulationResult(
         t=t,
         y=y,
@@ -452,14 +455,16 @@ def simulate(
     )
 
 
-def _continuous_outputs(plant, controller, t, y, c, control, named=True, samples=None) -> tuple:
+def _continuous_outputs(plant, controller, t, y, c, control, named=True, samples=None, ref=None) -> tuple:
     """``(u, signals)`` of a continuous loop at the sample times; the low-speed rule checked.
 
     ``named=False``: only ``e1, e2`` of the signals, where the law's reference holds the desired point.
     ``samples``: the C loop's samples, shape ``(T, ..., ns)`` (``y`` and ``c`` are views of them): the
-    commands are then its law's, computed in C (:func:`varipole._cbackend.commands`).
+    commands are then its law's, computed in C (:func:`varipole._cbackend.commands`). ``ref``: the
+    reference at ``t``, where the run computed it (default: computed here).
     """
-    ref = controller.reference(t)  # once for the commands and, by Controller.signals' contract, the signals
+    if ref is None:
+        ref = controller.reference(t)  # once for the commands and, by Controller.signals' contract, the signals
     if samples is None:
         u, _ = controller.law(ref, y, c)
     else:
