@@ -584,3 +584,21 @@ def test_the_c_reference_refuses_plans_that_do_not_fit():
         ext.flat_reference(traj, px, py, 17, fused, t, rows)
     with pytest.raises(ValueError, match="rows"):
         ext.flat_reference(traj, px, py, m, fused, t, np.empty((4, 10)))
+
+
+@needs_ext
+@pytest.mark.parametrize("name", ["paper-kinematic", "kinematic integral", "paper-dynamic"])
+def test_a_c_runs_signals_are_the_numpy_laws_at_its_samples(name):
+    """Laws without auxiliary signals take them from the C law's commands and rates: numpy's law as the oracle
+    (the same operations; numpy's cos and sin may differ from the C library's in the last bit)."""
+    from varipole.models import DynamicPlant, KinematicPlant
+
+    ctrl = _flat_controllers()[name]
+    plant = KinematicPlant() if ctrl.model == "kinematic" else DynamicPlant()
+    y0 = np.array([0.05, -0.02, 0.3] + [0.4, 0.0] * (ctrl.model == "dynamic"))
+    res = simulate(plant, ctrl, y0, duration=3.0, sample_dt=0.01, backend="c")
+    oracle = ctrl.signals_at(ctrl.reference(res.t), res.y, res.c)
+    assert res.info["backend"] == "c" and oracle.keys() == res.signals.keys()
+    for key, value in oracle.items():
+        np.testing.assert_allclose(res.signals[key], value, rtol=1e-13, atol=1e-15, err_msg=key)
+    np.testing.assert_allclose(res.u, ctrl.law(ctrl.reference(res.t), res.y, res.c)[0], rtol=1e-13, atol=1e-15)

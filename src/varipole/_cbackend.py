@@ -257,8 +257,8 @@ def rk4_runner(plant: Any, controller: Any, shape: tuple[int, ...]) -> Callable:
     return run
 
 
-def commands(controller: Any, ref: np.ndarray, states: np.ndarray, ny: int) -> np.ndarray:
-    """The law's commands at sampled states, in C: shape ``(T, ..., n_input)``.
+def commands(controller: Any, ref: np.ndarray, states: np.ndarray, ny: int, *, rates: bool = False) -> Any:
+    """The law's commands at sampled states, in C: shape ``(T, ..., n_input)``; with ``rates``, also ``c'``.
 
     Parameters
     ----------
@@ -269,6 +269,8 @@ def commands(controller: Any, ref: np.ndarray, states: np.ndarray, ny: int) -> n
     states : ndarray, shape (T, ..., ns)
         The samples of the RK4 loop: the plant's ``ny`` states, then the law's.
     ny : int
+    rates : bool
+        Return ``(u, c_dot)``, the law's internal rates too (shape ``(T, ..., n_state)``).
 
     The values are those the loop's first stage computes at a step's start
     (the heading's cosine and sine from C's ``cos`` and ``sin``).
@@ -280,8 +282,9 @@ def commands(controller: Any, ref: np.ndarray, states: np.ndarray, ny: int) -> n
     u = np.empty(s.shape[:-1] + (law[5],))
     pc = np.ascontiguousarray(controller.kernel_params, dtype=float)
     count = threads() if s.size >= THREADED_FROM else 1
-    ext.commands(law[0], pc, ref, s, u, int(ref.shape[-1]), int(ny), count)
-    return u
+    c_dot = np.empty(s.shape[:-1] + (law[6],)) if rates else None
+    ext.commands(law[0], pc, ref, s, u, int(ref.shape[-1]), int(ny), count, c_dot)
+    return (u, c_dot) if rates else u
 
 
 def one_robot_law(law: Callable, params: np.ndarray, sizes: tuple[int, int, int]) -> Callable:

@@ -374,7 +374,7 @@ static PyObject *py_rk4(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 typedef struct {
     const law_entry *law;
     const double *pc, *ref, *s;
-    double *u;
+    double *u, *cd; /* cd: the rates too (NULL: not) */
     Py_ssize_t n_ref, ny, ns, rows, batch;
 } commands_job;
 
@@ -391,26 +391,28 @@ static WIDE Py_ssize_t commands_item(void *ctx, Py_ssize_t item) {
             const double *x = job->s + (t * job->batch + b) * job->ns;
             law->f(job->pc, job->ref + t * job->n_ref, x, x + job->ny, cos(x[HEADING]), sin(x[HEADING]),
                    job->u + (t * job->batch + b) * law->n_u, cd);
+            if (job->cd != NULL)
+                for (int j = 0; j < law->n_cd; j++) job->cd[(t * job->batch + b) * law->n_cd + j] = cd[j];
         }
     }
     return -1;
 }
 
-/* commands(law, pc, ref, s, u, n_ref, ny[, threads]) -> None: u[t, b] = the law's command at the state s[t, b]
+/* commands(law, pc, ref, s, u, n_ref, ny[, threads[, cd]]) -> None: u[t, b] = the law's command at the state s[t, b]
  * (its ny plant entries, then the law's) with the reference row ref[t], the heading's cosine and sine from cos
- * and sin; ref (T, n_ref), s (T, B, ns) and u (T, B, n_u) C-contiguous float64. What the RK4 loop's first stage
- * computes at a step's start. */
+ * and sin; ref (T, n_ref), s (T, B, ns) and u (T, B, n_u) C-contiguous float64; cd (T, B, n_cd), if given and
+ * not None, the law's rates c' there. What the RK4 loop's first stage computes at a step's start. */
 static PyObject *py_commands(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 7 && nargs != 8) {
-        PyErr_SetString(PyExc_TypeError, "commands takes 7 or 8 arguments");
+    if (nargs < 7 || nargs > 9) {
+        PyErr_SetString(PyExc_TypeError, "commands takes 7 to 9 arguments");
         return NULL;
     }
     int li = entry_index(args[0], N_LAWS, "law");
     if (li < 0) return NULL;
     const law_entry *law = &LAWS[li];
     Py_ssize_t n_ref = PyLong_AsSsize_t(args[5]), ny = PyLong_AsSsize_t(args[6]);
-    long threads = nargs == 8 ? PyLong_AsLong(args[7]) : 1;
+    long threads = nargs >= 8 ? PyLong_AsLong(args[7]) : 1;
     if (PyErr_Occurred()) return NULL;
     if (threads < 1) {
         PyErr_SetString(PyExc_ValueError, "commands: threads must be at least 1");
@@ -436,7 +438,11 @@ static PyObject *py_commands(PyObject *self, PyObject *const *args, Py_ssize_t n
         return NULL;
     }
     if (n_u != count * law->n_u) return bad_size("u", count * law->n_u, n_u);
-    commands_job job = {law, pc, ref, s, u, n_ref, ny, ns, rows, batch};
+    Py_ssize_t n_cd = 0;
+    double *cd = nargs == 9 && args[8] != Py_None ? get_doubles(args[8], &n_cd, 1, "cd") : NULL;
+    if (cd == NULL && PyErr_Occurred()) return NULL;
+    if (cd != NULL && n_cd != count * law->n_cd) return bad_size("cd", count * law->n_cd, n_cd);
+    commands_job job = {law, pc, ref, s, u, cd, n_ref, ny, ns, rows, batch};
     work_queue q = {commands_item, &job, (rows + COMMAND_ROWS - 1) / COMMAND_ROWS, 0};
     Py_BEGIN_ALLOW_THREADS
     run_threads(&q, (int)(threads < MAX_THREADS ? threads : MAX_THREADS));
@@ -1244,7 +1250,7 @@ static PyMethodDef methods[] = {
     {"rk4", (PyCFunction)(void (*)(void))py_rk4, METH_FASTCALL,
      "rk4(law, plant, pc, pp, ref, s, h, n, stride, out, n_ref[, threads]) -> first non-finite step or -1"},
     {"commands", (PyCFunction)(void (*)(void))py_commands, METH_FASTCALL,
-     "commands(law, pc, ref, s, u, n_ref, ny[, threads]): the law's commands at given states"},
+     "commands(law, pc, ref, s, u, n_ref, ny[, threads[, cd]]): the law's commands (and rates) at given states"},
     {"bind", (PyCFunction)(void (*)(void))py_bind, METH_FASTCALL, "bind(law, n_r, n_y, n_c, p) -> f(r, y, c)"},
     {"reuse_memory", py_reuse_memory, METH_NOARGS,
      "reuse_memory() -> previous: numpy's buffers of this context kept and reused until restore_memory(previous)"},

@@ -221,6 +221,8 @@ class _FlatnessController(Controller):
     model: str
     #: Integral action (:mod:`varipole.integral`): one more PD-eigenvalue per axis.
     integral: bool = False
+    #: Auxiliary signals the law kernel returns beside ``u`` and ``c'`` (which the C law does not).
+    n_aux: int
     kernel: Callable[..., tuple[Any, Any, Any]]
 
     def __init__(
@@ -325,17 +327,20 @@ class _FlatnessController(Controller):
         u, c_dot, _ = self._kernel(ref, y, c)
         return stack(u), stack(c_dot)
 
-    def signals_at(self, ref: ArrayLike, y: ArrayLike, c: ArrayLike) -> dict[str, Array]:
+    def signals_at(self, ref: ArrayLike, y: ArrayLike, c: ArrayLike, law: tuple | None = None) -> dict[str, Array]:
+        """:meth:`Controller.signals_at`; ``law``: the law's ``(u, c_dot)`` at those rows and states, computed
+        already (shapes ``(..., n_input)``, ``(..., n_state)``; for laws without auxiliary signals,
+        :attr:`n_aux` 0), instead of evaluating it here."""
         ref = np.asarray(ref, dtype=float)
         y, c = np.asarray(y, dtype=float), np.asarray(c, dtype=float)
-        u, c_dot, aux = self._kernel(ref, y, c)
+        u, c_dot, aux = self._kernel(ref, y, c) if law is None else (components(law[0]), components(law[1]), ())
         flag = self.split_reference(ref)[0]
         out = {"x": y[..., 0], "y": y[..., 1], "theta": y[..., 2]}
         out.update(x_d=flag[..., 0, 0], y_d=flag[..., 0, 1])
         out.update(e1=out["x"] - out["x_d"], e2=out["y"] - out["y_d"])
         out.update(self._named(components(y), components(c), u, c_dot, aux))
         shape = np.broadcast_shapes(*(np.shape(v) for v in out.values()))
-        return {k: np.broadcast_to(v, shape) for k, v in out.items()}
+        return {k: _read_only(v, shape) for k, v in out.items()}
 
     @abstractmethod
     def _named(self, y: tuple, c: tuple, u: tuple, c_dot: tuple, aux: tuple) -> dict[str, Array]:
@@ -363,6 +368,7 @@ class KinematicFlatnessController(_FlatnessController):
 
     order = 2
     model = "kinematic"
+    n_aux = 0  # the law's auxiliary signals
     state_names: tuple[str, ...] = ("v",)
     input_names = ("v", "omega")
     plant_state_size = 3
@@ -404,6 +410,7 @@ class DynamicFlatnessController(_FlatnessController):
 
     order = 3
     model = "dynamic"
+    n_aux = 1  # the law's auxiliary signals: ū2
     state_names: tuple[str, ...] = ("a",)
     input_names = ("tau_r", "tau_l")
     plant_state_size = 5
@@ -435,6 +442,15 @@ class DynamicFlatnessController(_FlatnessController):
             "v": y[3], "omega": y[4], "a": c[0], "w1": c_dot[0], "u2bar": aux[0],
             "tau_r": u[0], "tau_l": u[1],
         }  # fmt: skip
+
+
+def _read_only(a: Any, shape: tuple[int, ...]) -> Array:
+    """``np.broadcast_to(a, shape)``: a read-only view; for an array of that shape already, a cheaper one."""
+    if type(a) is np.ndarray and a.shape == shape:
+        a = a.view()
+        a.flags.writeable = False
+        return a
+    return np.broadcast_to(a, shape)
 
 
 class ControlLoop:

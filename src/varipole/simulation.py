@@ -465,14 +465,21 @@ def _continuous_outputs(plant, controller, t, y, c, control, named=True, samples
     """
     if ref is None:
         ref = controller.reference(t)  # once for the commands and, by Controller.signals' contract, the signals
+    own = type(controller).signals is not Controller.signals
+    law = None  # the C law's (u, c') where they make the signals (no auxiliary signals to take from numpy's)
     if samples is None:
         u, _ = controller.law(ref, y, c)
+    elif named and not own and getattr(controller, "n_aux", None) == 0:
+        law = tuple(np.moveaxis(a, 0, -2) for a in _cbackend.commands(controller, ref, samples, plant.n_state,
+                                                                      rates=True))  # fmt: skip
+        u = law[0]
     else:
         u = np.moveaxis(_cbackend.commands(controller, ref, samples, plant.n_state), 0, -2)
-    own = type(controller).signals is not Controller.signals
     if not named and not own and hasattr(controller, "split_reference"):
         zd = controller.split_reference(ref)[0][..., 0, :]  # the desired point, as signals_at takes it
         signals = {"e1": y[..., 0] - zd[..., 0], "e2": y[..., 1] - zd[..., 1]}
+    elif law is not None:
+        signals = controller.signals_at(ref, y, c, law)
     else:
         signals = controller.signals(t, y, c) if own else controller.signals_at(ref, y, c)
     if control.low_speed == "error" and hasattr(controller, "speed"):
