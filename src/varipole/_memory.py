@@ -9,6 +9,7 @@ the CLI prints a notice for long ones.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -98,16 +99,18 @@ def scenario_size(scenario: Any) -> RunSize:
 
 def available_memory() -> int | None:
     """Bytes of memory available now: ``MemAvailable`` of /proc/meminfo, else free pages; ``None`` if unknown."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
+    try:  # read at the file descriptor: the kernel writes the text anew each time, the rest is ours to keep short
+        fd = os.open("/proc/meminfo", os.O_RDONLY)
+        try:
+            data = os.read(fd, 4096)
+        finally:
+            os.close(fd)
+        at = data.find(b"\nMemAvailable:")
+        if at >= 0:
+            return int(data[at + 14 : data.index(b"kB", at)]) * 1024
+    except (OSError, ValueError):
         pass
     try:
-        import os
-
         return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
     except (AttributeError, ValueError, OSError):
         return None
