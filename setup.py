@@ -21,15 +21,19 @@ setup(
         Extension(
             "varipole._ckernels",
             sources=["src/varipole/_ckernels.c"],
-            depends=["src/varipole/_ckernels_gen.h"],
+            depends=["src/varipole/_ckernels_gen.h", "src/varipole/expressions/_tape_vm.h"],
             include_dirs=[numpy.get_include()],
-            extra_compile_args=["-O3", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd", "-std=c99", "-pthread"],
+            # -fno-tree-loop-distribute-patterns: the synthesis's lane copies stay vector loops (as memcpy GCC
+            # moves them 16 bytes at a time, and each 32-byte load after them waits on a failed store forwarding)
+            extra_compile_args=["-O3", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd",
+                                "-fno-tree-loop-distribute-patterns", "-std=c99", "-pthread"],
             extra_link_args=["-pthread"],
             optional=True,
         ),
         Extension(
             "varipole.expressions._ctape",
             sources=["src/varipole/expressions/_ctape.c"],
+            depends=["src/varipole/expressions/_tape_vm.h"],
             include_dirs=[numpy.get_include()],
             libraries=["m"],  # the C library's complex functions
             extra_compile_args=["-O3", "-ffp-contract=off", "-fno-math-errno", "-std=c99"],

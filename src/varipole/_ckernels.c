@@ -116,6 +116,9 @@ static inline __attribute__((always_inline)) Py_ssize_t rk4_block_of(const rk4_j
             x[j * BLOCK + b] = job->s[(lo + b) * ns + j], k[0][j * BLOCK + b] = 0.0;
     for (Py_ssize_t i = 0; i < job->n; i++) {
         for (int b = 0; b < m; b++) c0[b] = cos(x[HEADING * BLOCK + b]), s0[b] = sin(x[HEADING * BLOCK + b]);
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC unroll 4 /* the stages' slopes then stay in registers (one robot) */
+#endif
         for (int stage = 0; stage < 4; stage++) {
             const double *r = job->ref + (2 * i + (stage + 1) / 2) * job->n_ref;
             const double w = weights[stage] * h;
