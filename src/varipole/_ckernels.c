@@ -722,6 +722,28 @@ static int ref_tapes_of(PyObject *obj, Py_ssize_t n_columns, const char *what, r
     return 1;
 }
 
+/* A work space of the plan's own (a copy of a plan gets another one), its constants in place; 0 with a
+ * MemoryError otherwise. */
+static int ref_plan_work(ref_plan *plan) {
+    const long m = plan->m, mm = m * m;
+    const int B = TAPE_VM->block;
+    size_t doubles = (size_t)(B * mm * 2 + 2 * B * m);
+    for (int j = 0; j < plan->count; j++) doubles += (size_t)(plan->tapes[j].n_slots * plan->tapes[j].width * B);
+    if ((plan->work = malloc(doubles * sizeof(double) + (size_t)B)) == NULL) {
+        PyErr_NoMemory();
+        return 0;
+    }
+    plan->z = plan->work, plan->alpha_r = plan->z + B * mm * 2, plan->alpha_i = plan->alpha_r + B * m;
+    double *next = plan->alpha_i + B * m;
+    for (int j = 0; j < plan->count; j++) {
+        ref_tape *tp = &plan->tapes[j];
+        tp->r = next, next += tp->n_slots * tp->width * B;
+        TAPE_VM->block_init(tp->r, tp->constants, tp->nc, tp->width);
+    }
+    plan->flags = (unsigned char *)next;
+    return 1;
+}
+
 /* The plan of args = (trajectory, poles_x, poles_y, n_poles, fused) for rows of `width` columns, its work space
  * allocated and its constants in place; 0 with an exception otherwise (nothing to free). The tuples stay the
  * caller's, alive while the plan is used. */
@@ -746,22 +768,7 @@ static int ref_plan_of(PyObject *const *args, Py_ssize_t width, ref_plan *plan) 
     if (!ref_tapes_of(args[1], mm, "poles_x", plan)) return 0;
     plan->first_y = plan->count;
     if (args[2] != Py_None && !ref_tapes_of(args[2], mm, "poles_y", plan)) return 0;
-    const int B = TAPE_VM->block;
-    size_t doubles = (size_t)(B * mm * 2 + 2 * B * m);
-    for (int j = 0; j < plan->count; j++) doubles += (size_t)(plan->tapes[j].n_slots * plan->tapes[j].width * B);
-    if ((plan->work = malloc(doubles * sizeof(double) + (size_t)B)) == NULL) {
-        PyErr_NoMemory();
-        return 0;
-    }
-    plan->z = plan->work, plan->alpha_r = plan->z + B * mm * 2, plan->alpha_i = plan->alpha_r + B * m;
-    double *next = plan->alpha_i + B * m;
-    for (int j = 0; j < plan->count; j++) {
-        ref_tape *tp = &plan->tapes[j];
-        tp->r = next, next += tp->n_slots * tp->width * B;
-        TAPE_VM->block_init(tp->r, tp->constants, tp->nc, tp->width);
-    }
-    plan->flags = (unsigned char *)next;
-    return 1;
+    return ref_plan_work(plan);
 }
 
 /* The tape on the first m times of its block (from t), its constants already in place. */
@@ -860,11 +867,11 @@ static PyObject *py_flat_reference(PyObject *self, PyObject *const *args, Py_ssi
 /* An RK4 run whose reference rows one thread computes (chunk after chunk, RING ahead) while another integrates. */
 typedef struct {
     rk4_job job; /* s, ref, out and n set per chunk */
-    const ref_plan *plan;
+    const ref_plan *plan, *plan0; /* plan0: the calling thread's copy, for chunk 0 (its own work space) */
     double t0;
     Py_ssize_t steps, first, chunk, chunks;
     double *ring[RING];
-    double *times; /* the producer's (2 chunk + 1) stage times */
+    double *times, *times0; /* the producer's (2 chunk + 1) stage times; the calling thread's (2 first + 1) */
     int stop_on_bad;
     pthread_mutex_t mu;
     pthread_cond_t cv;
@@ -877,11 +884,14 @@ typedef struct {
     int samples_done; /* sample_rows written, none flagged */
 } pipeline;
 
-/* The chunks double from `first` steps until they reach `chunk` (so that each chunk's reference, computed while
- * the chunk before it is integrated, is ready about when it ends): chunk k's first step and its steps. */
+/* The chunks grow by a quarter (in whole samples) from `first` steps until they reach `chunk`: each chunk's
+ * reference, computed while the chunk before it is integrated, is then ready before that ends wherever the
+ * reference takes less than 4/5 of the integration's time (doubling, the integration waited about 0.2 ms of a
+ * paper-kinematic run). Chunk k's first step and its steps. */
 static Py_ssize_t chunk_start(const pipeline *p, Py_ssize_t k) {
     Py_ssize_t start = 0, size = p->first;
-    for (; k > 0 && size < p->chunk; k--) start += size, size *= 2;
+    const Py_ssize_t stride = p->job.stride;
+    for (; k > 0 && size < p->chunk; k--) start += size, size += (size / 4 + stride - 1) / stride * stride;
     return start + k * p->chunk;
 }
 
@@ -890,12 +900,13 @@ static Py_ssize_t chunk_steps(const pipeline *p, Py_ssize_t k) {
     return (p->steps < next ? p->steps : next) - start;
 }
 
-/* Chunk k's reference into its ring buffer; 0 if it was flagged or memory ran out. */
-static int produce(pipeline *p, Py_ssize_t k) {
+/* Chunk k's reference into its ring buffer, with a plan and a buffer of times of this thread's; 0 if it was
+ * flagged or memory ran out. */
+static int produce(pipeline *p, Py_ssize_t k, const ref_plan *plan, double *times) {
     const Py_ssize_t start = chunk_start(p, k), n = chunk_steps(p, k);
-    for (Py_ssize_t j = 0; j <= 2 * n; j++) p->times[j] = p->t0 + ((double)start + 0.5 * (double)j) * p->job.h;
-    const Py_ssize_t flagged = ref_rows(p->plan, p->times, 2 * n + 1, p->ring[k % RING]);
-    if (flagged < 0) p->failed = 1;
+    for (Py_ssize_t j = 0; j <= 2 * n; j++) times[j] = p->t0 + ((double)start + 0.5 * (double)j) * p->job.h;
+    const Py_ssize_t flagged = ref_rows(plan, times, 2 * n + 1, p->ring[k % RING]);
+    if (flagged < 0) __atomic_store_n(&p->failed, 1, __ATOMIC_RELAXED); /* either thread */
     return flagged == 0;
 }
 
@@ -903,13 +914,13 @@ static int produce(pipeline *p, Py_ssize_t k) {
 static void produce_samples(pipeline *p) {
     if (p->sample_t == NULL) return;
     const Py_ssize_t flagged = ref_rows(p->plan, p->sample_t, p->n_samples, p->sample_rows);
-    if (flagged < 0) p->failed = 1;
+    if (flagged < 0) __atomic_store_n(&p->failed, 1, __ATOMIC_RELAXED); /* either thread */
     p->samples_done = flagged == 0;
 }
 
 static void *producer_main(void *arg) {
     pipeline *p = (pipeline *)arg;
-    for (Py_ssize_t k = 1; k <= p->chunks; k++) { /* chunk 0 was made before this thread started */
+    for (Py_ssize_t k = 1; k <= p->chunks; k++) { /* chunk 0 is the calling thread's */
         pthread_mutex_lock(&p->mu);
         while (k < p->chunks && k - p->consumed >= RING && !p->stopping) pthread_cond_wait(&p->cv, &p->mu);
         const int stop = p->stopping;
@@ -919,7 +930,7 @@ static void *producer_main(void *arg) {
             produce_samples(p);
             break;
         }
-        const int ok = produce(p, k);
+        const int ok = produce(p, k, p->plan, p->times);
         pthread_mutex_lock(&p->mu);
         if (ok) p->produced = k + 1;
         else p->flagged_chunk = k;
@@ -945,20 +956,18 @@ static Py_ssize_t pipeline_run(pipeline *p, Py_ssize_t *done) {
     Py_ssize_t bad = -1;
     double *s0 = p->job.s, *out0 = p->job.out;
     *done = 0;
-    if (!produce(p, 0)) {
-        p->flagged_chunk = 0;
-        return -1;
-    }
-    p->produced = 1;
-    pthread_t producer;
+    pthread_t producer; /* started first: it makes chunk 1 on while this thread makes and integrates chunk 0 */
+    p->produced = 1;  /* chunk 0: made here */
     const int threaded = p->chunks > 1 && pthread_create(&producer, NULL, producer_main, p) == 0;
     for (Py_ssize_t k = 0; k < p->chunks; k++) {
-        if (!threaded && k > 0) { /* no second thread: each chunk's reference just before it */
-            if (!produce(p, k)) {
-                p->flagged_chunk = k;
-                break;
-            }
-            p->produced = k + 1;
+        if (k == 0 || !threaded) { /* chunk 0 here; without a second thread, each chunk's reference just before it */
+            const int ok = threaded ? produce(p, k, p->plan0, p->times0) : produce(p, k, p->plan, p->times);
+            pthread_mutex_lock(&p->mu);
+            if (ok && !threaded) p->produced = k + 1;
+            if (!ok) p->flagged_chunk = k, p->stopping = 1;
+            pthread_cond_broadcast(&p->cv);
+            pthread_mutex_unlock(&p->mu);
+            if (!ok) break;
         }
         pthread_mutex_lock(&p->mu);
         while (p->produced <= k && p->flagged_chunk > k) pthread_cond_wait(&p->cv, &p->mu);
@@ -991,8 +1000,8 @@ static Py_ssize_t pipeline_run(pipeline *p, Py_ssize_t *done) {
  *
  * rk4 (see py_rk4) of n steps with the reference rows of a flatness law (flat_reference's plan, the last five
  * arguments) at the stage times t0 + (step + j / 2) h, computed here: chunk after chunk (the first of `first` steps,
- * doubling up to `chunk`, both multiples of stride), on a second thread, RING chunks ahead of the integration (no
- * Python and no GIL between). bad: the first step after which a sampled state was not finite, or -1 (with
+ * growing by a quarter up to `chunk`, all multiples of stride), the first on this thread, the others on a second
+ * one, RING chunks ahead of the integration (no Python and no GIL between). bad: the first step after which a sampled state was not finite, or -1 (with
  * stop_on_bad, the run ends after that chunk); done: the steps integrated, fewer than n where a chunk's synthesis
  * was flagged (the caller then takes the path that names the error) or the run stopped on a bad state. The
  * reference is also computed at the times sample_t (T,) into sample_rows (T, n_ref) (both None: not) once the
@@ -1045,13 +1054,20 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
         PyErr_Format(PyExc_ValueError, "rk4_flat: the plan's rows do not make the reference %s reads", law->name);
         return NULL;
     }
-    pipeline p = {{law, plant, li, pi, pc, pp, NULL, width, batch, 0, stride, ns, h, s, out}, &plan, t0, n,
-                  first < n ? first : n, chunk, 0, {NULL}, NULL, stop_on_bad};
+    ref_plan plan0 = plan; /* chunk 0's, made on this thread while the producer starts on chunk 1 */
+    if (!ref_plan_work(&plan0)) {
+        free(plan.work);
+        return NULL;
+    }
+    pipeline p = {.job = {law, plant, li, pi, pc, pp, NULL, width, batch, 0, stride, ns, h, s, out}, .plan = &plan,
+                  .plan0 = &plan0, .t0 = t0, .steps = n, .first = first < n ? first : n, .chunk = chunk,
+                  .stop_on_bad = stop_on_bad};
     if (args[18] != Py_None || args[19] != Py_None) {
         PyArrayObject *st = typed(args[18], NPY_DOUBLE, 1), *sr = typed(args[19], NPY_DOUBLE, 2);
         if (st == NULL || sr == NULL || !PyArray_ISWRITEABLE(sr) || PyArray_DIM(sr, 0) != PyArray_DIM(st, 0) ||
             PyArray_DIM(sr, 1) != width) {
             free(plan.work);
+            free(plan0.work);
             PyErr_SetString(PyExc_ValueError, "rk4_flat: needs sample_t (T,) and writable C-contiguous float64 "
                                               "sample_rows (T, n_ref), or None for both");
             return NULL;
@@ -1062,13 +1078,15 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     while (chunk_start(&p, p.chunks) < n) p.chunks++;
     Py_ssize_t biggest = 0;
     for (Py_ssize_t k = 0; k < p.chunks && k < 64; k++) biggest = chunk_steps(&p, k) > biggest ? chunk_steps(&p, k) : biggest;
-    double *buffers = p.chunks ? malloc(sizeof(double) * (size_t)((RING * width + 1) * (2 * biggest + 1))) : NULL;
+    double *buffers = p.chunks ? malloc(sizeof(double) * (size_t)((RING * width + 2) * (2 * biggest + 1))) : NULL;
     if (p.chunks && buffers == NULL) {
         free(plan.work);
+        free(plan0.work);
         return PyErr_NoMemory();
     }
     for (int r = 0; r < RING; r++) p.ring[r] = buffers + r * width * (2 * biggest + 1);
     p.times = buffers + RING * width * (2 * biggest + 1);
+    p.times0 = p.times + 2 * biggest + 1;
     p.flagged_chunk = p.chunks;
     pthread_mutex_init(&p.mu, NULL);
     pthread_cond_init(&p.cv, NULL);
@@ -1082,6 +1100,7 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     pthread_mutex_destroy(&p.mu);
     free(buffers);
     free(plan.work);
+    free(plan0.work);
     if (p.failed) return PyErr_NoMemory();
     return Py_BuildValue("(nnO)", bad, done, p.samples_done ? Py_True : Py_False);
 }

@@ -23,7 +23,8 @@ __all__ = ["RunSize", "estimate_run", "scenario_size", "available_memory", "REF_
 #: Stage times evaluated per batch of reference computations in ``rk4``.
 CHUNK_STEPS = 2048
 #: Steps of a run's first chunk where the C loop computes the reference itself: small, so that the integration
-#: starts soon; the reference of the chunks after it is computed while it runs.
+#: starts soon; the chunks after it grow by a quarter up to CHUNK_STEPS, their reference computed on a second
+#: thread while the chunk before is integrated.
 FIRST_CHUNK_STEPS = 256
 
 #: Columns assumed for a reference row (the built-in laws use 10 and 14).
