@@ -303,6 +303,7 @@ class _LaneFunction(_Function):
         self.name = f"{fn.name}_lanes_{''.join(letters[t] for t in arg_types)}"
         self.uniform = self._uniform_names()
         self.in_lane = False  # inside a loop over the lanes (or a lane's if): names read as name[_ln]
+        self._closed_lane: tuple[int, str] | None = None  # (lines, indent) just after a lane loop's closing brace
 
     # which names hold one value for every lane
     def _uniform_expr(self, node: ast.AST, uniform: set[str]) -> bool:
@@ -409,17 +410,26 @@ class _LaneFunction(_Function):
         return f"{name}[_ln]" if self.lane_type(name) is not None else name
 
     def lanes(self, emit, indent: str) -> None:
-        """``emit(indent)`` inside a loop over the lanes (unless already in one)."""
+        """``emit(indent)`` inside a loop over the lanes (unless already in one).
+
+        Right after another lane loop at the same indent, inside that one: each lane's operations keep their
+        order (a lane reads and writes only its own entries), and the compiler can keep what one statement
+        leaves for the next in registers instead of a lane array in memory.
+        """
         if self.in_lane:
             emit(indent)
             return
-        self.body.append(f"{indent}{_LANE_LOOP} {{")
+        if self._closed_lane == (len(self.body), indent):
+            self.body.pop()  # reopen the loop just closed
+        else:
+            self.body.append(f"{indent}{_LANE_LOOP} {{")
         self.in_lane = True
         try:
             emit(indent + "    ")
         finally:
             self.in_lane = False
         self.body.append(f"{indent}}}")
+        self._closed_lane = (len(self.body), indent)
 
     def _is_uniform(self, targets: list[ast.AST]) -> bool:
         return all(isinstance(t, ast.Name) and t.id in self.uniform for t in targets)

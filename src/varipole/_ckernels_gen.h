@@ -759,21 +759,15 @@ static inline __attribute__((always_inline)) void riccati_lanes_aal(arr tr, arr 
                 const double _v8 = _r6;
                 pr[_ln] = _v7;
                 pi[_ln] = _v8;
-            }
-            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
                 const double _v9 = ((double)tr.p[(k) * tr.st[0] + ((l + 1L)) * tr.st[1] + (j) * tr.st[2] + _ln] + (double)pr[_ln]);
                 const double _v10 = ((double)ti.p[(k) * ti.st[0] + ((l + 1L)) * ti.st[1] + (j) * ti.st[2] + _ln] + (double)pi[_ln]);
                 accr[_ln] = _v9;
                 acci[_ln] = _v10;
-            }
-            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
                 c[_ln] = 1.0;
             }
             for (i = 1L; i < (l + 1L); i += 1L) {
                 _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
                     c[_ln] = ((double)((double)c[_ln] * (double)((l - i) + 1L)) / (double)i);
-                }
-                _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
                     double _r11;
                     double _r12;
                     cmul_dddd(((double)c[_ln] * (double)tr.p[(k) * tr.st[0] + (i) * tr.st[1] + (1L) * tr.st[2] + _ln]), ((double)c[_ln] * (double)ti.p[(k) * ti.st[0] + (i) * ti.st[1] + (1L) * ti.st[2] + _ln]), tr.p[(k) * tr.st[0] + ((l - i)) * tr.st[1] + (j) * tr.st[2] + _ln], ti.p[(k) * ti.st[0] + ((l - i)) * ti.st[1] + (j) * ti.st[2] + _ln], &_r11, &_r12);
@@ -781,8 +775,6 @@ static inline __attribute__((always_inline)) void riccati_lanes_aal(arr tr, arr 
                     const double _v14 = _r12;
                     pr[_ln] = _v13;
                     pi[_ln] = _v14;
-                }
-                _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
                     const double _v15 = ((double)accr[_ln] + (double)pr[_ln]);
                     const double _v16 = ((double)acci[_ln] + (double)pi[_ln]);
                     accr[_ln] = _v15;
@@ -834,11 +826,7 @@ static inline __attribute__((always_inline)) void det_scale_lanes_aa(arr ar, arr
     }
     _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         c[_ln] = np_maximum(c[_ln], 2.2250738585072014e-308);
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         inv[_ln] = ((double)1.0 / (double)c[_ln]);
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         const double _v21 = 1.0;
         const double _v22 = 1.0;
         scale[_ln] = _v21;
@@ -854,15 +842,11 @@ static inline __attribute__((always_inline)) void det_scale_lanes_aa(arr ar, arr
         for (j = 2L; j < n; j += 1L) {
             _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
                 w[_ln] = ((double)w[_ln] * (double)inv[_ln]);
-            }
-            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
                 row[_ln] = np_maximum(row[_ln], ((double)cabs_dd(ar.p[(k) * ar.st[0] + (j) * ar.st[1] + _ln], ai.p[(k) * ai.st[0] + (j) * ai.st[1] + _ln]) * (double)w[_ln]));
             }
         }
         _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
             scale[_ln] = ((double)((double)scale[_ln] * (double)row[_ln]) * (double)ck[_ln]);
-        }
-        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
             ck[_ln] = ((double)ck[_ln] * (double)c[_ln]);
         }
     }
@@ -905,8 +889,6 @@ static inline __attribute__((always_inline)) void cramer_lanes_aaaa(arr ar, arr 
         const double _v29 = _r27;
         t1r[_ln] = _v28;
         t1i[_ln] = _v29;
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         double _r30;
         double _r31;
         cmul_dddd(ar.p[(0L) * ar.st[0] + (1L) * ar.st[1] + _ln], ai.p[(0L) * ai.st[0] + (1L) * ai.st[1] + _ln], ar.p[(1L) * ar.st[0] + (0L) * ar.st[1] + _ln], ai.p[(1L) * ai.st[0] + (0L) * ai.st[1] + _ln], &_r30, &_r31);
@@ -914,14 +896,10 @@ static inline __attribute__((always_inline)) void cramer_lanes_aaaa(arr ar, arr 
         const double _v33 = _r31;
         t2r[_ln] = _v32;
         t2i[_ln] = _v33;
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         const double _v34 = ((double)t1r[_ln] - (double)t2r[_ln]);
         const double _v35 = ((double)t1i[_ln] - (double)t2i[_ln]);
         detr[_ln] = _v34;
         deti[_ln] = _v35;
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         double _r38;
         double _r39;
         crecip_dd(detr[_ln], deti[_ln], &_r38, &_r39);
@@ -929,8 +907,6 @@ static inline __attribute__((always_inline)) void cramer_lanes_aaaa(arr ar, arr 
         const double _v41 = _r39;
         invr[_ln] = _v40;
         invi[_ln] = _v41;
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         double _r42;
         double _r43;
         cmul_dddd(ar.p[(0L) * ar.st[0] + (2L) * ar.st[1] + _ln], ai.p[(0L) * ai.st[0] + (2L) * ai.st[1] + _ln], ar.p[(1L) * ar.st[0] + (1L) * ar.st[1] + _ln], ai.p[(1L) * ai.st[0] + (1L) * ai.st[1] + _ln], &_r42, &_r43);
@@ -938,8 +914,6 @@ static inline __attribute__((always_inline)) void cramer_lanes_aaaa(arr ar, arr 
         const double _v45 = _r43;
         t1r[_ln] = _v44;
         t1i[_ln] = _v45;
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         double _r46;
         double _r47;
         cmul_dddd(ar.p[(0L) * ar.st[0] + (1L) * ar.st[1] + _ln], ai.p[(0L) * ai.st[0] + (1L) * ai.st[1] + _ln], ar.p[(1L) * ar.st[0] + (2L) * ar.st[1] + _ln], ai.p[(1L) * ai.st[0] + (2L) * ai.st[1] + _ln], &_r46, &_r47);
@@ -947,8 +921,6 @@ static inline __attribute__((always_inline)) void cramer_lanes_aaaa(arr ar, arr 
         const double _v49 = _r47;
         t2r[_ln] = _v48;
         t2i[_ln] = _v49;
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         double _r50;
         double _r51;
         cmul_dddd(((double)t1r[_ln] - (double)t2r[_ln]), ((double)t1i[_ln] - (double)t2i[_ln]), invr[_ln], invi[_ln], &_r50, &_r51);
@@ -956,8 +928,6 @@ static inline __attribute__((always_inline)) void cramer_lanes_aaaa(arr ar, arr 
         const double _v53 = _r51;
         xr.p[(0L) * xr.st[0] + _ln] = _v52;
         xi.p[(0L) * xi.st[0] + _ln] = _v53;
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         double _r54;
         double _r55;
         cmul_dddd(ar.p[(0L) * ar.st[0] + (0L) * ar.st[1] + _ln], ai.p[(0L) * ai.st[0] + (0L) * ai.st[1] + _ln], ar.p[(1L) * ar.st[0] + (2L) * ar.st[1] + _ln], ai.p[(1L) * ai.st[0] + (2L) * ai.st[1] + _ln], &_r54, &_r55);
@@ -965,8 +935,6 @@ static inline __attribute__((always_inline)) void cramer_lanes_aaaa(arr ar, arr 
         const double _v57 = _r55;
         t1r[_ln] = _v56;
         t1i[_ln] = _v57;
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         double _r58;
         double _r59;
         cmul_dddd(ar.p[(0L) * ar.st[0] + (2L) * ar.st[1] + _ln], ai.p[(0L) * ai.st[0] + (2L) * ai.st[1] + _ln], ar.p[(1L) * ar.st[0] + (0L) * ar.st[1] + _ln], ai.p[(1L) * ai.st[0] + (0L) * ai.st[1] + _ln], &_r58, &_r59);
@@ -974,8 +942,6 @@ static inline __attribute__((always_inline)) void cramer_lanes_aaaa(arr ar, arr 
         const double _v61 = _r59;
         t2r[_ln] = _v60;
         t2i[_ln] = _v61;
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         double _r62;
         double _r63;
         cmul_dddd(((double)t1r[_ln] - (double)t2r[_ln]), ((double)t1i[_ln] - (double)t2i[_ln]), invr[_ln], invi[_ln], &_r62, &_r63);
@@ -983,8 +949,6 @@ static inline __attribute__((always_inline)) void cramer_lanes_aaaa(arr ar, arr 
         const double _v65 = _r63;
         xr.p[(1L) * xr.st[0] + _ln] = _v64;
         xi.p[(1L) * xi.st[0] + _ln] = _v65;
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         _out0[_ln] = detr[_ln];
         _out1[_ln] = deti[_ln];
     }
@@ -1009,8 +973,6 @@ static inline __attribute__((always_inline)) void pivot_lanes_aal(arr ar, arr ai
     for (i = (k + 1L); i < ar.sh[0L]; i += 1L) {
         _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
             size[_ln] = cabs1_dd(ar.p[(i) * ar.st[0] + (k) * ar.st[1] + _ln], ai.p[(i) * ai.st[0] + (k) * ai.st[1] + _ln]);
-        }
-        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
             if ((size[_ln] > best[_ln])) {
                 const long _v72 = i;
                 const double _v73 = size[_ln];
@@ -1062,8 +1024,6 @@ static inline __attribute__((always_inline)) void eliminate_lanes_aalDD(arr ar, 
         const double _v84 = _r82;
         detr[_ln] = _v83;
         deti[_ln] = _v84;
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         double _r85;
         double _r86;
         crecip_dd(ar.p[(k) * ar.st[0] + (k) * ar.st[1] + _ln], ai.p[(k) * ai.st[0] + (k) * ai.st[1] + _ln], &_r85, &_r86);
@@ -1071,8 +1031,6 @@ static inline __attribute__((always_inline)) void eliminate_lanes_aalDD(arr ar, 
         const double _v88 = _r86;
         invr[_ln] = _v87;
         invi[_ln] = _v88;
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         const double _v89 = invr[_ln];
         const double _v90 = invi[_ln];
         ar.p[(k) * ar.st[0] + (k) * ar.st[1] + _ln] = _v89;
@@ -1097,8 +1055,6 @@ static inline __attribute__((always_inline)) void eliminate_lanes_aalDD(arr ar, 
                 const double _v98 = _r96;
                 tr[_ln] = _v97;
                 ti[_ln] = _v98;
-            }
-            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
                 const double _v99 = ((double)ar.p[(i) * ar.st[0] + (j) * ar.st[1] + _ln] - (double)tr[_ln]);
                 const double _v100 = ((double)ai.p[(i) * ai.st[0] + (j) * ai.st[1] + _ln] - (double)ti[_ln]);
                 ar.p[(i) * ar.st[0] + (j) * ar.st[1] + _ln] = _v99;
@@ -1138,8 +1094,6 @@ static inline __attribute__((always_inline)) void back_substitute_lanes_aaaa(arr
                 const double _v110 = _r108;
                 tr[_ln] = _v109;
                 ti[_ln] = _v110;
-            }
-            _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
                 const double _v111 = ((double)sr[_ln] - (double)tr[_ln]);
                 const double _v112 = ((double)si[_ln] - (double)ti[_ln]);
                 sr[_ln] = _v111;
@@ -1174,8 +1128,6 @@ static inline __attribute__((always_inline)) void gauss_lanes_aaaa(arr ar, arr a
         pivot_lanes_aal(ar, ai, k, _r74);
         _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
             p[_ln] = _r74[_ln];
-        }
-        _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
             if ((p[_ln] != k)) {
                 swap_rows_aall(lane_view(ar, _ln), lane_view(ai, _ln), k, p[_ln]);
                 const double _v79 = (-detr[_ln]);
@@ -1256,8 +1208,6 @@ static inline __attribute__((always_inline)) void synthesise_lanes_aaaaaa(arr tr
         const double _v122 = _r120[_ln];
         detr[_ln] = _v121;
         deti[_ln] = _v122;
-    }
-    _Pragma("omp simd") for (int _ln = 0; _ln < SYNTHESIS_LANES; _ln++) {
         bad[_ln] = 0;
     }
     for (j = 0L; j < n; j += 1L) {
@@ -1277,4 +1227,4 @@ static inline __attribute__((always_inline)) void synthesise_lanes_aaaaaa(arr tr
 #define SYNTHESIS_SINGULAR 1
 #define SYNTHESIS_COMPLEX 2
 
-#define KERNELS_DIGEST "9483acdd988da4cf028ec2c7989a03f5eb4df55132e0874e2ab2aa31e7553748"
+#define KERNELS_DIGEST "fd50564ba6b6155f137da938aad5a5fd6c050d713e7e0ed6be71d13234b0be37"
