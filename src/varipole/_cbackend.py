@@ -224,11 +224,9 @@ def rk4_runner(plant: Any, controller: Any, shape: tuple[int, ...]) -> Callable:
     def run(ref, s0, h, n, stride, out):
         s = np.array(s0, dtype=float, order="C")
         ref = np.ascontiguousarray(ref, dtype=float)
-        rows = out if out.flags.c_contiguous else np.empty(out.shape)
         count = threads() if robots * n >= THREADED_FROM else 1
-        bad = ext.rk4(law[0], rhs[0], pc, pp, ref, s, float(h), int(n), int(stride), rows, int(ref.shape[-1]), count)
-        if rows is not out:
-            out[...] = rows
+        bad = _into(out, lambda rows: ext.rk4(law[0], rhs[0], pc, pp, ref, s, float(h), int(n), int(stride), rows,
+                                              int(ref.shape[-1]), count))  # fmt: skip
         return s, bad
 
     def flat(plan, s0, t0, h, n, stride, out, first, chunk, stop_on_bad, samples=None):
@@ -243,18 +241,25 @@ def rk4_runner(plant: Any, controller: Any, shape: tuple[int, ...]) -> Callable:
         if (robots * chunk >= THREADED_FROM and threads() > 1) or plan[0][3].size + 2 * plan[3] != law[2]:
             return None  # many threads' work; a law that reads other rows than the plan's
         s = np.array(s0, dtype=float, order="C")
-        rows = out if out.flags.c_contiguous else np.empty(out.shape)
         times = None if samples is None else np.ascontiguousarray(samples, dtype=float)
         ref = None if times is None else np.empty((times.size, law[2]))
-        bad, done, made = ext.rk4_flat(law[0], rhs[0], pc, pp, s, float(h), int(n), int(stride), rows, float(t0),
-                                       int(first), int(chunk), bool(stop_on_bad), *plan, times, ref)  # fmt: skip
-        if rows is not out:
-            out[...] = rows
+        bad, done, made = _into(out, lambda rows: ext.rk4_flat(law[0], rhs[0], pc, pp, s, float(h), int(n), int(stride),
+                                                               rows, float(t0), int(first), int(chunk),
+                                                               bool(stop_on_bad), *plan, times, ref))  # fmt: skip
         return s, bad, done, ref if made else None
 
     run.releases_gil = True  # type: ignore[attr-defined]
     run.flat = flat  # type: ignore[attr-defined]
     return run
+
+
+def _into(out: np.ndarray, fill: Callable[[np.ndarray], Any]) -> Any:
+    """``fill(rows)`` with ``rows`` C-contiguous: ``out`` itself, else a buffer copied into ``out`` after."""
+    rows = out if out.flags.c_contiguous else np.empty(out.shape)
+    got = fill(rows)
+    if rows is not out:
+        out[...] = rows
+    return got
 
 
 def commands(controller: Any, ref: np.ndarray, states: np.ndarray, ny: int, *, rates: bool = False) -> Any:

@@ -321,6 +321,40 @@ static int entry_index(PyObject *obj, int count, const char *what) {
     return (int)i;
 }
 
+/* An RK4 job's arrays fetched and checked, the law against the plant and every array's size, in the order both
+ * entry points (rk4, rk4_flat) report them; ref_o NULL: no reference array (rk4_flat makes its own). Everything
+ * of *job is set; 0 with the exception set otherwise. `name` prefixes the message of a pair that does not fit. */
+static int rk4_job_of(const char *name, int li, int pi, PyObject *pc_o, PyObject *pp_o, PyObject *ref_o,
+                      Py_ssize_t n_ref, PyObject *s_o, PyObject *out_o, double h, Py_ssize_t n, Py_ssize_t stride,
+                      rk4_job *job) {
+    const law_entry *law = &LAWS[li];
+    const plant_entry *plant = &PLANTS[pi];
+    Py_ssize_t n_pc, n_pp, n_rf = 0, n_s, n_out;
+    const double *pc = get_doubles(pc_o, &n_pc, 0, "pc"), *pp = pc ? get_doubles(pp_o, &n_pp, 0, "pp") : NULL;
+    const double *ref = pp && ref_o ? get_doubles(ref_o, &n_rf, 0, "ref") : NULL;
+    double *s = pp && (ref || !ref_o) ? get_doubles(s_o, &n_s, 1, "s") : NULL;
+    double *out = s ? get_doubles(out_o, &n_out, 1, "out") : NULL;
+    if (out == NULL) return 0;
+    const int ny = plant->n_dy;
+    const int ns = ny + law->n_cd;
+    Py_ssize_t batch = ns > 0 ? n_s / ns : 0;
+    if (ns > MAX_STATE || ny < plant->n_y || ny < law->n_y || ny <= HEADING || law->n_c > law->n_cd ||
+        plant->n_u > law->n_u) {
+        PyErr_Format(PyExc_ValueError, "%s: %s does not fit %s", name, law->name, plant->name);
+        return 0;
+    }
+    if (n_s != batch * ns || batch == 0) {
+        PyErr_Format(PyExc_ValueError, "s: needs a positive multiple of %d float64 values; got %zd", ns, n_s);
+        return 0;
+    }
+    if (n_pc < law->n_p) return bad_size("pc", law->n_p, n_pc) != NULL;
+    if (n_pp < plant->n_p) return bad_size("pp", plant->n_p, n_pp) != NULL;
+    if (ref_o && n_rf < (2 * n + 1) * n_ref) return bad_size("ref", (2 * n + 1) * n_ref, n_rf) != NULL;
+    if (n_out < (n / stride) * batch * ns) return bad_size("out", (n / stride) * batch * ns, n_out) != NULL;
+    *job = (rk4_job){law, plant, li, pi, pc, pp, ref, n_ref, batch, n, stride, ns, h, s, out};
+    return 1;
+}
+
 /* rk4(law, plant, pc, pp, ref, s, h, n, stride, out, n_ref[, threads]) -> first bad step or -1 */
 static PyObject *py_rk4(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
@@ -331,7 +365,6 @@ static PyObject *py_rk4(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     int li = entry_index(args[0], N_LAWS, "law"), pi = li < 0 ? -1 : entry_index(args[1], N_PLANTS, "plant");
     if (pi < 0) return NULL;
     const law_entry *law = &LAWS[li];
-    const plant_entry *plant = &PLANTS[pi];
     double h = PyFloat_AsDouble(args[6]);
     Py_ssize_t n = PyLong_AsSsize_t(args[7]), stride = PyLong_AsSsize_t(args[8]), n_ref = PyLong_AsSsize_t(args[10]);
     long threads = nargs == 12 ? PyLong_AsLong(args[11]) : 1;
@@ -344,28 +377,8 @@ static PyObject *py_rk4(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         PyErr_SetString(PyExc_ValueError, "rk4: needs n >= 0, stride >= 1 dividing n, n_ref >= the law's reference");
         return NULL;
     }
-    Py_ssize_t n_pc, n_pp, n_rf, n_s, n_out;
-    const double *pc = get_doubles(args[2], &n_pc, 0, "pc"), *pp = pc ? get_doubles(args[3], &n_pp, 0, "pp") : NULL;
-    const double *ref = pp ? get_doubles(args[4], &n_rf, 0, "ref") : NULL;
-    double *s = ref ? get_doubles(args[5], &n_s, 1, "s") : NULL, *out = s ? get_doubles(args[9], &n_out, 1, "out") : NULL;
-    if (out == NULL) return NULL;
-    const int ny = plant->n_dy;
-    const int ns = ny + law->n_cd;
-    Py_ssize_t batch = ns > 0 ? n_s / ns : 0;
-    if (ns > MAX_STATE || ny < plant->n_y || ny < law->n_y || ny <= HEADING || law->n_c > law->n_cd ||
-        plant->n_u > law->n_u) {
-        PyErr_Format(PyExc_ValueError, "rk4: %s does not fit %s", law->name, plant->name);
-        return NULL;
-    }
-    if (n_s != batch * ns || batch == 0) {
-        PyErr_Format(PyExc_ValueError, "s: needs a positive multiple of %d float64 values; got %zd", ns, n_s);
-        return NULL;
-    }
-    if (n_pc < law->n_p) return bad_size("pc", law->n_p, n_pc);
-    if (n_pp < plant->n_p) return bad_size("pp", plant->n_p, n_pp);
-    if (n_rf < (2 * n + 1) * n_ref) return bad_size("ref", (2 * n + 1) * n_ref, n_rf);
-    if (n_out < (n / stride) * batch * ns) return bad_size("out", (n / stride) * batch * ns, n_out);
-    rk4_job job = {law, plant, li, pi, pc, pp, ref, n_ref, batch, n, stride, ns, h, s, out};
+    rk4_job job;
+    if (!rk4_job_of("rk4", li, pi, args[2], args[3], args[4], n_ref, args[5], args[9], h, n, stride, &job)) return NULL;
     Py_ssize_t bad;
     Py_BEGIN_ALLOW_THREADS
     bad = rk4_loop(&job, (int)(threads < MAX_THREADS ? threads : MAX_THREADS));
@@ -1015,7 +1028,6 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     int li = entry_index(args[0], N_LAWS, "law"), pi = li < 0 ? -1 : entry_index(args[1], N_PLANTS, "plant");
     if (pi < 0) return NULL;
     const law_entry *law = &LAWS[li];
-    const plant_entry *plant = &PLANTS[pi];
     const double h = PyFloat_AsDouble(args[5]), t0 = PyFloat_AsDouble(args[9]);
     const Py_ssize_t n = PyLong_AsSsize_t(args[6]), stride = PyLong_AsSsize_t(args[7]);
     const Py_ssize_t first = PyLong_AsSsize_t(args[10]), chunk = PyLong_AsSsize_t(args[11]);
@@ -1026,24 +1038,8 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
         PyErr_SetString(PyExc_ValueError, "rk4_flat: needs n >= 0 and n, first and chunk positive multiples of stride");
         return NULL;
     }
-    Py_ssize_t n_pc, n_pp, n_s, n_out;
-    const double *pc = get_doubles(args[2], &n_pc, 0, "pc"), *pp = pc ? get_doubles(args[3], &n_pp, 0, "pp") : NULL;
-    double *s = pp ? get_doubles(args[4], &n_s, 1, "s") : NULL, *out = s ? get_doubles(args[8], &n_out, 1, "out") : NULL;
-    if (out == NULL) return NULL;
-    const int ny = plant->n_dy, ns = ny + law->n_cd;
-    if (ns > MAX_STATE || ny < plant->n_y || ny < law->n_y || ny <= HEADING || law->n_c > law->n_cd ||
-        plant->n_u > law->n_u) {
-        PyErr_Format(PyExc_ValueError, "rk4_flat: %s does not fit %s", law->name, plant->name);
-        return NULL;
-    }
-    const Py_ssize_t batch = n_s / ns;
-    if (n_s != batch * ns || batch == 0) {
-        PyErr_Format(PyExc_ValueError, "s: needs a positive multiple of %d float64 values; got %zd", ns, n_s);
-        return NULL;
-    }
-    if (n_pc < law->n_p) return bad_size("pc", law->n_p, n_pc);
-    if (n_pp < plant->n_p) return bad_size("pp", plant->n_p, n_pp);
-    if (n_out < (n / stride) * batch * ns) return bad_size("out", (n / stride) * batch * ns, n_out);
+    rk4_job job;
+    if (!rk4_job_of("rk4_flat", li, pi, args[2], args[3], NULL, 0, args[4], args[8], h, n, stride, &job)) return NULL;
     ref_plan plan;
     const long m = PyLong_AsLong(args[16]);
     if (m == -1 && PyErr_Occurred()) return NULL;
@@ -1059,7 +1055,8 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
         free(plan.work);
         return NULL;
     }
-    pipeline p = {.job = {law, plant, li, pi, pc, pp, NULL, width, batch, 0, stride, ns, h, s, out}, .plan = &plan,
+    job.n_ref = width; /* its ref and n: each chunk's */
+    pipeline p = {.job = job, .plan = &plan,
                   .plan0 = &plan0, .t0 = t0, .steps = n, .first = first < n ? first : n, .chunk = chunk,
                   .stop_on_bad = stop_on_bad};
     if (args[18] != Py_None || args[19] != Py_None) {
@@ -1076,8 +1073,7 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     }
     p.chunks = 0;
     while (chunk_start(&p, p.chunks) < n) p.chunks++;
-    Py_ssize_t biggest = 0;
-    for (Py_ssize_t k = 0; k < p.chunks && k < 64; k++) biggest = chunk_steps(&p, k) > biggest ? chunk_steps(&p, k) : biggest;
+    const Py_ssize_t longest = chunk > p.first ? chunk : p.first, biggest = longest < n ? longest : n; /* no chunk is longer */
     double *buffers = p.chunks ? malloc(sizeof(double) * (size_t)((RING * width + 2) * (2 * biggest + 1))) : NULL;
     if (p.chunks && buffers == NULL) {
         free(plan.work);
