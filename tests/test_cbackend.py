@@ -7,6 +7,8 @@ translator writes today.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -477,8 +479,14 @@ def test_the_c_reference_rows_are_the_numpy_paths_bit_for_bit(name, monkeypatch)
 @needs_ext
 @pytest.mark.parametrize("name", list(_flat_controllers()))
 @pytest.mark.parametrize("robots", [1, 3])
-def test_a_run_with_the_reference_beside_the_c_loop_is_the_python_chunked_run(name, robots, monkeypatch):
-    """rk4_flat (its chunks doubling from 256 steps) against the Python loop over chunks of 2048: the same bits."""
+@pytest.mark.parametrize("helper", [True, False], ids=["second thread", "one thread"])
+@pytest.mark.parametrize("steps, every", [(5110, 7), (5109, 13)])
+def test_a_run_with_the_reference_beside_the_c_loop_is_the_python_chunked_run(name, robots, helper, steps, every,
+                                                                             monkeypatch):
+    """rk4_flat (its chunks growing from 256 steps; on a second thread where a CPU is idle, else on this one)
+    against the Python loop over chunks of 2048: the same bits. Samples every 7 or 13 steps, so that chunks end
+    off the samples; the sample times k 0.007 s are all the stage times (7 k) 0.001 s (their rows copied from the
+    chunks'), k 0.013 s only 58 % of (13 k) 0.001 s (the others computed at the end)."""
     from varipole.models import DynamicPlant, KinematicPlant
 
     ctrl = _flat_controllers()[name]
@@ -494,13 +502,14 @@ def test_a_run_with_the_reference_beside_the_c_loop_is_the_python_chunked_run(na
 
     def spy(*args):
         got = real(*args)
-        calls.append((args[6], got[2]))  # the steps; whether it made the samples' reference rows
+        calls.append((args[6], got[2], args[20]))  # the steps; whether it made the samples' rows; the helper
         return got
 
     monkeypatch.setattr(ext, "rk4_flat", spy)
-    run = dict(duration=5.11, dt=0.001, sample_dt=0.007, backend="c")  # 5110 steps: chunks end off the samples
+    monkeypatch.setattr(_cbackend, "spare_cpu", lambda: helper)
+    run = dict(duration=steps * 0.001, dt=0.001, sample_dt=every * 0.001, backend="c")
     fast = simulate(plant, ctrl, y0, c0, **run)
-    assert calls == [(5110, True)]
+    assert calls == [(steps, True, helper)]
     _without_plan(monkeypatch)
     plain = simulate(plant, ctrl, y0, c0, **run)
     for a, b in ((fast.y, plain.y), (fast.c, plain.c), (fast.u, plain.u)):
@@ -602,3 +611,40 @@ def test_a_c_runs_signals_are_the_numpy_laws_at_its_samples(name):
     for key, value in oracle.items():
         np.testing.assert_allclose(res.signals[key], value, rtol=1e-13, atol=1e-15, err_msg=key)
     np.testing.assert_allclose(res.u, ctrl.law(ctrl.reference(res.t), res.y, res.c)[0], rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("offset, spare", [(-1, True), (0, False), (3, False)])
+def test_a_spare_cpu_is_one_that_no_runnable_thread_waits_for(offset, spare, monkeypatch):
+    """/proc/loadavg's runnable threads (the caller among them) against the CPUs of this process's affinity."""
+    cpus = len(os.sched_getaffinity(0))
+    if cpus + offset < 1:
+        pytest.skip("one CPU: the caller alone fills it")
+    monkeypatch.setattr(_cbackend, "proc_bytes", lambda path: f"0.52 0.58 0.59 {cpus + offset}/417 38861\n".encode())
+    assert _cbackend.spare_cpu() is spare
+
+
+def test_a_spare_cpu_is_assumed_where_the_load_cannot_be_read(monkeypatch):
+    def unreadable(path):
+        raise OSError(2, "No such file or directory", path)
+
+    monkeypatch.setattr(_cbackend, "proc_bytes", unreadable)
+    assert _cbackend.spare_cpu() is True
+    monkeypatch.setattr(_cbackend, "proc_bytes", lambda path: b"garbled")
+    assert _cbackend.spare_cpu() is True
+
+
+@needs_ext
+def test_one_thread_asked_for_keeps_the_reference_on_the_calling_thread(monkeypatch):
+    calls = []
+    real = ext.rk4_flat
+    monkeypatch.setattr(ext, "rk4_flat", lambda *args: calls.append(args[20]) or real(*args))
+    monkeypatch.setattr(_cbackend, "spare_cpu", lambda: True)
+    sc = builtin("paper-kinematic")
+    _cbackend.set_threads(1)
+    try:
+        one = sc.simulate(backend="c")
+    finally:
+        _cbackend.set_threads(None)
+    two = sc.simulate(backend="c")
+    assert calls == [False, True]
+    np.testing.assert_array_equal(one.y, two.y)

@@ -27,6 +27,7 @@ import numpy as np
 
 from . import _backends
 from ._errors import ScenarioError, VaripoleWarning
+from ._memory import proc_bytes
 
 __all__ = ["load", "holds_law", "covers", "rk4_runner", "hold_stepper", "commands", "one_robot_law", "threads",
            "set_threads", "reused_memory", "flat_reference"]
@@ -174,6 +175,24 @@ def threads() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
+def spare_cpu() -> bool:
+    """Whether a CPU this process may run on is idle now, for a helper thread to take.
+
+    Fewer threads runnable on the machine at this instant (the fourth field of
+    /proc/loadavg, the caller included) than CPUs in this process's affinity.
+    On a loaded machine (a test suite, a sweep's worker processes on every
+    core), a second thread would only take its time from the first: one
+    thread then does the same work with less CPU. True where the count cannot
+    be read (not Linux).
+    """
+    try:
+        running = int(proc_bytes("/proc/loadavg").split()[3].split(b"/")[0])
+    except (OSError, ValueError, IndexError):
+        return True
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return running < cpus
+
+
 def set_threads(count: int | None) -> None:
     """Run the C loop on ``count`` threads from now on in this process (None: back to :func:`threads`' default)."""
     _THREADS.clear()
@@ -230,7 +249,8 @@ def rk4_runner(plant: Any, controller: Any, shape: tuple[int, ...]) -> Callable:
         return s, bad
 
     def flat(plan, s0, t0, h, n, stride, out, first, chunk, stop_on_bad, samples=None):
-        """``(s, bad, done, ref)``: ``run``'s RK4 with the reference of ``plan`` computed in C beside the integration.
+        """``(s, bad, done, ref)``: ``run``'s RK4 with the reference of ``plan`` computed in C beside the integration
+        (on a second thread where :func:`threads` allows more than one and :func:`spare_cpu` finds one idle).
 
         ``bad`` is the run's first non-finite step (or -1), ``done`` the steps integrated (fewer than ``n``
         where a chunk's synthesis was flagged, or, with ``stop_on_bad``, after the chunk that went bad);
@@ -243,9 +263,10 @@ def rk4_runner(plant: Any, controller: Any, shape: tuple[int, ...]) -> Callable:
         s = np.array(s0, dtype=float, order="C")
         times = None if samples is None else np.ascontiguousarray(samples, dtype=float)
         ref = None if times is None else np.empty((times.size, law[2]))
+        helper = threads() > 1 and spare_cpu()  # a second thread only where it would not take the first one's CPU
         bad, done, made = _into(out, lambda rows: ext.rk4_flat(law[0], rhs[0], pc, pp, s, float(h), int(n), int(stride),
                                                                rows, float(t0), int(first), int(chunk),
-                                                               bool(stop_on_bad), *plan, times, ref))  # fmt: skip
+                                                               bool(stop_on_bad), *plan, times, ref, helper))  # fmt: skip
         return s, bad, done, ref if made else None
 
     run.releases_gil = True  # type: ignore[attr-defined]

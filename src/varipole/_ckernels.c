@@ -885,7 +885,7 @@ typedef struct {
     Py_ssize_t steps, first, chunk, chunks;
     double *ring[RING];
     double *times, *times0; /* the producer's (2 chunk + 1) stage times; the calling thread's (2 first + 1) */
-    int stop_on_bad;
+    int stop_on_bad, helper; /* helper: make the chunks after the first on a second thread */
     pthread_mutex_t mu;
     pthread_cond_t cv;
     Py_ssize_t produced, consumed, flagged_chunk; /* flagged_chunk: the first flagged chunk, or chunks */
@@ -894,6 +894,7 @@ typedef struct {
     const double *sample_t; /* the reference also at these n_samples times (NULL: none), into sample_rows */
     double *sample_rows;
     Py_ssize_t n_samples;
+    unsigned char *sample_made; /* per sample time: its row copied from a chunk's (one thread writes each) */
     int samples_done; /* sample_rows written, none flagged */
 } pipeline;
 
@@ -913,21 +914,56 @@ static Py_ssize_t chunk_steps(const pipeline *p, Py_ssize_t k) {
     return (p->steps < next ? p->steps : next) - start;
 }
 
-/* Chunk k's reference into its ring buffer, with a plan and a buffer of times of this thread's; 0 if it was
- * flagged or memory ran out. */
+/* Of a chunk's rows (at times, from its first step start to start + n), those at a sample time equal to
+ * their stage time bit for bit (every sample of a run whose samples are t0 + i dt, as simulate makes them with
+ * sample_dt = dt), copied to sample_rows: a row is a function of its time alone, so it is the row ref_rows would
+ * make there. A sample on the boundary of two chunks is the later one's (the run's last: the last chunk's). */
+static void copy_samples(pipeline *p, Py_ssize_t start, Py_ssize_t n, const double *times, const double *rows) {
+    if (p->sample_t == NULL) return;
+    const Py_ssize_t stride = p->job.stride, w = p->job.n_ref, last = start + n < p->steps ? start + n - 1 : start + n;
+    for (Py_ssize_t q = start / stride; q < p->n_samples && q * stride <= last; q++) {
+        const Py_ssize_t j = 2 * (q * stride - start);
+        if (memcmp(&p->sample_t[q], &times[j], sizeof(double)) == 0) {
+            memcpy(p->sample_rows + q * w, rows + j * w, (size_t)w * sizeof(double));
+            p->sample_made[q] = 1;
+        }
+    }
+}
+
+/* Chunk k's reference into its ring buffer, with a plan and a buffer of times of this thread's, and its rows at
+ * the sample times; 0 if it was flagged or memory ran out. */
 static int produce(pipeline *p, Py_ssize_t k, const ref_plan *plan, double *times) {
     const Py_ssize_t start = chunk_start(p, k), n = chunk_steps(p, k);
     for (Py_ssize_t j = 0; j <= 2 * n; j++) times[j] = p->t0 + ((double)start + 0.5 * (double)j) * p->job.h;
-    const Py_ssize_t flagged = ref_rows(plan, times, 2 * n + 1, p->ring[k % RING]);
+    double *rows = p->ring[k % RING];
+    const Py_ssize_t flagged = ref_rows(plan, times, 2 * n + 1, rows);
     if (flagged < 0) __atomic_store_n(&p->failed, 1, __ATOMIC_RELAXED); /* either thread */
+    if (flagged == 0) copy_samples(p, start, n, times, rows);
     return flagged == 0;
 }
 
-/* The rows at the sample times, once every chunk's are made (the integration still running). */
+/* The rows at the sample times no chunk's gave, once every chunk's are made (the integration still running). */
 static void produce_samples(pipeline *p) {
     if (p->sample_t == NULL) return;
-    const Py_ssize_t flagged = ref_rows(p->plan, p->sample_t, p->n_samples, p->sample_rows);
+    const Py_ssize_t w = p->job.n_ref;
+    Py_ssize_t rest = 0;
+    for (Py_ssize_t q = 0; q < p->n_samples; q++) rest += !p->sample_made[q];
+    if (rest == 0) {
+        p->samples_done = 1;
+        return;
+    }
+    double *times = malloc(sizeof(double) * (size_t)(rest * (w + 1))), *rows = times + rest;
+    if (times == NULL) {
+        __atomic_store_n(&p->failed, 1, __ATOMIC_RELAXED);
+        return;
+    }
+    for (Py_ssize_t q = 0, i = 0; q < p->n_samples; q++)
+        if (!p->sample_made[q]) times[i++] = p->sample_t[q];
+    const Py_ssize_t flagged = ref_rows(p->plan, times, rest, rows);
     if (flagged < 0) __atomic_store_n(&p->failed, 1, __ATOMIC_RELAXED); /* either thread */
+    for (Py_ssize_t q = 0, i = 0; flagged == 0 && q < p->n_samples; q++)
+        if (!p->sample_made[q]) memcpy(p->sample_rows + q * w, rows + w * i++, (size_t)w * sizeof(double));
+    free(times);
     p->samples_done = flagged == 0;
 }
 
@@ -971,7 +1007,7 @@ static Py_ssize_t pipeline_run(pipeline *p, Py_ssize_t *done) {
     *done = 0;
     pthread_t producer; /* started first: it makes chunk 1 on while this thread makes and integrates chunk 0 */
     p->produced = 1;  /* chunk 0: made here */
-    const int threaded = p->chunks > 1 && pthread_create(&producer, NULL, producer_main, p) == 0;
+    const int threaded = p->helper && p->chunks > 1 && pthread_create(&producer, NULL, producer_main, p) == 0;
     for (Py_ssize_t k = 0; k < p->chunks; k++) {
         if (k == 0 || !threaded) { /* chunk 0 here; without a second thread, each chunk's reference just before it */
             const int ok = threaded ? produce(p, k, p->plan0, p->times0) : produce(p, k, p->plan, p->times);
@@ -1009,20 +1045,21 @@ static Py_ssize_t pipeline_run(pipeline *p, Py_ssize_t *done) {
 }
 
 /* rk4_flat(law, plant, pc, pp, s, h, n, stride, out, t0, first, chunk, stop_on_bad, trajectory, poles_x, poles_y,
- * n_poles, fused, sample_t, sample_rows) -> (bad, done, samples)
+ * n_poles, fused, sample_t, sample_rows, helper) -> (bad, done, samples)
  *
- * rk4 (see py_rk4) of n steps with the reference rows of a flatness law (flat_reference's plan, the last five
- * arguments) at the stage times t0 + (step + j / 2) h, computed here: chunk after chunk (the first of `first` steps,
- * growing by a quarter up to `chunk`, all multiples of stride), the first on this thread, the others on a second
- * one, RING chunks ahead of the integration (no Python and no GIL between). bad: the first step after which a sampled state was not finite, or -1 (with
+ * rk4 (see py_rk4) of n steps with the reference rows of a flatness law (flat_reference's plan, arguments 13 to 17)
+ * at the stage times t0 + (step + j / 2) h, computed here: chunk after chunk (the first of `first` steps, growing by
+ * a quarter up to `chunk`, all multiples of stride), the first on this thread, with `helper` the others on a second
+ * one, RING chunks ahead of the integration (no Python and no GIL between), else each on this thread just before it
+ * is integrated (the same bits). bad: the first step after which a sampled state was not finite, or -1 (with
  * stop_on_bad, the run ends after that chunk); done: the steps integrated, fewer than n where a chunk's synthesis
  * was flagged (the caller then takes the path that names the error) or the run stopped on a bad state. The
  * reference is also computed at the times sample_t (T,) into sample_rows (T, n_ref) (both None: not) once the
  * chunks' are made; samples: whether they were (not where a run ended early or they were flagged). */
 static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 20) {
-        PyErr_SetString(PyExc_TypeError, "rk4_flat takes 20 arguments");
+    if (nargs != 21) {
+        PyErr_SetString(PyExc_TypeError, "rk4_flat takes 21 arguments");
         return NULL;
     }
     int li = entry_index(args[0], N_LAWS, "law"), pi = li < 0 ? -1 : entry_index(args[1], N_PLANTS, "plant");
@@ -1031,8 +1068,8 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     const double h = PyFloat_AsDouble(args[5]), t0 = PyFloat_AsDouble(args[9]);
     const Py_ssize_t n = PyLong_AsSsize_t(args[6]), stride = PyLong_AsSsize_t(args[7]);
     const Py_ssize_t first = PyLong_AsSsize_t(args[10]), chunk = PyLong_AsSsize_t(args[11]);
-    const int stop_on_bad = PyObject_IsTrue(args[12]);
-    if (PyErr_Occurred() || stop_on_bad < 0) return NULL;
+    const int stop_on_bad = PyObject_IsTrue(args[12]), helper = PyObject_IsTrue(args[20]);
+    if (PyErr_Occurred() || stop_on_bad < 0 || helper < 0) return NULL;
     if (n < 0 || stride < 1 || n % stride != 0 || first < stride || first % stride != 0 || chunk < stride ||
         chunk % stride != 0) {
         PyErr_SetString(PyExc_ValueError, "rk4_flat: needs n >= 0 and n, first and chunk positive multiples of stride");
@@ -1058,7 +1095,7 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     job.n_ref = width; /* its ref and n: each chunk's */
     pipeline p = {.job = job, .plan = &plan,
                   .plan0 = &plan0, .t0 = t0, .steps = n, .first = first < n ? first : n, .chunk = chunk,
-                  .stop_on_bad = stop_on_bad};
+                  .stop_on_bad = stop_on_bad, .helper = helper};
     if (args[18] != Py_None || args[19] != Py_None) {
         PyArrayObject *st = typed(args[18], NPY_DOUBLE, 1), *sr = typed(args[19], NPY_DOUBLE, 2);
         if (st == NULL || sr == NULL || !PyArray_ISWRITEABLE(sr) || PyArray_DIM(sr, 0) != PyArray_DIM(st, 0) ||
@@ -1070,6 +1107,12 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
             return NULL;
         }
         p.sample_t = PyArray_DATA(st), p.sample_rows = PyArray_DATA(sr), p.n_samples = PyArray_DIM(st, 0);
+        p.sample_made = calloc((size_t)p.n_samples + 1, 1);
+        if (p.sample_made == NULL) {
+            free(plan.work);
+            free(plan0.work);
+            return PyErr_NoMemory();
+        }
     }
     p.chunks = 0;
     while (chunk_start(&p, p.chunks) < n) p.chunks++;
@@ -1078,6 +1121,7 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     if (p.chunks && buffers == NULL) {
         free(plan.work);
         free(plan0.work);
+        free(p.sample_made);
         return PyErr_NoMemory();
     }
     for (int r = 0; r < RING; r++) p.ring[r] = buffers + r * width * (2 * biggest + 1);
@@ -1097,6 +1141,7 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     free(buffers);
     free(plan.work);
     free(plan0.work);
+    free(p.sample_made);
     if (p.failed) return PyErr_NoMemory();
     return Py_BuildValue("(nnO)", bad, done, p.samples_done ? Py_True : Py_False);
 }
@@ -1261,8 +1306,8 @@ static PyMethodDef methods[] = {
      "reference rows"},
     {"rk4_flat", (PyCFunction)(void (*)(void))py_rk4_flat, METH_FASTCALL,
      "rk4_flat(law, plant, pc, pp, s, h, n, stride, out, t0, first, chunk, stop_on_bad, trajectory, poles_x, "
-     "poles_y, n_poles, fused, sample_t, sample_rows) -> (bad, done, samples): rk4 with a flatness law's reference "
-     "computed beside it"},
+     "poles_y, n_poles, fused, sample_t, sample_rows, helper) -> (bad, done, samples): rk4 with a flatness law's "
+     "reference computed beside it (helper: on a second thread)"},
     {"hold", (PyCFunction)(void (*)(void))py_hold, METH_FASTCALL,
      "hold(plant, pp, y, u, h, n): n RK4 steps of each robot's plant under its held command, y in place"},
     {"rk4", (PyCFunction)(void (*)(void))py_rk4, METH_FASTCALL,

@@ -98,14 +98,20 @@ def scenario_size(scenario: Any) -> RunSize:
     return _size(scenario.plant(), scenario.controller(), scenario.grid, (), scenario.hardware.sampled)
 
 
+def proc_bytes(path: str) -> bytes:
+    """The first 4 KiB of a file of /proc, read at its file descriptor (the kernel writes the text anew at
+    each read; a few µs, where ``open`` and its buffers take tens). Raises OSError where it cannot be read."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        return os.read(fd, 4096)
+    finally:
+        os.close(fd)
+
+
 def available_memory() -> int | None:
     """Bytes of memory available now: ``MemAvailable`` of /proc/meminfo, else free pages; ``None`` if unknown."""
-    try:  # read at the file descriptor: the kernel writes the text anew each time, the rest is ours to keep short
-        fd = os.open("/proc/meminfo", os.O_RDONLY)
-        try:
-            data = os.read(fd, 4096)
-        finally:
-            os.close(fd)
+    try:
+        data = proc_bytes("/proc/meminfo")
         at = data.find(b"\nMemAvailable:")
         if at >= 0:
             return int(data[at + 14 : data.index(b"kB", at)]) * 1024
