@@ -568,17 +568,47 @@ static PyObject *py_bind(PyObject *self, PyObject *const *args, Py_ssize_t nargs
 /* Largest order of the compiled synthesis (larger ones stay on numpy). */
 #define MAX_ORDER 16
 
+/* Where a synthesis of order n reads its points and writes their gains: rho[p, k, i] (the i-th derivative of the
+ * k-th PD-eigenvalue at point p; entry e = k n + i) is re[e][p * re_step[e]] + i im[e][p * im_step[e]]; point p's
+ * gains (-x) go to gain[p * gain_step + j] and their imaginary parts to gain_i[p * gain_step + j] (gain_i NULL:
+ * not kept). py_synthesis's arrays, or the expression tapes' slots and the rows of a reference (ref_rows), with no
+ * copy between. */
+typedef struct {
+    const double *re[MAX_ORDER * MAX_ORDER], *im[MAX_ORDER * MAX_ORDER];
+    Py_ssize_t re_step[MAX_ORDER * MAX_ORDER], im_step[MAX_ORDER * MAX_ORDER], gain_step;
+    double *gain, *gain_i;
+    double *lanes; /* SYNTHESIS_TABLES(n) zeros, the synthesis's tables kept from one call to the next; NULL: its own */
+} synthesis_io;
+
+/* Doubles of the tables of a synthesis of order n (synthesis_points). */
+#define SYNTHESIS_TABLES(n) ((size_t)(2 * (n) * ((n) + 1) * ((n) + 1) + 2 * (n)) * SYNTHESIS_LANES)
+
+/* The lanes of points p0 .. p0 + m - 1 (and past them, point p0 again) of an entry at src, step doubles apart;
+ * the usual steps (a real tape's slots, a complex one's, a constant zero) with loads the compiler vectorises. */
+static inline __attribute__((always_inline)) void lanes_of(double *lanes, const double *src, Py_ssize_t step,
+                                                           npy_intp p0, int m) {
+    enum { L = SYNTHESIS_LANES };
+    if (m == L && step == 1)
+        for (int q = 0; q < L; q++) lanes[q] = src[p0 + q];
+    else if (m == L && step == 2)
+        for (int q = 0; q < L; q++) lanes[q] = src[2 * (p0 + q)];
+    else if (step == 0)
+        for (int q = 0; q < L; q++) lanes[q] = src[0];
+    else
+        for (int q = 0; q < L; q++) lanes[q] = src[(p0 + (q < m ? q : 0)) * step];
+}
+
 /* The synthesis of `count` points of order n (see py_synthesis), SYNTHESIS_LANES at a time: tr_ and ti_ hold the
  * points of a block side by side (entry [k, l, j] of lane q at ((k * (n + 1) + l) * (n + 1) + j) * LANES + q), so
  * that each of the translated synthesis's operations is one loop over the lanes, which the compiler vectorises;
  * each lane's arithmetic is the scalar synthesis's (the same bits). The lanes past the last point repeat the
  * block's first point. Returns -1 if the tables could not be allocated. */
-static inline __attribute__((always_inline)) int synthesis_points(const double *z, double *alpha_r, double *alpha_i,
-                                                                  unsigned char *flags, npy_intp count, const long n) {
+static inline __attribute__((always_inline)) int synthesis_points(const synthesis_io *io, unsigned char *flags,
+                                                                  npy_intp count, const long n) {
     enum { L = SYNTHESIS_LANES };
     const long n1 = n + 1, size = n * n1 * n1 * L;
-    double *tr_ = calloc((size_t)(2 * size + 2 * n * L), sizeof(double)); /* the rest (P_0's derivatives) stays 0 */
-    if (tr_ == NULL) return -1;
+    double *tr_ = io->lanes != NULL ? io->lanes : calloc(SYNTHESIS_TABLES(n), sizeof(double));
+    if (tr_ == NULL) return -1; /* the tables' entries this does not write (P_0's derivatives) stay 0 */
     double *ti_ = tr_ + size, *xr_ = ti_ + size, *xi_ = xr_ + n * L;
     arr tr = {tr_, {n, n1, n1}, {n1 * n1 * L, n1 * L, L}}, ti = {ti_, {n, n1, n1}, {n1 * n1 * L, n1 * L, L}};
     arr ar = {tr_, {n, n1, 0}, {n1 * n1 * L, L, 0}}, ai = {ti_, {n, n1, 0}, {n1 * n1 * L, L, 0}}; /* tr[:, 0] */
@@ -586,36 +616,35 @@ static inline __attribute__((always_inline)) int synthesis_points(const double *
     int ok[L], bad[L];
     for (npy_intp p0 = 0; p0 < count; p0 += L) {
         const int m = count - p0 < L ? (int)(count - p0) : L;
-        for (int q = 0; q < L; q++) {
-            const double *zp = z + 2 * (p0 + (q < m ? q : 0)) * n * n;
-            for (long k = 0; k < n; k++)
-                for (long i = 0; i < n; i++) {
-                    tr_[((k * n1 + i) * n1 + 1) * L + q] = zp[2 * (k * n + i)];
-                    ti_[((k * n1 + i) * n1 + 1) * L + q] = zp[2 * (k * n + i) + 1];
-                }
-        }
+        for (long k = 0; k < n; k++)
+            for (long i = 0; i < n; i++) {
+                const long e = k * n + i;
+                lanes_of(tr_ + ((k * n1 + i) * n1 + 1) * L, io->re[e], io->re_step[e], p0, m);
+                lanes_of(ti_ + ((k * n1 + i) * n1 + 1) * L, io->im[e], io->im_step[e], p0, m);
+            }
         synthesise_lanes(tr, ti, ar, ai, xr, xi, ok, bad);
         for (int q = 0; q < m; q++) {
-            for (long j = 0; j < n; j++) {
-                alpha_r[(p0 + q) * n + j] = -xr_[j * L + q];
-                alpha_i[(p0 + q) * n + j] = -xi_[j * L + q];
+            double *g = io->gain + (p0 + q) * io->gain_step;
+            for (long j = 0; j < n; j++) g[j] = -xr_[j * L + q];
+            if (io->gain_i != NULL) {
+                double *gi = io->gain_i + (p0 + q) * io->gain_step;
+                for (long j = 0; j < n; j++) gi[j] = -xi_[j * L + q];
             }
             flags[p0 + q] = (unsigned char)((ok[q] ? 0 : SYNTHESIS_SINGULAR) | (bad[q] ? SYNTHESIS_COMPLEX : 0));
         }
     }
-    free(tr_);
+    if (tr_ != io->lanes) free(tr_);
     return 0;
 }
 
 /* synthesis_points with the order a constant for the usual orders (the compiler unrolls the synthesis's loops),
  * twice where the compiler can choose at load time: with AVX2 (four lanes per instruction) and without. */
-static WIDE int synthesis_run(const double *z, double *alpha_r, double *alpha_i, unsigned char *flags, npy_intp count,
-                              long n) {
+static WIDE int synthesis_run(const synthesis_io *io, unsigned char *flags, npy_intp count, long n) {
     switch (n) {
-    case 2: return synthesis_points(z, alpha_r, alpha_i, flags, count, 2);
-    case 3: return synthesis_points(z, alpha_r, alpha_i, flags, count, 3);
-    case 4: return synthesis_points(z, alpha_r, alpha_i, flags, count, 4);
-    default: return synthesis_points(z, alpha_r, alpha_i, flags, count, n);
+    case 2: return synthesis_points(io, flags, count, 2);
+    case 3: return synthesis_points(io, flags, count, 3);
+    case 4: return synthesis_points(io, flags, count, 4);
+    default: return synthesis_points(io, flags, count, n);
     }
 }
 
@@ -650,11 +679,13 @@ static PyObject *py_synthesis(PyObject *self, PyObject *const *args, Py_ssize_t 
         return NULL;
     }
     const double *z = (const double *)PyArray_DATA(rho);
-    double *alpha_r = PyArray_DATA(ar_), *alpha_i = PyArray_DATA(ai_);
+    synthesis_io io = {.gain = PyArray_DATA(ar_), .gain_i = PyArray_DATA(ai_), .gain_step = n};
+    for (npy_intp e = 0; e < n * n; e++) /* rho's entries side by side, real and imaginary parts */
+        io.re[e] = z + 2 * e, io.im[e] = z + 2 * e + 1, io.re_step[e] = io.im_step[e] = 2 * n * n;
     unsigned char *flags = PyArray_DATA(fl);
     int status;
     Py_BEGIN_ALLOW_THREADS
-    status = synthesis_run(z, alpha_r, alpha_i, flags, count, (long)n);
+    status = synthesis_run(&io, flags, count, (long)n);
     Py_END_ALLOW_THREADS
     if (status < 0) return PyErr_NoMemory();
     Py_RETURN_NONE;
@@ -682,7 +713,7 @@ typedef struct {
     int count, first_x, first_y, fused;
     long m;
     Py_ssize_t width, c;
-    double *work, *z, *alpha_r, *alpha_i;
+    double *work, *lanes, *block_rows; /* lanes: the synthesis's tables (synthesis_io); block_rows: a block's rows */
     unsigned char *flags;
 } ref_plan;
 
@@ -738,16 +769,17 @@ static int ref_tapes_of(PyObject *obj, Py_ssize_t n_columns, const char *what, r
 /* A work space of the plan's own (a copy of a plan gets another one), its constants in place; 0 with a
  * MemoryError otherwise. */
 static int ref_plan_work(ref_plan *plan) {
-    const long m = plan->m, mm = m * m;
     const int B = TAPE_VM->block;
-    size_t doubles = (size_t)(B * mm * 2 + 2 * B * m);
+    size_t doubles = SYNTHESIS_TABLES(plan->m) + (size_t)(B * plan->width);
     for (int j = 0; j < plan->count; j++) doubles += (size_t)(plan->tapes[j].n_slots * plan->tapes[j].width * B);
     if ((plan->work = malloc(doubles * sizeof(double) + (size_t)B)) == NULL) {
         PyErr_NoMemory();
         return 0;
     }
-    plan->z = plan->work, plan->alpha_r = plan->z + B * mm * 2, plan->alpha_i = plan->alpha_r + B * m;
-    double *next = plan->alpha_i + B * m;
+    plan->lanes = plan->work;
+    memset(plan->lanes, 0, SYNTHESIS_TABLES(plan->m) * sizeof(double));
+    plan->block_rows = plan->lanes + SYNTHESIS_TABLES(plan->m);
+    double *next = plan->block_rows + B * plan->width;
     for (int j = 0; j < plan->count; j++) {
         ref_tape *tp = &plan->tapes[j];
         tp->r = next, next += tp->n_slots * tp->width * B;
@@ -797,13 +829,14 @@ static void ref_tape_run(const ref_tape *tp, const double *t, int m, int fused) 
 
 /* The plan's rows at the n times t; the number of points whose synthesis was flagged, or -1 (out of memory). */
 static Py_ssize_t ref_rows(const ref_plan *plan, const double *t, Py_ssize_t n, double *rows) {
+    static const double zero = 0.0; /* the imaginary part of a real tape's roots */
     const int B = TAPE_VM->block;
-    const long m = plan->m, mm = m * m;
+    const long m = plan->m;
     const Py_ssize_t width = plan->width, c = plan->c;
     Py_ssize_t flagged = 0;
     for (Py_ssize_t start = 0; start < n; start += B) {
         const int mb = (int)(n - start < B ? n - start : B);
-        double *out = rows + start * width;
+        double *out = plan->block_rows; /* rows made in cache, then copied in order (whole lines, no scattered misses) */
         const ref_tape *traj = &plan->tapes[0];
         ref_tape_run(traj, t + start, mb, plan->fused);
         for (Py_ssize_t j = 0; j < traj->n_roots; j++) {
@@ -818,24 +851,22 @@ static Py_ssize_t ref_rows(const ref_plan *plan, const double *t, Py_ssize_t n, 
                     for (long j = 0; j < m; j++) out[i * width + col + j] = out[i * width + c + j];
                 continue;
             }
+            synthesis_io io = {.gain = out + col, .gain_step = width, .lanes = plan->lanes}; /* slots in, rows out */
+            for (long e = 0; e < m * m; e++) io.re[e] = io.im[e] = &zero, io.re_step[e] = io.im_step[e] = 0;
             for (int q = lo; q < hi; q++) {
                 const ref_tape *tp = &plan->tapes[q];
                 ref_tape_run(tp, t + start, mb, plan->fused);
                 for (Py_ssize_t j = 0; j < tp->n_roots; j++) {
                     const double *src = tp->r + tp->roots[j] * B * tp->width;
-                    double *dst = plan->z + 2 * tp->columns[j];
-                    if (tp->width == 1)
-                        for (int i = 0; i < mb; i++) dst[i * 2 * mm] = src[i], dst[i * 2 * mm + 1] = 0.0;
-                    else
-                        for (int i = 0; i < mb; i++) dst[i * 2 * mm] = src[2 * i], dst[i * 2 * mm + 1] = src[2 * i + 1];
+                    const Py_ssize_t e = tp->columns[j];
+                    io.re[e] = src, io.re_step[e] = tp->width;
+                    io.im[e] = tp->width == 1 ? &zero : src + 1, io.im_step[e] = tp->width == 1 ? 0 : 2;
                 }
             }
-            if (synthesis_run(plan->z, plan->alpha_r, plan->alpha_i, plan->flags, mb, m) < 0) return -1;
-            for (int i = 0; i < mb; i++) {
-                flagged += plan->flags[i] != 0;
-                for (long j = 0; j < m; j++) out[i * width + col + j] = plan->alpha_r[i * m + j];
-            }
+            if (synthesis_run(&io, plan->flags, mb, m) < 0) return -1;
+            for (int i = 0; i < mb; i++) flagged += plan->flags[i] != 0;
         }
+        memcpy(rows + start * width, out, sizeof(double) * (size_t)(mb * width));
     }
     return flagged;
 }
