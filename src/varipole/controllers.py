@@ -339,7 +339,9 @@ class _FlatnessController(Controller):
         out.update(x_d=flag[..., 0, 0], y_d=flag[..., 0, 1])
         out.update(e1=out["x"] - out["x_d"], e2=out["y"] - out["y_d"])
         out.update(self._named(components(y), components(c), u, c_dot, aux))
-        shape = np.broadcast_shapes(*(np.shape(v) for v in out.values()))
+        shape = y.shape[:-1]  # every signal's, unless the reference or c broadcast the batch further
+        if any(np.shape(v) != shape for v in out.values()):
+            shape = np.broadcast_shapes(*(np.shape(v) for v in out.values()))
         return {k: _read_only(v, shape) for k, v in out.items()}
 
     @abstractmethod

@@ -153,8 +153,11 @@ class RobotParams:
 
 
 def components(a: ArrayLike) -> tuple[Array, ...]:
-    """Split the last axis: ``(..., n) -> n`` arrays of shape ``(...)`` (views)."""
-    return tuple(np.moveaxis(np.asarray(a, dtype=float), -1, 0))
+    """Split the last axis: ``(..., n) -> n`` arrays of shape ``(...)`` (views; of a 1-D array, its numbers)."""
+    a = np.asarray(a, dtype=float)
+    if a.ndim < 2:  # numpy scalars (and a 0-d array's error), as iterating over a 1-D array gives
+        return tuple(np.moveaxis(a, -1, 0))
+    return tuple(a[..., j] for j in range(a.shape[-1]))  # a tenth of moveaxis's time for the few columns of a state
 
 
 def stack(comps: Sequence[ArrayLike]) -> Array:

@@ -421,7 +421,7 @@ def simulate(
                                                    **options)  # fmt: skip
         traj_y, traj_c = traj[..., : plant.n_state], traj[..., plant.n_state :]
     wall = time.perf_counter() - start
-    y, c = np.moveaxis(traj_y, 0, -2), np.moveaxis(traj_c, 0, -2)  # (..., T, n)
+    y, c = _samples_last(traj_y), _samples_last(traj_c)  # (..., T, n)
     t = t0 + np.arange(y.shape[-2]) * sample_dt
     info.update(backend=engine, method=method)
     if sampled:
@@ -470,11 +470,10 @@ def _continuous_outputs(plant, controller, t, y, c, control, named=True, samples
     if samples is None:
         u, _ = controller.law(ref, y, c)
     elif named and not own and getattr(controller, "n_aux", None) == 0:
-        law = tuple(np.moveaxis(a, 0, -2) for a in _cbackend.commands(controller, ref, samples, plant.n_state,
-                                                                      rates=True))  # fmt: skip
+        law = tuple(_samples_last(a) for a in _cbackend.commands(controller, ref, samples, plant.n_state, rates=True))
         u = law[0]
     else:
-        u = np.moveaxis(_cbackend.commands(controller, ref, samples, plant.n_state), 0, -2)
+        u = _samples_last(_cbackend.commands(controller, ref, samples, plant.n_state))
     if not named and not own and hasattr(controller, "split_reference"):
         zd = controller.split_reference(ref)[0][..., 0, :]  # the desired point, as signals_at takes it
         signals = {"e1": y[..., 0] - zd[..., 0], "e2": y[..., 1] - zd[..., 1]}
@@ -485,6 +484,12 @@ def _continuous_outputs(plant, controller, t, y, c, control, named=True, samples
     if control.low_speed == "error" and hasattr(controller, "speed"):
         _check_speed(controller, t, y, c, control.v_min, plant)
     return u, signals
+
+
+def _samples_last(a: Array) -> Array:
+    """``np.moveaxis(a, 0, -2)``: the loops' samples-first ``(T, ..., n)`` as results hold them, ``(..., T, n)``;
+    one robot's ``(T, n)`` as it is (the same view moveaxis would make, without its microseconds)."""
+    return a if a.ndim == 2 else np.moveaxis(a, 0, -2)
 
 
 def _hardware(hardware, control, sensors, limits, controller) -> Hardware:
