@@ -484,9 +484,10 @@ def test_the_c_reference_rows_are_the_numpy_paths_bit_for_bit(name, monkeypatch)
 def test_a_run_with_the_reference_beside_the_c_loop_is_the_python_chunked_run(name, robots, helper, steps, every,
                                                                              monkeypatch):
     """rk4_flat (its chunks growing from 256 steps; on a second thread where a CPU is idle, else on this one)
-    against the Python loop over chunks of 2048: the same bits. Samples every 7 or 13 steps, so that chunks end
-    off the samples; the sample times k 0.007 s are all the stage times (7 k) 0.001 s (their rows copied from the
-    chunks'), k 0.013 s only 58 % of (13 k) 0.001 s (the others computed at the end)."""
+    against the Python loop over chunks of 2048: the same bits, the commands (made behind the integration)
+    included. Samples every 7 or 13 steps, so that chunks end off the samples; the sample times k 0.007 s are
+    all the stage times (7 k) 0.001 s (their rows copied from the chunks'), k 0.013 s only 58 % of (13 k)
+    0.001 s (the others computed at the end)."""
     from varipole.models import DynamicPlant, KinematicPlant
 
     ctrl = _flat_controllers()[name]
@@ -502,14 +503,14 @@ def test_a_run_with_the_reference_beside_the_c_loop_is_the_python_chunked_run(na
 
     def spy(*args):
         got = real(*args)
-        calls.append((args[6], got[2], args[20]))  # the steps; whether it made the samples' rows; the helper
+        calls.append((args[6], got[2], got[3], args[20]))  # steps; samples' rows made; their commands; the helper
         return got
 
     monkeypatch.setattr(ext, "rk4_flat", spy)
     monkeypatch.setattr(_cbackend, "spare_cpu", lambda: helper)
     run = dict(duration=steps * 0.001, dt=0.001, sample_dt=every * 0.001, backend="c")
     fast = simulate(plant, ctrl, y0, c0, **run)
-    assert calls == [(steps, True, helper)]
+    assert calls == [(steps, True, True, helper)]
     _without_plan(monkeypatch)
     plain = simulate(plant, ctrl, y0, c0, **run)
     for a, b in ((fast.y, plain.y), (fast.c, plain.c), (fast.u, plain.u)):
@@ -648,3 +649,23 @@ def test_one_thread_asked_for_keeps_the_reference_on_the_calling_thread(monkeypa
     two = sc.simulate(backend="c")
     assert calls == [False, True]
     np.testing.assert_array_equal(one.y, two.y)
+
+
+@needs_ext
+def test_rk4_flat_refuses_commands_of_another_size_or_without_sample_times(monkeypatch):
+    got = {}
+    real = ext.rk4_flat
+    monkeypatch.setattr(ext, "rk4_flat", lambda *args: got.setdefault("args", args) and real(*args))
+    builtin("paper-kinematic").simulate(backend="c")
+    args = list(got["args"])
+    u, c_dot = args[21], args[22]
+    assert u.shape == (2001, 2) and c_dot.shape == (2001, 1)
+    for k, value in ((21, np.empty((2000, 2))), (22, np.empty((2001, 2)))):
+        bad = list(args)
+        bad[4], bad[k] = args[4].copy(), value
+        with pytest.raises(ValueError, match=r"needs u \(T, \.\.\., n_u\) and cd"):
+            real(*bad)
+    bad = list(args)
+    bad[4], bad[18], bad[19] = args[4].copy(), None, None
+    with pytest.raises(ValueError, match="the commands at the samples need the sample times"):
+        real(*bad)

@@ -249,25 +249,31 @@ def rk4_runner(plant: Any, controller: Any, shape: tuple[int, ...]) -> Callable:
         return s, bad
 
     def flat(plan, s0, t0, h, n, stride, out, first, chunk, stop_on_bad, samples=None):
-        """``(s, bad, done, ref)``: ``run``'s RK4 with the reference of ``plan`` computed in C beside the integration
-        (on a second thread where :func:`threads` allows more than one and :func:`spare_cpu` finds one idle).
+        """``(s, bad, done, ref, law)``: ``run``'s RK4 with the reference of ``plan`` computed in C beside the
+        integration (on a second thread where :func:`threads` allows more than one and :func:`spare_cpu` finds
+        one idle).
 
         ``bad`` is the run's first non-finite step (or -1), ``done`` the steps integrated (fewer than ``n``
         where a chunk's synthesis was flagged, or, with ``stop_on_bad``, after the chunk that went bad);
         ``ref`` the reference rows at the times ``samples`` (shape ``(T,)``), computed once the chunks'
-        were, or None (no ``samples``, a run that ended early, a flagged synthesis). None for a batch big
-        enough to integrate on several threads.
+        were, or None (no ``samples``, a run that ended early, a flagged synthesis); ``law`` the law's
+        commands and rates there, ``(u, c_dot)`` of shapes ``(T, ..., n_input)`` and ``(T, ..., n_state)``,
+        as :func:`commands` computes them at the initial state and the rows of ``out``, made behind the
+        integration, or None where ``ref`` is. None for a batch big enough to integrate on several threads.
         """
         if (robots * chunk >= THREADED_FROM and threads() > 1) or plan[0][3].size + 2 * plan[3] != law[2]:
             return None  # many threads' work; a law that reads other rows than the plan's
         s = np.array(s0, dtype=float, order="C")
         times = None if samples is None else np.ascontiguousarray(samples, dtype=float)
-        ref = None if times is None else np.empty((times.size, law[2]))
+        ref = u = c_dot = None
+        if times is not None:  # the reference, the commands and the rates at the samples
+            ref = np.empty((times.size, law[2]))
+            u, c_dot = (np.empty((times.size,) + s.shape[:-1] + (size,)) for size in (law[5], law[6]))
         helper = threads() > 1 and spare_cpu()  # a second thread only where it would not take the first one's CPU
-        bad, done, made = _into(out, lambda rows: ext.rk4_flat(law[0], rhs[0], pc, pp, s, float(h), int(n), int(stride),
-                                                               rows, float(t0), int(first), int(chunk),
-                                                               bool(stop_on_bad), *plan, times, ref, helper))  # fmt: skip
-        return s, bad, done, ref if made else None
+        bad, done, made, commanded = _into(out, lambda rows: ext.rk4_flat(
+            law[0], rhs[0], pc, pp, s, float(h), int(n), int(stride), rows, float(t0), int(first), int(chunk),
+            bool(stop_on_bad), *plan, times, ref, helper, u, c_dot))  # fmt: skip
+        return s, bad, done, ref if made else None, (u, c_dot) if commanded else None
 
     run.releases_gil = True  # type: ignore[attr-defined]
     run.flat = flat  # type: ignore[attr-defined]

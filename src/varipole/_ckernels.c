@@ -396,12 +396,10 @@ typedef struct {
 
 #define COMMAND_ROWS 16
 
-static WIDE Py_ssize_t commands_item(void *ctx, Py_ssize_t item) {
-    const commands_job *job = (const commands_job *)ctx;
+/* The commands (and rates) of the sample rows first .. last - 1 of a commands_job. */
+static WIDE void commands_rows(const commands_job *job, Py_ssize_t first, Py_ssize_t last) {
     const law_entry *law = job->law;
     double cd[MAX_STATE];
-    const Py_ssize_t first = item * COMMAND_ROWS;
-    const Py_ssize_t last = first + COMMAND_ROWS < job->rows ? first + COMMAND_ROWS : job->rows;
     for (Py_ssize_t t = first; t < last; t++) {
         for (Py_ssize_t b = 0; b < job->batch; b++) {
             const double *x = job->s + (t * job->batch + b) * job->ns;
@@ -411,6 +409,12 @@ static WIDE Py_ssize_t commands_item(void *ctx, Py_ssize_t item) {
                 for (int j = 0; j < law->n_cd; j++) job->cd[(t * job->batch + b) * law->n_cd + j] = cd[j];
         }
     }
+}
+
+static Py_ssize_t commands_item(void *ctx, Py_ssize_t item) {
+    const commands_job *job = (const commands_job *)ctx;
+    const Py_ssize_t first = item * COMMAND_ROWS;
+    commands_rows(job, first, first + COMMAND_ROWS < job->rows ? first + COMMAND_ROWS : job->rows);
     return -1;
 }
 
@@ -927,6 +931,10 @@ typedef struct {
     Py_ssize_t n_samples;
     unsigned char *sample_made; /* per sample time: its row copied from a chunk's (one thread writes each) */
     int samples_done; /* sample_rows written, none flagged */
+    double *u, *cd;        /* the law's commands and rates at the samples (T, batch, n_u / n_cd; NULL: not made) */
+    const double *s_init;  /* the state at the first sample (the rows out hold the others) */
+    Py_ssize_t commands_made; /* the samples 0 .. commands_made - 1 whose commands the producer made */
+    int commands_done;     /* u and cd written at every sample */
 } pipeline;
 
 /* The chunks grow by a quarter (in whole samples) from `first` steps until they reach `chunk`: each chunk's
@@ -998,6 +1006,43 @@ static void produce_samples(pipeline *p) {
     p->samples_done = flagged == 0;
 }
 
+/* The steps integrated so far (the mutex held). */
+static Py_ssize_t steps_consumed(const pipeline *p) {
+    const Py_ssize_t start = chunk_start(p, p->consumed);
+    return start < p->steps ? start : p->steps;
+}
+
+/* The law's commands and rates at the samples a .. b - 1 (py_commands's, with the reference at the sample times):
+ * sample 0 at the initial state, sample q > 0 at row q - 1 of out. */
+static void sample_commands(const pipeline *p, Py_ssize_t a, Py_ssize_t b) {
+    const rk4_job *job = &p->job;
+    const law_entry *law = job->law;
+    commands_job at = {law, job->pc, p->sample_rows, p->s_init, p->u, p->cd, job->n_ref, job->plant->n_dy, job->ns,
+                       1, job->batch};
+    if (a == 0 && b > 0) commands_rows(&at, 0, 1), a = 1;
+    if (a >= b) return;
+    at.ref += job->n_ref, at.s = job->out, at.u += job->batch * law->n_u, at.rows = p->n_samples - 1;
+    if (at.cd != NULL) at.cd += job->batch * law->n_cd;
+    commands_rows(&at, a - 1, b - 1);
+}
+
+/* The producer, once it made the reference: the commands at the samples whose states the integration has written
+ * by now, until it has none left to make (it never waits: the calling thread makes the rest after the run). */
+static void commands_behind(pipeline *p) {
+    if (p->u == NULL || !p->samples_done) return;
+    for (Py_ssize_t made = 0;;) {
+        pthread_mutex_lock(&p->mu);
+        const Py_ssize_t ready = p->stopping ? -1 : steps_consumed(p) / p->job.stride + 1; /* samples 0 .. ready - 1 */
+        pthread_mutex_unlock(&p->mu);
+        if (ready <= made) {
+            p->commands_made = made;
+            return;
+        }
+        sample_commands(p, made, ready);
+        made = ready;
+    }
+}
+
 static void *producer_main(void *arg) {
     pipeline *p = (pipeline *)arg;
     for (Py_ssize_t k = 1; k <= p->chunks; k++) { /* chunk 0 is the calling thread's */
@@ -1008,6 +1053,7 @@ static void *producer_main(void *arg) {
         if (stop) break;
         if (k == p->chunks) { /* all made */
             produce_samples(p);
+            commands_behind(p);
             break;
         }
         const int ok = produce(p, k, p->plan, p->times);
@@ -1072,11 +1118,15 @@ static Py_ssize_t pipeline_run(pipeline *p, Py_ssize_t *done) {
         pthread_mutex_unlock(&p->mu);
         pthread_join(producer, NULL);
     }
+    if (*done == p->steps && p->u != NULL && p->samples_done) { /* the commands the producer did not make */
+        sample_commands(p, p->commands_made, p->n_samples);
+        p->commands_done = 1;
+    }
     return bad;
 }
 
 /* rk4_flat(law, plant, pc, pp, s, h, n, stride, out, t0, first, chunk, stop_on_bad, trajectory, poles_x, poles_y,
- * n_poles, fused, sample_t, sample_rows, helper) -> (bad, done, samples)
+ * n_poles, fused, sample_t, sample_rows, helper, u, cd) -> (bad, done, samples, commands)
  *
  * rk4 (see py_rk4) of n steps with the reference rows of a flatness law (flat_reference's plan, arguments 13 to 17)
  * at the stage times t0 + (step + j / 2) h, computed here: chunk after chunk (the first of `first` steps, growing by
@@ -1086,11 +1136,14 @@ static Py_ssize_t pipeline_run(pipeline *p, Py_ssize_t *done) {
  * stop_on_bad, the run ends after that chunk); done: the steps integrated, fewer than n where a chunk's synthesis
  * was flagged (the caller then takes the path that names the error) or the run stopped on a bad state. The
  * reference is also computed at the times sample_t (T,) into sample_rows (T, n_ref) (both None: not) once the
- * chunks' are made; samples: whether they were (not where a run ended early or they were flagged). */
+ * chunks' are made; samples: whether they were (not where a run ended early or they were flagged). With those, u
+ * (T, batch, n_u) and cd (T, batch, n_cd) or None receive the law's commands and rates at the samples (as
+ * py_commands computes them, at the initial state and the rows of out), on the second thread behind the
+ * integration; commands: whether they were made (not where the samples' rows were not, or the run ended early). */
 static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     (void)self;
-    if (nargs != 21) {
-        PyErr_SetString(PyExc_TypeError, "rk4_flat takes 21 arguments");
+    if (nargs != 23) {
+        PyErr_SetString(PyExc_TypeError, "rk4_flat takes 23 arguments");
         return NULL;
     }
     int li = entry_index(args[0], N_LAWS, "law"), pi = li < 0 ? -1 : entry_index(args[1], N_PLANTS, "plant");
@@ -1138,12 +1191,36 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
             return NULL;
         }
         p.sample_t = PyArray_DATA(st), p.sample_rows = PyArray_DATA(sr), p.n_samples = PyArray_DIM(st, 0);
-        p.sample_made = calloc((size_t)p.n_samples + 1, 1);
+        Py_ssize_t n_u = 0, n_cd = 0;
+        p.u = args[21] == Py_None ? NULL : get_doubles(args[21], &n_u, 1, "u");
+        p.cd = p.u == NULL || args[22] == Py_None ? NULL : get_doubles(args[22], &n_cd, 1, "cd");
+        const Py_ssize_t rows = p.n_samples * job.batch;
+        if (PyErr_Occurred() || (p.u != NULL && n_u != rows * law->n_u) || (p.cd != NULL && n_cd != rows * law->n_cd) ||
+            (p.u == NULL && args[22] != Py_None)) {
+            free(plan.work);
+            free(plan0.work);
+            if (!PyErr_Occurred())
+                PyErr_SetString(PyExc_ValueError, "rk4_flat: needs u (T, ..., n_u) and cd (T, ..., n_cd) writable "
+                                                  "C-contiguous float64, or None (cd only with u)");
+            return NULL;
+        }
+        const size_t flags = (size_t)(p.n_samples + 8) / 8 * 8; /* the flags, then (with u) the first sample's state */
+        p.sample_made = calloc(flags + (p.u != NULL ? sizeof(double) * (size_t)(job.batch * job.ns) : 0), 1);
         if (p.sample_made == NULL) {
             free(plan.work);
             free(plan0.work);
             return PyErr_NoMemory();
         }
+        if (p.u != NULL) { /* copied before the run changes s */
+            double *first = (double *)(void *)(p.sample_made + flags);
+            memcpy(first, job.s, sizeof(double) * (size_t)(job.batch * job.ns));
+            p.s_init = first;
+        }
+    } else if (args[21] != Py_None || args[22] != Py_None) {
+        free(plan.work);
+        free(plan0.work);
+        PyErr_SetString(PyExc_ValueError, "rk4_flat: the commands at the samples need the sample times");
+        return NULL;
     }
     p.chunks = 0;
     while (chunk_start(&p, p.chunks) < n) p.chunks++;
@@ -1174,7 +1251,8 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     free(plan0.work);
     free(p.sample_made);
     if (p.failed) return PyErr_NoMemory();
-    return Py_BuildValue("(nnO)", bad, done, p.samples_done ? Py_True : Py_False);
+    return Py_BuildValue("(nnOO)", bad, done, p.samples_done ? Py_True : Py_False,
+                         p.commands_done ? Py_True : Py_False);
 }
 
 /* hold(plant, pp, y, u, h, n): n RK4 steps of h of each robot's plant under its held command, y in place: y holds
@@ -1337,8 +1415,8 @@ static PyMethodDef methods[] = {
      "reference rows"},
     {"rk4_flat", (PyCFunction)(void (*)(void))py_rk4_flat, METH_FASTCALL,
      "rk4_flat(law, plant, pc, pp, s, h, n, stride, out, t0, first, chunk, stop_on_bad, trajectory, poles_x, "
-     "poles_y, n_poles, fused, sample_t, sample_rows, helper) -> (bad, done, samples): rk4 with a flatness law's "
-     "reference computed beside it (helper: on a second thread)"},
+     "poles_y, n_poles, fused, sample_t, sample_rows, helper, u, cd) -> (bad, done, samples, commands): rk4 with a "
+     "flatness law's reference computed beside it (helper: on a second thread), and its commands at the samples"},
     {"hold", (PyCFunction)(void (*)(void))py_hold, METH_FASTCALL,
      "hold(plant, pp, y, u, h, n): n RK4 steps of each robot's plant under its held command, y in place"},
     {"rk4", (PyCFunction)(void (*)(void))py_rk4, METH_FASTCALL,

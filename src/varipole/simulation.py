@@ -22,7 +22,7 @@ import contextlib
 import functools
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Callable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Mapping, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -55,7 +55,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "SimulationResult", "simulate", "METHODS", "sample_grid", "RunSize", "estimate_run", "scenario_size",
-    "available_memory",
+    "available_memory", "AtSamples",
 ]  # fmt: skip
 
 Array = NDArray[np.float64]
@@ -174,7 +174,8 @@ def _rk4(plant, controller, s0, t0, dt, steps, stride, *, backend="auto", isolat
         first = max(1, FIRST_CHUNK_STEPS // stride) * stride
         ran = runner.flat(plan, s, t0, dt, steps, stride, out[1:], first, chunk, not isolate, samples)
         if ran is not None:
-            s, bad, done, at_samples = ran
+            s, bad, done, ref, law = ran
+            at_samples = None if ref is None else AtSamples(ref, *(law or (None, None)))
     starts = range(done, steps, chunk)  # the rest (all without a plan; from a flagged chunk on, to name the error)
 
     def reference(step: int) -> Array:
@@ -252,10 +253,23 @@ def _dop853(plant, controller, s0, t0, dt, steps, stride, *, rtol=1e-10, atol=1e
     return np.moveaxis(sol.y, -1, 0).reshape((t_eval.size,) + shape), sol.nfev, "numpy", None
 
 
+class AtSamples(NamedTuple):
+    """What an integration computed at the sample times on its way (``rk4`` in C beside its loop).
+
+    ``ref``: the controller's reference rows, shape ``(T, width)``; ``u`` and ``c_dot``: the law's
+    commands and rates at the samples, samples first (``(T, ..., n_input)``, ``(T, ..., n_state)``),
+    or None where it did not compute them.
+    """
+
+    ref: Array
+    u: Array | None = None
+    c_dot: Array | None = None
+
+
 #: The integration methods :func:`simulate` accepts; each returns the samples, the right-hand-side
-#: evaluations, the engine that ran (``"c"``, ``"numba"`` or ``"numpy"``) and the controller's reference
-#: at the sample times ``samples`` where it computed it on the way (``rk4`` in C), else None.
-METHODS: dict[str, Callable[..., tuple[Array, int, str, Array | None]]] = {"rk4": _rk4, "dop853": _dop853}
+#: evaluations, the engine that ran (``"c"``, ``"numba"`` or ``"numpy"``) and what it computed at the
+#: sample times ``samples`` on the way (:class:`AtSamples`; ``rk4`` in C), else None.
+METHODS: dict[str, Callable[..., tuple[Array, int, str, AtSamples | None]]] = {"rk4": _rk4, "dop853": _dop853}
 
 
 def simulate(
@@ -417,8 +431,8 @@ def simulate(
         if method == "rk4":
             times = t0 + np.arange(steps // stride + 1) * sample_dt  # the sample times, as t below
             options = {**options, "backend": backend, "isolate": isolate, "samples": times}
-        traj, n_rhs, engine, ref = METHODS[method](plant, controller, s0, float(t0), float(dt), steps, stride,
-                                                   **options)  # fmt: skip
+        traj, n_rhs, engine, at = METHODS[method](plant, controller, s0, float(t0), float(dt), steps, stride,
+                                                  **options)  # fmt: skip
         traj_y, traj_c = traj[..., : plant.n_state], traj[..., plant.n_state :]
     wall = time.perf_counter() - start
     y, c = _samples_last(traj_y), _samples_last(traj_c)  # (..., T, n)
@@ -438,7 +452,7 @@ def simulate(
         else:
             samples = traj if engine == "c" else None  # the C law's commands at the C loop's samples
             with _cbackend.reused_memory():  # the reference at the samples, as the loop's chunks
-                u, named = _continuous_outputs(plant, controller, t, y, c, hardware.control, signals, samples, ref)
+                u, named = _continuous_outputs(plant, controller, t, y, c, hardware.control, signals, samples, at)
     return SimulationResult(
         t=t,
         y=y,
@@ -455,25 +469,26 @@ def simulate(
     )
 
 
-def _continuous_outputs(plant, controller, t, y, c, control, named=True, samples=None, ref=None) -> tuple:
+def _continuous_outputs(plant, controller, t, y, c, control, named=True, samples=None, at=None) -> tuple:
     """``(u, signals)`` of a continuous loop at the sample times; the low-speed rule checked.
 
     ``named=False``: only ``e1, e2`` of the signals, where the law's reference holds the desired point.
     ``samples``: the C loop's samples, shape ``(T, ..., ns)`` (``y`` and ``c`` are views of them): the
-    commands are then its law's, computed in C (:func:`varipole._cbackend.commands`). ``ref``: the
-    reference at ``t``, where the run computed it (default: computed here).
+    commands are then its law's, computed in C (:func:`varipole._cbackend.commands`). ``at``: what the
+    run computed at ``t`` on its way (:class:`AtSamples`; default: computed here).
     """
-    if ref is None:
-        ref = controller.reference(t)  # once for the commands and, by Controller.signals' contract, the signals
+    ref = controller.reference(t) if at is None else at.ref  # for the commands and (Controller.signals) the signals
+    made = None if at is None or at.u is None else (at.u, at.c_dot)  # the C law's commands and rates, made
     own = type(controller).signals is not Controller.signals
     law = None  # the C law's (u, c') where they make the signals (no auxiliary signals to take from numpy's)
     if samples is None:
         u, _ = controller.law(ref, y, c)
     elif named and not own and getattr(controller, "n_aux", None) == 0:
-        law = tuple(_samples_last(a) for a in _cbackend.commands(controller, ref, samples, plant.n_state, rates=True))
+        rates = made or _cbackend.commands(controller, ref, samples, plant.n_state, rates=True)
+        law = tuple(_samples_last(a) for a in rates)
         u = law[0]
     else:
-        u = _samples_last(_cbackend.commands(controller, ref, samples, plant.n_state))
+        u = _samples_last(made[0] if made else _cbackend.commands(controller, ref, samples, plant.n_state))
     if not named and not own and hasattr(controller, "split_reference"):
         zd = controller.split_reference(ref)[0][..., 0, :]  # the desired point, as signals_at takes it
         signals = {"e1": y[..., 0] - zd[..., 0], "e2": y[..., 1] - zd[..., 1]}
