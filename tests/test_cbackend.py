@@ -669,3 +669,66 @@ def test_rk4_flat_refuses_commands_of_another_size_or_without_sample_times(monke
     bad[4], bad[18], bad[19] = args[4].copy(), None, None
     with pytest.raises(ValueError, match="the commands at the samples need the sample times"):
         real(*bad)
+
+
+@needs_ext
+def test_runs_on_two_python_threads_at_once_share_the_kept_helper_or_start_their_own(monkeypatch):
+    """The extension keeps one thread for the runs' reference; a run that finds it taken starts a thread of its
+    own: four runs on two threads at once give the bits of the same runs one after the other."""
+    import threading
+
+    monkeypatch.setattr(_cbackend, "spare_cpu", lambda: True)
+    scenarios = [builtin("paper-kinematic"), builtin("paper-dynamic")]
+    alone = [sc.simulate(backend="c") for sc in scenarios]
+    got: dict[int, list] = {0: [], 1: []}
+
+    def work(k):
+        for _ in range(2):
+            got[k].append(scenarios[k].simulate(backend="c"))
+
+    threads = [threading.Thread(target=work, args=(k,), daemon=True) for k in (0, 1)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(timeout=60.0)
+    assert not any(th.is_alive() for th in threads), "a run waited for a thread that another run had taken"
+    for k in (0, 1):
+        assert len(got[k]) == 2
+        for res in got[k]:
+            np.testing.assert_array_equal(res.y, alone[k].y)
+            np.testing.assert_array_equal(res.u, alone[k].u)
+
+
+@needs_ext
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="no fork")
+def test_a_child_process_after_fork_runs_with_a_helper_of_its_own(monkeypatch):
+    """The kept thread does not exist in a forked child: the child starts its own and gets the same bits."""
+    monkeypatch.setattr(_cbackend, "spare_cpu", lambda: True)
+    sc = builtin("paper-kinematic")
+    here = sc.simulate(backend="c")  # the kept thread started in this process
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: one run, its result's bytes to the parent
+        try:
+            res = sc.simulate(backend="c")
+            os.write(write, np.ascontiguousarray(res.y).tobytes())
+        finally:
+            os._exit(0)
+    os.close(write)
+    import select
+    import signal
+    import time
+
+    data, deadline = b"", time.monotonic() + 30.0  # a child waiting for its parent's thread would never end
+    while time.monotonic() < deadline:
+        if select.select([read], [], [], 0.5)[0]:
+            chunk = os.read(read, 1 << 16)
+            if not chunk:
+                break
+            data += chunk
+    else:
+        os.kill(pid, signal.SIGKILL)
+    os.close(read)
+    _, status = os.waitpid(pid, 0)
+    assert status == 0, "the child did not finish its run"
+    np.testing.assert_array_equal(np.frombuffer(data).reshape(here.y.shape), here.y)

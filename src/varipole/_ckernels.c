@@ -1067,6 +1067,65 @@ static void *producer_main(void *arg) {
     return NULL;
 }
 
+/* A thread of the extension's kept for the producers of runs (started on first use, then waiting for the next
+ * run): starting a thread took 23-26 us of each run on the calling thread (clock_gettime), posting a run to this
+ * one a few. One run at a time uses it (another starts a thread of its own); a child process after fork starts
+ * afresh. */
+static struct {
+    pthread_mutex_t mu;
+    pthread_cond_t cv;
+    int started, taken; /* taken: a run is using it */
+    pipeline *run;      /* the run to produce for (NULL: none, or made) */
+} HELPER = {PTHREAD_MUTEX_INITIALIZER, PTHREAD_COND_INITIALIZER, 0, 0, NULL};
+
+static void *helper_main(void *arg) {
+    (void)arg;
+    pthread_mutex_lock(&HELPER.mu);
+    for (;;) {
+        while (HELPER.run == NULL) pthread_cond_wait(&HELPER.cv, &HELPER.mu);
+        pipeline *p = HELPER.run;
+        pthread_mutex_unlock(&HELPER.mu);
+        producer_main(p);
+        pthread_mutex_lock(&HELPER.mu);
+        HELPER.run = NULL;
+        pthread_cond_broadcast(&HELPER.cv);
+    }
+    return NULL;
+}
+
+static void helper_after_fork(void) { /* the child has the calling thread only */
+    pthread_mutex_init(&HELPER.mu, NULL);
+    pthread_cond_init(&HELPER.cv, NULL);
+    HELPER.started = HELPER.taken = 0, HELPER.run = NULL;
+}
+
+/* p's producer on the kept thread (1), on a thread of its own (2, into *own), or none (0). */
+static int start_producer(pipeline *p, pthread_t *own) {
+    pthread_mutex_lock(&HELPER.mu);
+    int kept = !HELPER.taken;
+    if (kept && !HELPER.started) {
+        pthread_t id;
+        kept = HELPER.started = pthread_create(&id, NULL, helper_main, NULL) == 0;
+        if (kept) pthread_detach(id);
+    }
+    if (kept) HELPER.taken = 1, HELPER.run = p, pthread_cond_broadcast(&HELPER.cv);
+    pthread_mutex_unlock(&HELPER.mu);
+    if (kept) return 1;
+    return pthread_create(own, NULL, producer_main, p) == 0 ? 2 : 0;
+}
+
+/* The end of p's producer started by start_producer. */
+static void join_producer(pipeline *p, int how, pthread_t own) {
+    if (how == 2) {
+        pthread_join(own, NULL);
+        return;
+    }
+    pthread_mutex_lock(&HELPER.mu);
+    while (HELPER.run == p) pthread_cond_wait(&HELPER.cv, &HELPER.mu);
+    HELPER.taken = 0;
+    pthread_mutex_unlock(&HELPER.mu);
+}
+
 /* Chunk k integrated from its ring buffer: the first bad step (of the run), or -1. */
 static Py_ssize_t consume(pipeline *p, Py_ssize_t k, double *s0, double *out0) {
     const Py_ssize_t start = chunk_start(p, k);
@@ -1083,8 +1142,9 @@ static Py_ssize_t pipeline_run(pipeline *p, Py_ssize_t *done) {
     double *s0 = p->job.s, *out0 = p->job.out;
     *done = 0;
     pthread_t producer; /* started first: it makes chunk 1 on while this thread makes and integrates chunk 0 */
+    memset(&producer, 0, sizeof producer); /* (a thread of its own only) */
     p->produced = 1;  /* chunk 0: made here */
-    const int threaded = p->helper && p->chunks > 1 && pthread_create(&producer, NULL, producer_main, p) == 0;
+    const int how = p->helper && p->chunks > 1 ? start_producer(p, &producer) : 0, threaded = how != 0;
     for (Py_ssize_t k = 0; k < p->chunks; k++) {
         if (k == 0 || !threaded) { /* chunk 0 here; without a second thread, each chunk's reference just before it */
             const int ok = threaded ? produce(p, k, p->plan0, p->times0) : produce(p, k, p->plan, p->times);
@@ -1116,7 +1176,7 @@ static Py_ssize_t pipeline_run(pipeline *p, Py_ssize_t *done) {
         if (*done < p->steps) p->stopping = 1; /* else the producer ends by itself, after the samples' rows */
         pthread_cond_broadcast(&p->cv);
         pthread_mutex_unlock(&p->mu);
-        pthread_join(producer, NULL);
+        join_producer(p, how, producer);
     }
     if (*done == p->steps && p->u != NULL && p->samples_done) { /* the commands the producer did not make */
         sample_commands(p, p->commands_made, p->n_samples);
@@ -1435,6 +1495,10 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_ckernels", "The gen
 
 PyMODINIT_FUNC PyInit__ckernels(void) {
     import_array();
+    if (pthread_atfork(NULL, NULL, helper_after_fork) != 0) {
+        PyErr_SetString(PyExc_ImportError, "_ckernels: pthread_atfork failed");
+        return NULL;
+    }
     if (PyType_Ready(&BoundLawType) < 0) return NULL;
     PyObject *m = PyModule_Create(&module);
     if (m == NULL) return NULL;
