@@ -172,6 +172,11 @@ def threads() -> int:
         if count < 1:
             raise ScenarioError(THREADS_VARIABLE, f"must be a whole number >= 1; got {text!r}.")
         return count
+    return _cpus()
+
+
+def _cpus() -> int:
+    """The CPUs this process may run on."""
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
@@ -189,8 +194,7 @@ def spare_cpu() -> bool:
         running = int(proc_bytes("/proc/loadavg").split()[3].split(b"/")[0])
     except (OSError, ValueError, IndexError):
         return True
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return running < cpus
+    return running < _cpus()
 
 
 def set_threads(count: int | None) -> None:
