@@ -623,8 +623,14 @@ static inline __attribute__((always_inline)) int synthesis_points(const synthesi
         for (long k = 0; k < n; k++)
             for (long i = 0; i < n; i++) {
                 const long e = k * n + i;
-                lanes_of(tr_ + ((k * n1 + i) * n1 + 1) * L, io->re[e], io->re_step[e], p0, m);
-                lanes_of(ti_ + ((k * n1 + i) * n1 + 1) * L, io->im[e], io->im_step[e], p0, m);
+                double *re = tr_ + ((k * n1 + i) * n1 + 1) * L, *im = ti_ + ((k * n1 + i) * n1 + 1) * L;
+                if (m == L && io->re_step[e] == 2 && io->im_step[e] == 2 && io->im[e] == io->re[e] + 1) {
+                    const double *src = io->re[e] + 2 * p0; /* a complex tape's (re, im) pairs: split in one pass */
+                    for (int q = 0; q < L; q++) re[q] = src[2 * q], im[q] = src[2 * q + 1];
+                    continue;
+                }
+                lanes_of(re, io->re[e], io->re_step[e], p0, m);
+                lanes_of(im, io->im[e], io->im_step[e], p0, m);
             }
         synthesise_lanes(tr, ti, ar, ai, xr, xi, ok, bad);
         for (int q = 0; q < m; q++) {
