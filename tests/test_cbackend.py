@@ -732,3 +732,34 @@ def test_a_child_process_after_fork_runs_with_a_helper_of_its_own(monkeypatch):
     _, status = os.waitpid(pid, 0)
     assert status == 0, "the child did not finish its run"
     np.testing.assert_array_equal(np.frombuffer(data).reshape(here.y.shape), here.y)
+
+
+@needs_ext
+@pytest.mark.parametrize("name", ["paper-kinematic", "paper-dynamic", "kinematic integral"])
+def test_a_producer_that_falls_behind_shares_its_chunks_with_the_integration(name, monkeypatch):
+    """A producer pausing 3 ms before it takes each chunk (the tests' knob) leaves the integration waiting, which
+    after STALLED_US makes the chunk it needs itself: the same bits as the Python path, the commands at the samples
+    included (in a debug build, 25 chunks of these three runs were made so)."""
+    from varipole.models import DynamicPlant, KinematicPlant
+
+    ctrl = _flat_controllers()[name]
+    plant = KinematicPlant() if ctrl.model == "kinematic" else DynamicPlant()
+    y0 = np.array([0.05, -0.02, 0.3] + [0.4, 0.0] * (ctrl.model == "dynamic"))
+    real = ext.rk4_flat
+    calls = []
+
+    def slow(*args):
+        got = real(*args[:20], -3000, *args[21:])
+        calls.append(got[2:])
+        return got
+
+    monkeypatch.setattr(ext, "rk4_flat", slow)
+    run = dict(duration=8.0, dt=0.001, sample_dt=0.01, backend="c")
+    fast = simulate(plant, ctrl, y0, **run)
+    assert calls == [(True, True)]
+    _without_plan(monkeypatch)
+    plain = simulate(plant, ctrl, y0, **run)
+    for a, b in ((fast.y, plain.y), (fast.c, plain.c), (fast.u, plain.u)):
+        np.testing.assert_array_equal(a, b)
+    for key in plain.signals:
+        np.testing.assert_array_equal(fast.signals[key], plain.signals[key], err_msg=key)

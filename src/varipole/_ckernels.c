@@ -23,6 +23,8 @@
 #include <math.h>
 #include <stddef.h>
 #include <pthread.h>
+#include <time.h>
+#include <errno.h>
 #include <stdint.h>
 
 #include "expressions/_tape_vm.h"
@@ -917,6 +919,9 @@ static PyObject *py_flat_reference(PyObject *self, PyObject *const *args, Py_ssi
 
 /* Chunks of reference rows a run keeps ready ahead of its integration. */
 #define RING 3
+/* How long the integration waits for the producer to take the chunk it needs before making it itself (the
+ * producer takes each as soon as it made the one before: one not taken after this is not running). */
+#define STALLED_US 100
 
 /* An RK4 run whose reference rows one thread computes (chunk after chunk, RING ahead) while another integrates. */
 typedef struct {
@@ -925,11 +930,14 @@ typedef struct {
     double t0;
     Py_ssize_t steps, first, chunk, chunks;
     double *ring[RING];
-    double *times, *times0; /* the producer's (2 chunk + 1) stage times; the calling thread's (2 first + 1) */
+    double *times, *times0; /* the (2 chunk + 1) stage times of the producer's chunks and of the calling thread's */
     int stop_on_bad, helper; /* helper: make the chunks after the first on a second thread */
+    long lag_us;              /* the tests' slow producer: a pause before each of its chunks (0: none) */
     pthread_mutex_t mu;
     pthread_cond_t cv;
-    Py_ssize_t produced, consumed, flagged_chunk; /* flagged_chunk: the first flagged chunk, or chunks */
+    Py_ssize_t claimed, made, consumed, flagged_chunk; /* claimed: the next chunk to make (by either thread);
+                                                          flagged_chunk: the first flagged chunk, or chunks */
+    Py_ssize_t in_slot[RING]; /* the chunk whose rows a ring buffer holds (-1: none yet) */
     int failed;   /* out of memory (producer) */
     int stopping; /* the consumer stopped early */
     const double *sample_t; /* the reference also at these n_samples times (NULL: none), into sample_rows */
@@ -1049,26 +1057,49 @@ static void commands_behind(pipeline *p) {
     }
 }
 
+/* The next chunk to make, claimed (the mutex held): one whose ring buffer is free, before any flagged one; or -1. */
+static Py_ssize_t claim(pipeline *p) {
+    if (p->stopping || p->claimed >= p->chunks || p->claimed >= p->flagged_chunk ||
+        p->claimed - p->consumed >= RING)
+        return -1;
+    return p->claimed++;
+}
+
+/* Chunk c made (or flagged) by either thread: recorded, the other told (the mutex not held). */
+static void made_chunk(pipeline *p, Py_ssize_t c, int ok) {
+    pthread_mutex_lock(&p->mu);
+    if (ok) p->in_slot[c % RING] = c, p->made++;
+    else if (c < p->flagged_chunk) p->flagged_chunk = c;
+    pthread_cond_broadcast(&p->cv);
+    pthread_mutex_unlock(&p->mu);
+}
+
+/* The producer: chunk after chunk, as far ahead as the ring allows; once all are made (by either thread), the rows
+ * at the sample times and the commands there. */
 static void *producer_main(void *arg) {
     pipeline *p = (pipeline *)arg;
-    for (Py_ssize_t k = 1; k <= p->chunks; k++) { /* chunk 0 is the calling thread's */
-        pthread_mutex_lock(&p->mu);
-        while (k < p->chunks && k - p->consumed >= RING && !p->stopping) pthread_cond_wait(&p->cv, &p->mu);
-        const int stop = p->stopping;
-        pthread_mutex_unlock(&p->mu);
-        if (stop) break;
-        if (k == p->chunks) { /* all made */
-            produce_samples(p);
-            commands_behind(p);
-            break;
+    for (;;) {
+        if (p->lag_us > 0) {
+            const struct timespec lag = {p->lag_us / 1000000, (p->lag_us % 1000000) * 1000};
+            nanosleep(&lag, NULL);
         }
-        const int ok = produce(p, k, p->plan, p->times);
         pthread_mutex_lock(&p->mu);
-        if (ok) p->produced = k + 1;
-        else p->flagged_chunk = k;
-        pthread_cond_broadcast(&p->cv);
+        Py_ssize_t c;
+        while ((c = claim(p)) < 0 && !p->stopping && p->claimed < p->chunks && p->claimed < p->flagged_chunk)
+            pthread_cond_wait(&p->cv, &p->mu); /* the ring full */
         pthread_mutex_unlock(&p->mu);
+        if (c < 0) break; /* none left to claim, a flagged one, or the run stopped */
+        const int ok = produce(p, c, p->plan, p->times);
+        made_chunk(p, c, ok);
         if (!ok) break;
+    }
+    pthread_mutex_lock(&p->mu);
+    while (!p->stopping && p->flagged_chunk == p->chunks && p->made < p->chunks) pthread_cond_wait(&p->cv, &p->mu);
+    const int all = !p->stopping && p->made == p->chunks;
+    pthread_mutex_unlock(&p->mu);
+    if (all) {
+        produce_samples(p);
+        commands_behind(p);
     }
     return NULL;
 }
@@ -1149,22 +1180,39 @@ static Py_ssize_t pipeline_run(pipeline *p, Py_ssize_t *done) {
     *done = 0;
     pthread_t producer; /* started first: it makes chunk 1 on while this thread makes and integrates chunk 0 */
     memset(&producer, 0, sizeof producer); /* (a thread of its own only) */
-    p->produced = 1;  /* chunk 0: made here */
+    p->claimed = 1; /* chunk 0: made here, while the producer starts on chunk 1 */
+    for (int r = 0; r < RING; r++) p->in_slot[r] = -1;
     const int how = p->helper && p->chunks > 1 ? start_producer(p, &producer) : 0, threaded = how != 0;
+    made_chunk(p, 0, produce(p, 0, p->plan0, p->times0));
     for (Py_ssize_t k = 0; k < p->chunks; k++) {
-        if (k == 0 || !threaded) { /* chunk 0 here; without a second thread, each chunk's reference just before it */
-            const int ok = threaded ? produce(p, k, p->plan0, p->times0) : produce(p, k, p->plan, p->times);
+        /* Chunk k's rows, or a flagged chunk: while they are not made, wait; where no thread has taken chunk k
+         * yet, make it here (without a producer, each chunk just before it; with one, where it has not taken it
+         * STALLED_US after this thread began to wait: it is not running, its CPU taken or asleep). */
+        int ready, stalled = !threaded;
+        for (;;) {
             pthread_mutex_lock(&p->mu);
-            if (ok && !threaded) p->produced = k + 1;
-            if (!ok) p->flagged_chunk = k, p->stopping = 1;
-            pthread_cond_broadcast(&p->cv);
+            ready = p->in_slot[k % RING] == k;
+            if (ready || p->flagged_chunk <= k) {
+                pthread_mutex_unlock(&p->mu);
+                break;
+            }
+            const Py_ssize_t c = p->claimed == k && stalled ? claim(p) : -1;
+            if (c < 0) {
+                if (p->claimed == k && !stalled) {
+                    struct timespec until;
+                    clock_gettime(CLOCK_REALTIME, &until);
+                    until.tv_nsec += STALLED_US * 1000;
+                    if (until.tv_nsec >= 1000000000) until.tv_sec++, until.tv_nsec -= 1000000000;
+                    stalled = pthread_cond_timedwait(&p->cv, &p->mu, &until) == ETIMEDOUT;
+                } else {
+                    pthread_cond_wait(&p->cv, &p->mu);
+                }
+                pthread_mutex_unlock(&p->mu);
+                continue;
+            }
             pthread_mutex_unlock(&p->mu);
-            if (!ok) break;
+            made_chunk(p, c, produce(p, c, p->plan0, p->times0));
         }
-        pthread_mutex_lock(&p->mu);
-        while (p->produced <= k && p->flagged_chunk > k) pthread_cond_wait(&p->cv, &p->mu);
-        const int ready = p->produced > k;
-        pthread_mutex_unlock(&p->mu);
         if (!ready) break;
         const Py_ssize_t got = consume(p, k, s0, out0);
         *done = chunk_start(p, k) + chunk_steps(p, k);
@@ -1196,9 +1244,11 @@ static Py_ssize_t pipeline_run(pipeline *p, Py_ssize_t *done) {
  *
  * rk4 (see py_rk4) of n steps with the reference rows of a flatness law (flat_reference's plan, arguments 13 to 17)
  * at the stage times t0 + (step + j / 2) h, computed here: chunk after chunk (the first of `first` steps, growing by
- * a quarter up to `chunk`, all multiples of stride), the first on this thread, with `helper` the others on a second
- * one, RING chunks ahead of the integration (no Python and no GIL between), else each on this thread just before it
- * is integrated (the same bits). bad: the first step after which a sampled state was not finite, or -1 (with
+ * a quarter up to `chunk`, all multiples of stride), the first on this thread, with `helper` (1; the tests' -d: one
+ * that pauses d us before each chunk) the others on a second one, RING chunks ahead of the integration (no Python
+ * and no GIL between; this thread makes a chunk it needs itself where that one has not taken it STALLED_US after
+ * this one began to wait), with helper 0 each on this thread just before it is integrated (the same bits either
+ * way). bad: the first step after which a sampled state was not finite, or -1 (with
  * stop_on_bad, the run ends after that chunk); done: the steps integrated, fewer than n where a chunk's synthesis
  * was flagged (the caller then takes the path that names the error) or the run stopped on a bad state. The
  * reference is also computed at the times sample_t (T,) into sample_rows (T, n_ref) (both None: not) once the
@@ -1218,8 +1268,9 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     const double h = PyFloat_AsDouble(args[5]), t0 = PyFloat_AsDouble(args[9]);
     const Py_ssize_t n = PyLong_AsSsize_t(args[6]), stride = PyLong_AsSsize_t(args[7]);
     const Py_ssize_t first = PyLong_AsSsize_t(args[10]), chunk = PyLong_AsSsize_t(args[11]);
-    const int stop_on_bad = PyObject_IsTrue(args[12]), helper = PyObject_IsTrue(args[20]);
-    if (PyErr_Occurred() || stop_on_bad < 0 || helper < 0) return NULL;
+    const int stop_on_bad = PyObject_IsTrue(args[12]);
+    const long helper = PyLong_AsLong(args[20]); /* 0: none; 1: a second thread; -d: one that pauses d us a chunk */
+    if (PyErr_Occurred() || stop_on_bad < 0) return NULL;
     if (n < 0 || stride < 1 || n % stride != 0 || first < stride || first % stride != 0 || chunk < stride ||
         chunk % stride != 0) {
         PyErr_SetString(PyExc_ValueError, "rk4_flat: needs n >= 0 and n, first and chunk positive multiples of stride");
@@ -1245,7 +1296,7 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     job.n_ref = width; /* its ref and n: each chunk's */
     pipeline p = {.job = job, .plan = &plan,
                   .plan0 = &plan0, .t0 = t0, .steps = n, .first = first < n ? first : n, .chunk = chunk,
-                  .stop_on_bad = stop_on_bad, .helper = helper};
+                  .stop_on_bad = stop_on_bad, .helper = helper != 0, .lag_us = helper < 0 ? -helper : 0};
     if (args[18] != Py_None || args[19] != Py_None) {
         PyArrayObject *st = typed(args[18], NPY_DOUBLE, 1), *sr = typed(args[19], NPY_DOUBLE, 2);
         if (st == NULL || sr == NULL || !PyArray_ISWRITEABLE(sr) || PyArray_DIM(sr, 0) != PyArray_DIM(st, 0) ||
