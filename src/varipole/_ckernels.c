@@ -1289,23 +1289,20 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
         return NULL;
     }
     ref_plan plan0 = plan; /* chunk 0's, made on this thread while the producer starts on chunk 1 */
-    if (!ref_plan_work(&plan0)) {
-        free(plan.work);
-        return NULL;
-    }
+    plan0.work = NULL;
+    double *buffers = NULL;
     job.n_ref = width; /* its ref and n: each chunk's */
     pipeline p = {.job = job, .plan = &plan,
                   .plan0 = &plan0, .t0 = t0, .steps = n, .first = first < n ? first : n, .chunk = chunk,
                   .stop_on_bad = stop_on_bad, .helper = helper != 0, .lag_us = helper < 0 ? -helper : 0};
+    if (!ref_plan_work(&plan0)) goto fail;
     if (args[18] != Py_None || args[19] != Py_None) {
         PyArrayObject *st = typed(args[18], NPY_DOUBLE, 1), *sr = typed(args[19], NPY_DOUBLE, 2);
         if (st == NULL || sr == NULL || !PyArray_ISWRITEABLE(sr) || PyArray_DIM(sr, 0) != PyArray_DIM(st, 0) ||
             PyArray_DIM(sr, 1) != width) {
-            free(plan.work);
-            free(plan0.work);
             PyErr_SetString(PyExc_ValueError, "rk4_flat: needs sample_t (T,) and writable C-contiguous float64 "
                                               "sample_rows (T, n_ref), or None for both");
-            return NULL;
+            goto fail;
         }
         p.sample_t = PyArray_DATA(st), p.sample_rows = PyArray_DATA(sr), p.n_samples = PyArray_DIM(st, 0);
         Py_ssize_t n_u = 0, n_cd = 0;
@@ -1314,40 +1311,33 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
         const Py_ssize_t rows = p.n_samples * job.batch;
         if (PyErr_Occurred() || (p.u != NULL && n_u != rows * law->n_u) || (p.cd != NULL && n_cd != rows * law->n_cd) ||
             (p.u == NULL && args[22] != Py_None)) {
-            free(plan.work);
-            free(plan0.work);
             if (!PyErr_Occurred())
                 PyErr_SetString(PyExc_ValueError, "rk4_flat: needs u (T, ..., n_u) and cd (T, ..., n_cd) writable "
                                                   "C-contiguous float64, or None (cd only with u)");
-            return NULL;
+            goto fail;
         }
         const size_t flags = (size_t)(p.n_samples + 8) / 8 * 8; /* the flags, then (with u) the first sample's state */
         p.sample_made = calloc(flags + (p.u != NULL ? sizeof(double) * (size_t)(job.batch * job.ns) : 0), 1);
         if (p.sample_made == NULL) {
-            free(plan.work);
-            free(plan0.work);
-            return PyErr_NoMemory();
+            PyErr_NoMemory();
+            goto fail;
         }
         if (p.u != NULL) { /* copied before the run changes s */
-            double *first = (double *)(void *)(p.sample_made + flags);
-            memcpy(first, job.s, sizeof(double) * (size_t)(job.batch * job.ns));
-            p.s_init = first;
+            double *init = (double *)(void *)(p.sample_made + flags);
+            memcpy(init, job.s, sizeof(double) * (size_t)(job.batch * job.ns));
+            p.s_init = init;
         }
     } else if (args[21] != Py_None || args[22] != Py_None) {
-        free(plan.work);
-        free(plan0.work);
         PyErr_SetString(PyExc_ValueError, "rk4_flat: the commands at the samples need the sample times");
-        return NULL;
+        goto fail;
     }
     p.chunks = 0;
     while (chunk_start(&p, p.chunks) < n) p.chunks++;
     const Py_ssize_t longest = chunk > p.first ? chunk : p.first, biggest = longest < n ? longest : n; /* no chunk is longer */
-    double *buffers = p.chunks ? malloc(sizeof(double) * (size_t)((RING * width + 2) * (2 * biggest + 1))) : NULL;
+    buffers = p.chunks ? malloc(sizeof(double) * (size_t)((RING * width + 2) * (2 * biggest + 1))) : NULL;
     if (p.chunks && buffers == NULL) {
-        free(plan.work);
-        free(plan0.work);
-        free(p.sample_made);
-        return PyErr_NoMemory();
+        PyErr_NoMemory();
+        goto fail;
     }
     for (int r = 0; r < RING; r++) p.ring[r] = buffers + r * width * (2 * biggest + 1);
     p.times = buffers + RING * width * (2 * biggest + 1);
@@ -1370,6 +1360,12 @@ static PyObject *py_rk4_flat(PyObject *self, PyObject *const *args, Py_ssize_t n
     if (p.failed) return PyErr_NoMemory();
     return Py_BuildValue("(nnOO)", bad, done, p.samples_done ? Py_True : Py_False,
                          p.commands_done ? Py_True : Py_False);
+fail: /* an exception set; nothing run */
+    free(buffers);
+    free(plan.work);
+    free(plan0.work);
+    free(p.sample_made);
+    return NULL;
 }
 
 /* hold(plant, pp, y, u, h, n): n RK4 steps of h of each robot's plant under its held command, y in place: y holds
