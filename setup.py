@@ -24,8 +24,10 @@ setup(
             depends=["src/varipole/_ckernels_gen.h", "src/varipole/expressions/_tape_vm.h"],
             include_dirs=[numpy.get_include()],
             # -fno-tree-loop-distribute-patterns: the synthesis's lane copies stay vector loops (as memcpy GCC
-            # moves them 16 bytes at a time, and each 32-byte load after them waits on a failed store forwarding)
-            extra_compile_args=["-O3", "-ffp-contract=off", "-fno-math-errno", "-fopenmp-simd",
+            # moves them 16 bytes at a time, and each 32-byte load after them waits on a failed store forwarding);
+            # -fno-trapping-math: no program reads the floating-point exception flags, so GCC may turn the
+            # synthesis's NaN-aware selects (np_maximum) into vector blends (the same IEEE results, bit for bit)
+            extra_compile_args=["-O3", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math", "-fopenmp-simd",
                                 "-fno-tree-loop-distribute-patterns", "-std=c99", "-pthread"],
             extra_link_args=["-pthread"],
             optional=True,

@@ -6,7 +6,8 @@ laws by inlining them. The synthesis is written under looser rules (loops over
 caller built; see :mod:`varipole._synthesis`), so it is translated function by
 function instead: each Python function becomes one ``static`` C function, each
 local variable one C variable of the type its first assignment gives (``long``
-for integers, ``double`` for reals, ``int`` for truth values), each array an
+for integers, ``double`` for reals, ``long`` for truth values: as wide as a
+``double``, so that a loop mixing both vectorises), each array an
 ``arr`` (data, shape and strides, so that a view such as ``tr[:, 0]`` is one
 too). A function returning a tuple writes it through pointers.
 
@@ -42,7 +43,7 @@ class TranslationError(ValueError):
 
 
 _DOUBLE, _LONG, _BOOL, _ARRAY = "double", "long", "int", "arr"
-_C_TYPES = {_DOUBLE: "double", _LONG: "long", _BOOL: "int", _ARRAY: "arr"}
+_C_TYPES = {_DOUBLE: "double", _LONG: "long", _BOOL: "long", _ARRAY: "arr"}
 
 
 def _targets(st: ast.Assign) -> list[ast.expr]:

@@ -619,7 +619,7 @@ static inline __attribute__((always_inline)) int synthesis_points(const synthesi
     arr tr = {tr_, {n, n1, n1}, {n1 * n1 * L, n1 * L, L}}, ti = {ti_, {n, n1, n1}, {n1 * n1 * L, n1 * L, L}};
     arr ar = {tr_, {n, n1, 0}, {n1 * n1 * L, L, 0}}, ai = {ti_, {n, n1, 0}, {n1 * n1 * L, L, 0}}; /* tr[:, 0] */
     arr xr = {xr_, {n, 0, 0}, {L, 0, 0}}, xi = {xi_, {n, 0, 0}, {L, 0, 0}};
-    int ok[L], bad[L];
+    long ok[L], bad[L];
     for (npy_intp p0 = 0; p0 < count; p0 += L) {
         const int m = count - p0 < L ? (int)(count - p0) : L;
         for (long k = 0; k < n; k++)

@@ -1175,21 +1175,21 @@ static inline __attribute__((always_inline)) void solve_lanes_aaaa(arr ar, arr a
     return;
 }
 
-static inline __attribute__((always_inline)) int complex_gain_dd(double re, double im) {
+static inline __attribute__((always_inline)) long complex_gain_dd(double re, double im) {
     return (fabs(im) > ((double)1e-08 * (double)np_maximum(fabs(re), 1.0)));
 }
 
-static inline __attribute__((always_inline)) int regular_ddd(double detr, double deti, double scale) {
+static inline __attribute__((always_inline)) long regular_ddd(double detr, double deti, double scale) {
     return (cabs_dd(detr, deti) > ((double)1e-12 * (double)scale));
 }
 
-static inline __attribute__((always_inline)) void synthesise_lanes_aaaaaa(arr tr, arr ti, arr ar, arr ai, arr xr, arr xi, int *_out0, int *_out1) {
+static inline __attribute__((always_inline)) void synthesise_lanes_aaaaaa(arr tr, arr ti, arr ar, arr ai, arr xr, arr xi, long *_out0, long *_out1) {
     long n;
     long k;
     double scale[SYNTHESIS_LANES];
     double detr[SYNTHESIS_LANES];
     double deti[SYNTHESIS_LANES];
-    int bad[SYNTHESIS_LANES];
+    long bad[SYNTHESIS_LANES];
     long j;
     n = tr.sh[0L];
     for (k = 0L; k < n; k += 1L) {
@@ -1227,4 +1227,4 @@ static inline __attribute__((always_inline)) void synthesise_lanes_aaaaaa(arr tr
 #define SYNTHESIS_SINGULAR 1
 #define SYNTHESIS_COMPLEX 2
 
-#define KERNELS_DIGEST "fd50564ba6b6155f137da938aad5a5fd6c050d713e7e0ed6be71d13234b0be37"
+#define KERNELS_DIGEST "d3dc80894e9411814ca96681258cad78979aaf9c147053ebdfdff392858ea4d0"
