@@ -590,18 +590,19 @@ typedef struct {
 #define SYNTHESIS_TABLES(n) ((size_t)(2 * (n) * ((n) + 1) * ((n) + 1) + 2 * (n)) * SYNTHESIS_LANES)
 
 /* The lanes of points p0 .. p0 + m - 1 (and past them, point p0 again) of an entry at src, step doubles apart;
- * the usual steps (a real tape's slots, a complex one's, a constant zero) with loads the compiler vectorises. */
+ * the usual steps (a real tape's slots, a complex one's, a constant zero) with loads the compiler vectorises
+ * (omp simd: lanes and src never overlap, which GCC cannot tell; without it, one double at a time). */
 static inline __attribute__((always_inline)) void lanes_of(double *lanes, const double *src, Py_ssize_t step,
                                                            npy_intp p0, int m) {
     enum { L = SYNTHESIS_LANES };
     if (m == L && step == 1)
-        for (int q = 0; q < L; q++) lanes[q] = src[p0 + q];
+        _Pragma("omp simd") for (int q = 0; q < L; q++) lanes[q] = src[p0 + q];
     else if (m == L && step == 2)
-        for (int q = 0; q < L; q++) lanes[q] = src[2 * (p0 + q)];
+        _Pragma("omp simd") for (int q = 0; q < L; q++) lanes[q] = src[2 * (p0 + q)];
     else if (step == 0)
-        for (int q = 0; q < L; q++) lanes[q] = src[0];
+        _Pragma("omp simd") for (int q = 0; q < L; q++) lanes[q] = src[0];
     else
-        for (int q = 0; q < L; q++) lanes[q] = src[(p0 + (q < m ? q : 0)) * step];
+        _Pragma("omp simd") for (int q = 0; q < L; q++) lanes[q] = src[(p0 + (q < m ? q : 0)) * step];
 }
 
 /* The synthesis of `count` points of order n (see py_synthesis), SYNTHESIS_LANES at a time: tr_ and ti_ hold the
@@ -628,7 +629,7 @@ static inline __attribute__((always_inline)) int synthesis_points(const synthesi
                 double *re = tr_ + ((k * n1 + i) * n1 + 1) * L, *im = ti_ + ((k * n1 + i) * n1 + 1) * L;
                 if (m == L && io->re_step[e] == 2 && io->im_step[e] == 2 && io->im[e] == io->re[e] + 1) {
                     const double *src = io->re[e] + 2 * p0; /* a complex tape's (re, im) pairs: split in one pass */
-                    for (int q = 0; q < L; q++) re[q] = src[2 * q], im[q] = src[2 * q + 1];
+                    _Pragma("omp simd") for (int q = 0; q < L; q++) re[q] = src[2 * q], im[q] = src[2 * q + 1];
                     continue;
                 }
                 lanes_of(re, io->re[e], io->re_step[e], p0, m);
