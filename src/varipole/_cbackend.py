@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import math
 import os
 import warnings
 from collections.abc import Callable, Iterator
@@ -242,7 +243,7 @@ def rk4_runner(plant: Any, controller: Any, shape: tuple[int, ...]) -> Callable:
     pc = np.ascontiguousarray(controller.kernel_params, dtype=float)
     pp = np.ascontiguousarray(plant.kernel_params, dtype=float)
 
-    robots = int(np.prod(shape[:-1], dtype=int))
+    robots = math.prod(shape[:-1])
 
     def run(ref, s0, h, n, stride, out):
         s = np.array(s0, dtype=float, order="C")

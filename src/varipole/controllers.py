@@ -340,7 +340,7 @@ class _FlatnessController(Controller):
         out.update(e1=out["x"] - out["x_d"], e2=out["y"] - out["y_d"])
         out.update(self._named(components(y), components(c), u, c_dot, aux))
         shape = y.shape[:-1]  # every signal's, unless the reference or c broadcast the batch further
-        if any(np.shape(v) != shape for v in out.values()):
+        if any(getattr(v, "shape", ()) != shape for v in out.values()):
             shape = np.broadcast_shapes(*(np.shape(v) for v in out.values()))
         return {k: _read_only(v, shape) for k, v in out.items()}
 

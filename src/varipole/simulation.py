@@ -410,6 +410,7 @@ def simulate(
     extra = plant.extra_bytes(steps, float(dt)) if isinstance(plant, SteppedPlant) else (0, {})
     _size(plant, controller, grid, batch, sampled, extra).check(max_memory)
     start = time.perf_counter()
+    times: Array | None = None
     info: dict[str, Any] = {"sampled": sampled}
     if sampled:
         stepper: Stepper = (plant.stepper(y0, batch=batch, dt=float(dt)) if isinstance(plant, SteppedPlant)
@@ -425,9 +426,8 @@ def simulate(
         method = plant.method if isinstance(plant, SteppedPlant) else method
     else:
         assert isinstance(plant, Plant)  # a stepped plant always runs sampled
-        s0 = np.concatenate(
-            [np.broadcast_to(y0, batch + y0.shape[-1:]), np.broadcast_to(c0, batch + c0.shape[-1:])], axis=-1
-        )
+        s0 = np.concatenate([a if a.shape[:-1] == batch else np.broadcast_to(a, batch + a.shape[-1:]) for a in (y0, c0)],
+                            axis=-1)  # fmt: skip
         if method == "rk4":
             times = t0 + np.arange(steps // stride + 1) * sample_dt  # the sample times, as t below
             options = {**options, "backend": backend, "isolate": isolate, "samples": times}
@@ -436,7 +436,7 @@ def simulate(
         traj_y, traj_c = traj[..., : plant.n_state], traj[..., plant.n_state :]
     wall = time.perf_counter() - start
     y, c = _samples_last(traj_y), _samples_last(traj_c)  # (..., T, n)
-    t = t0 + np.arange(y.shape[-2]) * sample_dt
+    t = times if times is not None and times.size == y.shape[-2] else t0 + np.arange(y.shape[-2]) * sample_dt
     info.update(backend=engine, method=method)
     if sampled:
         y = y[..., : plant.n_state]  # a view: stopping a failed robot below also stops its records
