@@ -6,8 +6,8 @@ laws by inlining them. The synthesis is written under looser rules (loops over
 caller built; see :mod:`varipole._synthesis`), so it is translated function by
 function instead: each Python function becomes one ``static`` C function, each
 local variable one C variable of the type its first assignment gives (``long``
-for integers, ``double`` for reals, ``long`` for truth values: as wide as a
-``double``, so that a loop mixing both vectorises), each array an
+for integers, ``double`` for reals, ``long`` for truth values: on Linux and
+macOS as wide as a ``double``, so that a loop mixing both vectorises), each array an
 ``arr`` (data, shape and strides, so that a view such as ``tr[:, 0]`` is one
 too). A function returning a tuple writes it through pointers.
 
