@@ -14,7 +14,10 @@ Run from the repository root (not part of the test suite)::
    designed error equation, and the time ratios: of the medians, and paired
    (each peer run timed between two of varipole's, median of the ratios: a
    shared machine's speed drifts between one median and the next). A target
-   counts as met when both are.
+   counts as met when both are. Beside them, varipole's run each time after
+   50 ms asleep (a single call in an interactive session: on a shared virtual
+   machine idle cores come back slowly, and a run of a few milliseconds
+   feels that where the peers' long runs do not).
    The peers' right-hand sides are written for them in plain Python with the
    paper's gains (closed form for order 2, a 3 x 3 Cramer solve for order 3),
    as a user of those tools would.
@@ -207,16 +210,25 @@ def _P_or_default():
     return RobotParams()
 
 
+def _after_rest(fn, rest: float = 0.05) -> float:
+    """Wall time of ``fn()`` in s after ``rest`` s asleep (the cores idle before it, as between a user's calls)."""
+    time.sleep(rest)
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
 def section1(repeats: int) -> dict[str, dict[str, tuple[float, float]]]:
     print("\n1. Paper scenarios, 20 s (median wall time; error = max |e - e_ode| in m; ratio = time / varipole;\n"
           "   paired = the median over the peer's runs of its time / varipole's just before and after it, median of 3 each)")
     print(f"{'scenario':<16} {'engine':<38} {'time s':>9} {'ratio':>8} {'paired':>8} {'error m':>10}")
     ratios: dict[str, dict[str, float]] = {}
-    default = {}
+    default, rested = {}, {}
     for name in ("paper-kinematic", "paper-dynamic"):  # the default first: in a process that has not loaded numba
         sc = builtin(name)
         sc.simulate()
         default[name] = median_time(sc.simulate, repeats)
+        rested[name] = statistics.median(_after_rest(sc.simulate) for _ in range(max(repeats, 9)))
     for name in ("paper-kinematic", "paper-dynamic"):
         ratios[name] = {}
         sc = builtin(name)
@@ -226,6 +238,7 @@ def section1(repeats: int) -> dict[str, dict[str, tuple[float, float]]]:
         err = np.abs(res.position_error - analytic_error(sc, res.t)).max()
         print(f"{name:<16} {'varipole rk4 1 kHz (' + res.info['backend'] + ', the default)':<38} {med:>9.4f} {1.0:>8.1f}"
               f" {'':>8} {err:>10.1e}")
+        print(f"{name:<16} {'  the same, each after 50 ms asleep':<38} {rested[name]:>9.4f} {rested[name] / med:>8.1f}")
         print(f"{name:<16} {'varipole rk4 1 kHz (numba)':<38} {numba_time:>9.4f} {numba_time / med:>8.1f}")
         for label, fn in (("scipy solve_ivp DOP853 rtol 1e-9", scipy_run), ("python-control i/o DOP853 rtol 1e-9", control_run)):
             try:
