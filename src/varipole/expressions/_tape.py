@@ -326,15 +326,24 @@ def _compiled(dtype: type) -> Callable:
 
 
 def _probe_values(dtype: type) -> NDArray:
-    """Arguments on which :func:`reproduced` compares the VM's kernels with numpy's, shape (n,)."""
-    rng = np.random.default_rng(20261213)
-    scales = 10.0 ** rng.integers(-6, 3, size=(2, 600))
+    """Arguments on which :func:`reproduced` compares the VM's kernels with numpy's, shape (n,).
+
+    A grid on [-40, 40], values in [-3, 3) times powers of ten from 1e-6 to 1e2, and the special values;
+    complex: imaginary parts alike. Spread by Weyl sequences (``k a mod 1`` for irrational ``a``), fixed
+    and evenly covering, without importing numpy's random generator (about 9 ms of every command).
+    """
+    k = np.arange(1.0, 1402.0)
+
+    def spread(a: float, b: float) -> NDArray:  # values in [-3, 3) times 10^-6 .. 10^2
+        return (6.0 * ((k * a) % 1.0) - 3.0) * 10.0 ** np.floor(9.0 * ((k * b) % 1.0) - 6.0)
+
     special = [0.0, -0.0, np.inf, -np.inf, np.nan, 1.0, -1.0, 1e-310]
-    x = np.concatenate([np.linspace(-40.0, 40.0, 801), rng.standard_normal(600) * scales[0], special])
+    x = np.concatenate([np.linspace(-40.0, 40.0, 801), spread(0.6180339887498949, 0.41421356237309515)[:600],
+                        special])  # fmt: skip
     if dtype is np.float64:
         return x
     z = x.astype(np.complex128)
-    z.imag = np.concatenate([rng.standard_normal(1401) * np.resize(scales[1], 1401), special[::-1]])
+    z.imag = np.concatenate([spread(0.7320508075688772, 0.2360679774997898), special[::-1]])
     return z
 
 
