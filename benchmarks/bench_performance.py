@@ -218,6 +218,13 @@ def _after_rest(fn, rest: float = 0.05) -> float:
     return time.perf_counter() - start
 
 
+def _busy(fn, seconds: float = 0.2) -> None:
+    """Call ``fn()`` back to back for ``seconds`` (idle cores take a while to come back to speed)."""
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        fn()
+
+
 def section1(repeats: int) -> dict[str, dict[str, tuple[float, float]]]:
     print("\n1. Paper scenarios, 20 s (median wall time; error = max |e - e_ode| in m; ratio = time / varipole;\n"
           "   paired = the median over the peer's runs of its time / varipole's just before and after it, median of 3 each)")
@@ -228,7 +235,10 @@ def section1(repeats: int) -> dict[str, dict[str, tuple[float, float]]]:
         sc = builtin(name)
         sc.simulate()
         default[name] = median_time(sc.simulate, repeats)
+    for name in ("paper-kinematic", "paper-dynamic"):  # after the medians: the rests leave the cores cold
+        sc = builtin(name)
         rested[name] = statistics.median(_after_rest(sc.simulate) for _ in range(max(repeats, 9)))
+        _busy(sc.simulate)  # warm again for what is timed next
     for name in ("paper-kinematic", "paper-dynamic"):
         ratios[name] = {}
         sc = builtin(name)
