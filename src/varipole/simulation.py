@@ -409,8 +409,8 @@ def simulate(
     steps, stride = grid.steps, grid.stride
     extra = plant.extra_bytes(steps, float(dt)) if isinstance(plant, SteppedPlant) else (0, {})
     _size(plant, controller, grid, batch, sampled, extra).check(max_memory)
+    t = t0 + np.arange(grid.samples) * sample_dt  # the sample times, of every loop's samples
     start = time.perf_counter()
-    times: Array | None = None
     info: dict[str, Any] = {"sampled": sampled}
     if sampled:
         stepper: Stepper = (plant.stepper(y0, batch=batch, dt=float(dt)) if isinstance(plant, SteppedPlant)
@@ -429,14 +429,12 @@ def simulate(
         s0 = np.concatenate([a if a.shape[:-1] == batch else np.broadcast_to(a, batch + a.shape[-1:]) for a in (y0, c0)],
                             axis=-1)  # fmt: skip
         if method == "rk4":
-            times = t0 + np.arange(steps // stride + 1) * sample_dt  # the sample times, as t below
-            options = {**options, "backend": backend, "isolate": isolate, "samples": times}
+            options = {**options, "backend": backend, "isolate": isolate, "samples": t}
         traj, n_rhs, engine, at = METHODS[method](plant, controller, s0, float(t0), float(dt), steps, stride,
                                                   **options)  # fmt: skip
         traj_y, traj_c = traj[..., : plant.n_state], traj[..., plant.n_state :]
     wall = time.perf_counter() - start
     y, c = _samples_last(traj_y), _samples_last(traj_c)  # (..., T, n)
-    t = times if times is not None and times.size == y.shape[-2] else t0 + np.arange(y.shape[-2]) * sample_dt
     info.update(backend=engine, method=method)
     if sampled:
         y = y[..., : plant.n_state]  # a view: stopping a failed robot below also stops its records
